@@ -1,0 +1,101 @@
+"""The interface between a fusion model and the trainer / evaluator.
+
+Training: ``representation(batch)`` encodes obs and next_obs in one pass and returns the
+policy features of both plus the model's own representation loss; SAC adds its actor
+(and, with ``critic_input = "latent"``, critic) loss on top, end to end.
+Acting: ``act(obs, prev_action, state, evaluate)`` fuses one step with a recurrent state
+that the caller resets per episode (``initial_state()``); MetricMM uses it for
+inverse-distance weighting against its transition prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from mmbench.models.encoders import make_encoder
+
+
+@dataclass
+class Batch:
+    obs: dict[str, torch.Tensor]
+    next_obs: dict[str, torch.Tensor]
+    action: torch.Tensor  # (B, A)
+    reward: torch.Tensor  # (B,)
+    done: torch.Tensor  # (B,) 1.0 where the episode terminated (not truncated)
+    state: torch.Tensor  # (B, S) true state, for the asymmetric critic and supervision
+    next_state: torch.Tensor
+
+
+@dataclass
+class RepOut:
+    features: torch.Tensor  # (B, feature_dim) policy input at t, with gradient
+    next_features: torch.Tensor  # (B, feature_dim) at t+1
+    loss: torch.Tensor  # scalar representation loss (0 for models without one)
+    logs: dict[str, float]
+
+
+class FusionModel(nn.Module):
+    """Per-modality encoders into ``latent_dim`` plus a fusion. Subclasses override
+    ``fuse`` and, where they have one, ``loss``."""
+
+    #: the paper the model follows, shown by ``mmbench list``
+    paper: str = ""
+
+    def __init__(self, obs_space: spaces.Dict, kinds: dict[str, str], action_dim: int,
+                 state_dim: int, cfg: dict[str, Any]):
+        super().__init__()
+        self.keys = list(kinds)
+        self.kinds = kinds
+        self.action_dim = action_dim
+        self.state_dim = state_dim
+        self.latent_dim = int(cfg.get("latent_dim", 64))
+        self.cfg = cfg
+        self.encoders = nn.ModuleDict({
+            k: make_encoder(kinds[k], obs_space[k].shape, self.latent_dim,
+                            channels_last=bool(cfg.get("channels_last", False)))
+            for k in self.keys
+        })
+        self.feature_dim = self.latent_dim
+
+    # -- training ---------------------------------------------------------------------
+    def encode(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: self.encoders[k](obs[k]) for k in self.keys}
+
+    def fuse(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Training-time fusion of the modality latents into the policy features."""
+        raise NotImplementedError
+
+    def features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.fuse(self.encode(obs))
+
+    def loss(self, z: dict[str, torch.Tensor], z_next: dict[str, torch.Tensor],
+             batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """The model's representation loss from the modality latents at t and t+1."""
+        return torch.zeros((), device=batch.action.device), {}
+
+    def representation(self, batch: Batch) -> RepOut:
+        both = {k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys}
+        z_both = self.encode(both)
+        b = batch.action.shape[0]
+        z = {k: v[:b] for k, v in z_both.items()}
+        z_next = {k: v[b:] for k, v in z_both.items()}
+        loss, logs = self.loss(z, z_next, batch)
+        return RepOut(self.fuse(z), self.fuse(z_next), loss, logs)
+
+    def after_update(self) -> None:
+        """Hook after each optimiser step (e.g. momentum encoders)."""
+
+    # -- acting -----------------------------------------------------------------------
+    def initial_state(self) -> Any:
+        return None
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None, state: Any,
+            evaluate: bool) -> tuple[torch.Tensor, Any]:
+        """Policy features for one step (batch of envs); ``state`` is per-episode memory."""
+        return self.features(obs), state

@@ -11,6 +11,7 @@ from typing import Any
 
 DEFAULTS: dict[str, Any] = {
     "seed": 0,
+    "variant": "",  # a suite's name for a task variant (e.g. "sigma0.5"); part of the run id
     "task": {"name": "pendulum-av", "params": {}, "frame_stack": 3},
     "model": {
         "name": "metricmm",

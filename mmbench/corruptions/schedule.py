@@ -4,6 +4,12 @@ Paired streams: every draw (whether a step is corrupted, which modalities, the n
 from a generator seeded by (evaluation seed, episode index, step) alone, so every model
 meets the same corruptions on the same episodes. The frame history below this wrapper
 stays clean; corruption hits all stacked frames of the current step only.
+
+Semantics of ``level`` and ``persist`` (K): at every step t >= 1 with no event running, an
+event starts with probability ``level`` on ``mods`` modalities drawn without replacement;
+it lasts K consecutive steps (the starting one included) on those same modalities, with
+fresh noise each step, and no other event starts meanwhile. With K = 1 the fraction of
+corrupted steps is ``level``; with K > 1 it is level K / (1 - level + level K).
 """
 
 from __future__ import annotations
@@ -14,7 +20,8 @@ import gymnasium as gym
 import numpy as np
 
 from mmbench.corruptions import CORRUPTIONS
-from mmbench.corruptions.base import Context
+from mmbench.corruptions.base import Context, compact_bounds
+from mmbench.corruptions.params import complete
 
 STREAM_TAG = 0xC0DE  # separates the corruption stream from other seeded streams
 
@@ -29,6 +36,11 @@ class CorruptionSchedule:
     def __init__(self, candidates: list[str], level: float, mods: int, persist: int = 1):
         if not 0.0 <= level <= 1.0:
             raise ValueError(f"level {level} outside [0, 1]")
+        if int(persist) != persist or persist < 1:
+            raise ValueError(f"persist must be an integer >= 1, got {persist}")
+        if int(mods) != mods or mods < 0:
+            raise ValueError(f"mods must be an integer >= 0, got {mods}")
+        mods, persist = int(mods), int(persist)
         if mods > len(candidates):
             raise ValueError(f"--mods {mods} but only {len(candidates)} modalities can be "
                              f"corrupted: {', '.join(candidates)}")
@@ -61,6 +73,11 @@ class CorruptionWrapper(gym.Wrapper):
     ``reset(options={"episode": i})`` names the episode of the paired stream; without it
     episodes are counted from 0. ``info["corrupted"]`` lists the keys corrupted this step
     and ``self.counts`` the per-episode count of corrupted steps per modality.
+
+    ``params`` should be ``params_for(task_suite(name), family, overrides)``; missing keys
+    are filled from the MuJoCo table, unknown ones refused. ``bank`` (required for
+    ``hallucination``) gets ``begin_episode(i)`` at reset and ``observe(i, obs)`` with the
+    CLEAN observation of every step, before that step is corrupted.
     """
 
     def __init__(self, env: gym.Env, family: str, level: float, mods: int = 1,
@@ -68,8 +85,11 @@ class CorruptionWrapper(gym.Wrapper):
                  bank: Any = None):
         super().__init__(env)
         self.family = CORRUPTIONS.get(family)
-        self.params = dict(params or {})
+        self.params = complete(family, params)  # missing keys: the MuJoCo table's
         self.seed = int(seed)
+        if family == "hallucination" and bank is None:
+            raise ValueError("corruption 'hallucination' needs a bank: CorruptionWrapper(..., "
+                             "bank=HallucinationBank().warmup(make_task(name), episodes, seed))")
         self.bank = bank
         kinds: dict[str, str] = env.get_wrapper_attr("modality_kinds")
         self.kinds = kinds
@@ -78,6 +98,10 @@ class CorruptionWrapper(gym.Wrapper):
             raise ValueError(f"corruption '{family}' applies to none of this task's modalities "
                              f"({', '.join(f'{k}:{v}' for k, v in kinds.items())})")
         self.schedule = CorruptionSchedule(candidates, level, mods, persist)
+        # uniform Box bounds collapse to scalars: same clipping, far cheaper per step
+        self._bounds = {k: (compact_bounds(env.observation_space[k].low),
+                            compact_bounds(env.observation_space[k].high))
+                        for k in candidates}
         self.episode = -1
         self.t = 0
         self.counts: dict[str, int] = {k: 0 for k in kinds}
@@ -107,9 +131,10 @@ class CorruptionWrapper(gym.Wrapper):
             obs = dict(obs)
             background = info.get("background", {})
             for key in keys:
-                space = self.env.observation_space[key]
-                ctx = Context(kind=self.kinds[key], low=space.low, high=space.high,
-                              background=background.get(key), bank=self.bank, key=key)
+                low, high = self._bounds[key]
+                ctx = Context(kind=self.kinds[key], low=low, high=high,
+                              background=background.get(key), bank=self.bank, key=key,
+                              extra={"episode": self.episode})
                 obs[key] = self.family(obs[key], self.params, rng, ctx)
                 self.counts[key] += 1
         info = dict(info)

@@ -10,8 +10,13 @@ from typing import Any
 
 from gymnasium import spaces
 
+from mmbench.models.amdf import AMDF
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.concat import ConCat
+from mmbench.models.coral import CORAL
+from mmbench.models.curl import CURL
+from mmbench.models.gmc import GMC
+from mmbench.models.linearcomb import LinearComb
 from mmbench.models.metricmm import MetricMM
 from mmbench.registry import Registry
 
@@ -21,6 +26,21 @@ MODELS.register("metricmm", MetricMM, "MetricMM: latent metric space + transitio
                 "inverse-distance-weighted fusion (this paper)")
 MODELS.register("concat", ConCat, "ConCat: concatenated modality latents + shared linear "
                 "projection")
+MODELS.register("metricmm-noinv", MetricMM, "MetricMM ablation without the multimodal "
+                "invariance loss (w_inv = 0)", defaults={"w_inv": 0.0})
+MODELS.register("metricmm-nometric", MetricMM, "MetricMM ablation without the temporal "
+                "distance losses L+ and L- (w_plus = w_minus = 0)",
+                defaults={"w_plus": 0.0, "w_minus": 0.0})
+MODELS.register("linearcomb", LinearComb, "LinearComb (MetricMM paper baseline): learned "
+                "per-modality weights over the modality latents")
+MODELS.register("curl", CURL, "CURL (Laskin et al. 2020): per-modality InfoNCE between "
+                "augmented views, momentum key encoder, concatenated latents")
+MODELS.register("gmc", GMC, "GMC (Poklukar et al. 2022): NT-Xent between each modality and "
+                "a joint embedding in a shared space")
+MODELS.register("amdf", AMDF, "alpha-MDF (Liu et al. 2023): recurrent latent filter, "
+                "attention as the Kalman gain, state-supervised")
+MODELS.register("coral", CORAL, "CoRAL (Becker et al. 2023): reconstruction for vectors, "
+                "temporal InfoNCE for images, joint recurrent latent")
 
 
 def model_config(cfg: dict[str, Any]) -> dict[str, Any]:

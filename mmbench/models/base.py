@@ -36,7 +36,7 @@ class RepOut:
     features: torch.Tensor  # (B, feature_dim) policy input at t, with gradient
     next_features: torch.Tensor  # (B, feature_dim) at t+1
     loss: torch.Tensor  # scalar representation loss (0 for models without one)
-    logs: dict[str, float]
+    logs: dict[str, torch.Tensor]  # detached tensors: no .item(), no host sync per update
 
 
 class FusionModel(nn.Module):
@@ -74,8 +74,9 @@ class FusionModel(nn.Module):
         return self.fuse(self.encode(obs))
 
     def loss(self, z: dict[str, torch.Tensor], z_next: dict[str, torch.Tensor],
-             batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """The model's representation loss from the modality latents at t and t+1."""
+             batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The model's representation loss from the modality latents at t and t+1, and its
+        terms as detached tensors for the log (never ``float()``: it would sync a GPU)."""
         return torch.zeros((), device=batch.action.device), {}
 
     def representation(self, batch: Batch) -> RepOut:

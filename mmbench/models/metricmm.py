@@ -91,7 +91,7 @@ class MetricMM(FusionModel):
         weights = {"L_T": p["w_T"], "L_plus": p["w_plus"], "L_minus": p["w_minus"],
                    "L_inv": p["w_inv"]}
         total = sum(float(weights[k]) * v for k, v in terms.items())
-        return total, {k: float(v.detach()) for k, v in terms.items()}
+        return total, {k: v.detach() for k, v in terms.items()}
 
     @torch.no_grad()
     def act(self, obs, prev_action, state, evaluate):

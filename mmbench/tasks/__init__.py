@@ -12,6 +12,7 @@ import gymnasium as gym
 
 from mmbench.registry import Registry
 from mmbench.tasks.base import MultiModalEnv
+from mmbench.tasks.mujoco import register_mujoco
 from mmbench.tasks.pendulum import PendulumAV
 from mmbench.wrappers import FrameStack
 
@@ -44,3 +45,5 @@ def _register_with_gymnasium() -> None:
 
 
 _register_with_gymnasium()
+# after the Gymnasium registration: 'mmbench/mujoco/Hopper-v5' is no valid Gymnasium id
+register_mujoco(TASKS)

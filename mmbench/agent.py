@@ -1,0 +1,110 @@
+"""The agent: a fusion model under a SAC, built from a resolved config, and the episode
+runner shared by training (clean evaluation) and ``mmbench evaluate``.
+
+One step of data: env (Dict of uint8 / float32 stacks) -> [corruption wrapper] ->
+``obs_to_torch`` -> ``model.act`` (encoders + fusion, recurrent state per episode) ->
+``actor.deterministic`` -> env.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mmbench.models import Batch, build_model
+from mmbench.sac import SAC
+
+EVAL_TAG = 0xE7A1
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"train.device '{name}'; valid choices: auto, cpu, cuda")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("train.device 'cuda' but no CUDA device is available")
+    return torch.device(name)
+
+
+def task_spec(env: gym.Env) -> tuple[dict[str, str], int]:
+    return env.get_wrapper_attr("modality_kinds"), int(env.unwrapped.state_dim)
+
+
+def build_agent(cfg: dict[str, Any], env: gym.Env, device: torch.device) -> SAC:
+    kinds, state_dim = task_spec(env)
+    model = build_model(cfg, env.observation_space, kinds, int(env.action_space.shape[0]),
+                        state_dim)
+    return SAC(model, env.action_space, cfg["sac"], float(cfg["model"]["lr"]), device,
+               bf16=bool(cfg["train"]["bf16"]))
+
+
+def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    """A batch of observations (leading batch axis) onto the device, uint8 kept uint8."""
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device, non_blocking=True)
+            for k, v in obs.items()}
+
+
+def batch_to_torch(b: dict[str, Any], device: torch.device) -> Batch:
+    t = {k: torch.from_numpy(b[k]).to(device, non_blocking=True)
+         for k in ("action", "reward", "done", "state", "next_state")}
+    return Batch(obs=obs_to_torch(b["obs"], device), next_obs=obs_to_torch(b["next_obs"], device),
+                 **t)
+
+
+def episode_seed(eval_seed: int, episode: int) -> int:
+    """The start-state seed of evaluation episode ``episode``: the same for every model."""
+    return int(np.random.SeedSequence([EVAL_TAG, eval_seed, episode]).generate_state(1)[0])
+
+
+def run_episodes(agent: SAC, make_env: Callable[[], gym.Env], episodes: int, eval_seed: int,
+                 first_episode: int = 0, batch: int = 10,
+                 on_episode: Callable[[], None] | None = None) -> list[dict[str, Any]]:
+    """Roll out ``episodes`` deterministic-policy episodes, ``batch`` envs side by side
+    (one batched forward pass per step). Episode ``i`` starts from ``episode_seed`` and is
+    told its index, so corruption streams are paired across models."""
+    device = agent.device
+    model = agent.model
+    out: list[dict[str, Any]] = []
+    envs = [make_env() for _ in range(min(batch, episodes))]
+    agent.eval()
+    try:
+        for start in range(first_episode, first_episode + episodes, len(envs)):
+            ids = list(range(start, min(start + len(envs), first_episode + episodes)))
+            active = envs[: len(ids)]
+            obs_list = [e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})[0]
+                        for e, i in zip(active, ids, strict=True)]
+            ret = np.zeros(len(ids))
+            length = np.zeros(len(ids), np.int64)
+            done = np.zeros(len(ids), bool)
+            state = model.initial_state()
+            prev_a: torch.Tensor | None = None
+            while not done.all():
+                obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+                with torch.no_grad():
+                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state, True)
+                    act_t = agent.actor.deterministic(feats)
+                actions = act_t.cpu().numpy()
+                prev_a = act_t
+                for j, e in enumerate(active):
+                    if done[j]:
+                        continue
+                    o, r, term, trunc, _ = e.step(actions[j])
+                    obs_list[j] = o
+                    ret[j] += r
+                    length[j] += 1
+                    done[j] = term or trunc
+            for j, i in enumerate(ids):
+                counts = dict(getattr(active[j], "counts", {}))
+                out.append({"episode": i, "return": float(ret[j]), "length": int(length[j]),
+                            "corrupted": counts})
+                if on_episode is not None:
+                    on_episode()
+    finally:
+        agent.train()
+        for e in envs:
+            e.close()
+    return out

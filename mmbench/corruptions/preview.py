@@ -1,0 +1,130 @@
+"""One picture of what every corruption does to a task, to check families by eye.
+
+``preview(task, out)`` writes a PNG grid: one row per image modality (rgb, depth; the
+newest stacked frame), one column for the clean observation and one per family that
+applies to any of the task's modalities (a blank cell where a family does not apply to
+that row). Non-image modalities (vectors, points) get a text summary instead: the mean
+absolute change per family, also relative to the modality's range.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from mmbench.corruptions import CORRUPTIONS, Context, HallucinationBank, params_for, stream_rng
+from mmbench.corruptions.bank import EmptyBank
+from mmbench.corruptions.base import compact_bounds
+
+IMAGE_KINDS = ("rgb", "depth")
+
+
+def _display(frame: np.ndarray, kind: str, low: Any, high: Any) -> np.ndarray:
+    """An (H, W, 3) float image in [0, 1] of one (newest) frame."""
+    lo = np.asarray(low, np.float64)
+    hi = np.asarray(high, np.float64)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    img = (frame.astype(np.float64) - lo) / span
+    if kind == "rgb" and img.ndim == 3 and img.shape[0] in (1, 3):
+        img = img.transpose(1, 2, 0)
+    img = np.squeeze(img)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=-1)
+    return np.clip(img, 0.0, 1.0)
+
+
+def _newest(x: np.ndarray, stacked: bool) -> np.ndarray:
+    return x[-1] if stacked else x
+
+
+def preview(task_name: str, out: Path, seed: int = 0, task_params: dict[str, Any] | None = None,
+            steps: int = 5, echo: Callable[[str], None] | None = print) -> Path:
+    """Write the grid PNG to ``out`` and return its path; ``echo`` gets the text summary."""
+    from mmbench.tasks import make_task, task_suite
+
+    out = Path(out)
+    env = make_task(task_name, task_params)
+    kinds: dict[str, str] = env.get_wrapper_attr("modality_kinds")
+    suite = task_suite(task_name)
+    obs, info = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            break
+    stacked = {k: obs[k].ndim > len(env.unwrapped.observation_space[k].shape) for k in kinds}
+    bank = HallucinationBank(capacity=256).warmup(make_task(task_name, task_params),
+                                                  episodes=2, seed=seed + 1, max_steps=30)
+    bank.begin_episode(0)
+
+    families = [e for e in CORRUPTIONS if any(e.obj.applies_to(k) for k in kinds.values())]
+    rows = [k for k, kind in kinds.items() if kind in IMAGE_KINDS]
+    others = [k for k in kinds if k not in rows]
+    cells: dict[tuple[str, str], np.ndarray | str] = {}
+    lines = [f"corruption preview of {task_name} (suite {suite}, seed {seed})"]
+    for j, entry in enumerate(families):
+        params = params_for(suite, entry.name)
+        for key, kind in kinds.items():
+            if not entry.obj.applies_to(kind):
+                continue
+            space = env.observation_space[key]
+            ctx = Context(kind=kind, low=compact_bounds(space.low),
+                          high=compact_bounds(space.high),
+                          background=info.get("background", {}).get(key), bank=bank, key=key,
+                          extra={"episode": 0})
+            try:
+                y = entry.obj(obs[key], params, stream_rng(seed, 0, j + 1), ctx)
+            except (ValueError, EmptyBank) as err:
+                cells[(key, entry.name)] = f"n/a: {err}"
+                lines.append(f"  {key:<10} {entry.name:<14} not applicable here: {err}")
+                continue
+            if key in rows:
+                cells[(key, entry.name)] = _display(_newest(y, stacked[key]), kind,
+                                                    ctx.low, ctx.high)
+            else:
+                change = np.abs(y.astype(np.float64) - obs[key].astype(np.float64))
+                span = np.asarray(space.high, np.float64) - np.asarray(space.low, np.float64)
+                rel = change / np.where(span > 0, span, 1.0)
+                lines.append(f"  {key:<10} {entry.name:<14} mean |change| {change.mean():.4g}"
+                             f"  ({rel.mean():.1%} of range), changed {np.mean(change > 0):.0%}")
+    if not others:
+        lines.append("  (no vector or point modalities)")
+
+    columns = ["clean"] + [e.name for e in families]
+    nrows = max(len(rows), 1)
+    fig = Figure(figsize=(1.6 * len(columns), 1.8 * nrows), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, len(columns), squeeze=False)
+    for ax in axes.flat:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    for c, name in enumerate(columns):
+        axes[0, c].set_title(name, fontsize=8)
+    if not rows:
+        axes[0, 0].text(0.5, 0.5, "no image\nmodalities", ha="center", va="center", fontsize=7)
+    for r, key in enumerate(rows):
+        space = env.observation_space[key]
+        clean = _display(_newest(obs[key], stacked[key]), kinds[key],
+                         compact_bounds(space.low), compact_bounds(space.high))
+        axes[r, 0].set_ylabel(f"{key} ({kinds[key]})", fontsize=8)
+        axes[r, 0].imshow(clean, interpolation="nearest")
+        for c, entry in enumerate(families, start=1):
+            cell = cells.get((key, entry.name))
+            if isinstance(cell, np.ndarray):
+                axes[r, c].imshow(cell, interpolation="nearest")
+            else:  # a blank cell of the same size: the family does not apply to this row
+                axes[r, c].imshow(np.full_like(clean, 0.93), vmin=0, vmax=1)
+                axes[r, c].text(0.5, 0.5, "n/a", ha="center", va="center", fontsize=7,
+                                transform=axes[r, c].transAxes)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, format="png")
+    env.close()
+    if echo is not None:
+        echo("\n".join(lines + [f"wrote {out}"]))
+    return out

@@ -1,0 +1,139 @@
+"""``mmbench evaluate``: returns of a trained run under a corruption family at each level.
+
+Every episode index ``i`` has the same start state and the same corruption stream for
+every model and seed (paired comparisons): both are functions of (evaluation seed, i).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Callable
+
+import pandas as pd
+import torch
+
+from mmbench.agent import build_agent, pick_device, run_episodes
+from mmbench.corruptions import CORRUPTIONS, params_for
+from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.store import cell_name, write_cell
+from mmbench.tasks import task_suite
+from mmbench.train import make_env
+
+PAPER_LEVELS = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99)
+CHECKPOINTS = ("best", "final")
+
+
+def load_run(run_dir: Path) -> dict[str, Any]:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise FileNotFoundError(f"run folder '{run_dir}' not found (no config.json)")
+    return json.loads(path.read_text())
+
+
+def corruption_candidates(env, corruption: str) -> list[str]:
+    family = CORRUPTIONS.get(corruption)
+    kinds = env.get_wrapper_attr("modality_kinds")
+    return [k for k, kind in kinds.items() if family.applies_to(kind)]
+
+
+def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list[float],
+                  persist: int, checkpoint: str) -> None:
+    """Refuse a bad request before any work or file: one line naming the valid choices."""
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint '{checkpoint}'; valid choices: {', '.join(CHECKPOINTS)}")
+    bad = [x for x in levels if not 0.0 <= x <= 1.0]
+    if bad:
+        raise ValueError(f"level {bad[0]} outside [0, 1]")
+    if persist < 1:
+        raise ValueError(f"--persist {persist}: must be >= 1")
+    family = CORRUPTIONS.get(corruption)
+    kinds: dict[str, str] = meta["modalities"]
+    cands = [k for k, kind in kinds.items() if family.applies_to(kind)]
+    if not cands:
+        raise ValueError(f"corruption '{corruption}' applies to none of the modalities "
+                         f"{', '.join(kinds)}")
+    if not 1 <= mods <= len(cands):
+        raise ValueError(f"--mods {mods}: '{corruption}' can corrupt 1 to {len(cands)} "
+                         f"modalities of this task ({', '.join(cands)})")
+
+
+def families_for(meta: dict[str, Any]) -> list[str]:
+    """Every registered family that applies to at least one modality of the run's task."""
+    kinds = set(meta["modalities"].values())
+    return [e.name for e in CORRUPTIONS if any(e.obj.applies_to(k) for k in kinds)]
+
+
+def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str, Any]):
+    """The hallucination bank, filled from a seeded warm-up rollout (model-independent)."""
+    if corruption != "hallucination":
+        return None
+    from mmbench.corruptions import make_bank  # provided with the hallucination family
+    return make_bank(make, eval_seed, params)
+
+
+def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
+                 levels: list[float] | tuple[float, ...] = PAPER_LEVELS, episodes: int = 50,
+                 persist: int = 1, checkpoint: str = "best", results: Path = Path("results"),
+                 eval_seed: int = 0, corruption_overrides: dict[str, Any] | None = None,
+                 device: str | None = None, batch: int = 10,
+                 on_episode: Callable[[], None] | None = None) -> pd.DataFrame:
+    run_dir = Path(run_dir)
+    meta = load_run(run_dir)
+    levels = [float(x) for x in levels]
+    check_request(meta, corruption, mods, levels, persist, checkpoint)
+    ckpt_path = run_dir / f"checkpoint_{checkpoint}.pt"
+    if not ckpt_path.exists():
+        raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
+    cfg = meta["config"]
+    dev = pick_device(device or cfg["train"]["device"])
+    probe = make_env(cfg)
+    agent = build_agent(cfg, probe, dev)
+    probe.close()
+    ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
+    agent.load_state_dict(ckpt["agent"])
+    suite = task_suite(cfg["task"]["name"])
+    params = params_for(suite, corruption,
+                        corruption_overrides or cfg.get("corruption", {}))
+    bank = _bank_for(corruption, lambda: make_env(cfg), eval_seed, params)
+
+    rows: list[dict[str, Any]] = []
+    for level in levels:
+        def make(level: float = level):
+            return CorruptionWrapper(make_env(cfg), corruption, level, mods, persist, params,
+                                     seed=eval_seed, bank=bank)
+        for r in run_episodes(agent, make, episodes, eval_seed, batch=batch,
+                              on_episode=on_episode):
+            n_corrupt = sum(r["corrupted"].values())
+            rows.append({
+                "level": level, "episode": r["episode"], "return": r["return"],
+                "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
+                "corrupted_rate": n_corrupt / max(1, mods * max(1, r["length"] - 1)),
+            })
+    df = pd.DataFrame(rows)
+    df["task"] = cfg["task"]["name"]
+    df["variant"] = cfg.get("variant", "")
+    df["model"] = cfg["model"]["name"]
+    df["seed"] = int(cfg["seed"])
+    df["checkpoint"] = checkpoint
+    df["checkpoint_step"] = int(ckpt.get("step", -1))
+    df["corruption"] = corruption
+    df["mods"] = mods
+    df["persist"] = persist
+    df["eval_seed"] = eval_seed
+    df["run_id"] = meta["run_id"]
+    df["config_hash"] = meta["config_hash"]
+    df["task_params"] = json.dumps(cfg["task"]["params"], sort_keys=True)
+    df["corruption_params"] = json.dumps(params, sort_keys=True)
+    df["version"] = meta["version"]
+    name = cell_name(meta["run_id"], corruption, mods, persist, checkpoint, eval_seed)
+    write_cell(Path(results), name, df)
+    return df
+
+
+def summary(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean return per level (one run): the robustness curve printed after evaluating."""
+    return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
+
+
+__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "evaluate_run", "families_for", "summary"]

@@ -1,0 +1,68 @@
+"""GMC, Geometric Multimodal Contrastive learning (Poklukar et al. 2022).
+
+Per-modality encoders h_i and a joint encoder h_1:N map into an intermediate space; one
+shared projection head g maps every h into a unit-norm embedding, and NT-Xent
+(temperature 0.3, each sample's 2B - 2 in-batch negatives) aligns each modality's
+embedding g(h_i) with the joint embedding g(h_1:N) of the same observation. The policy
+sees the joint embedding while training and collecting. When evaluating it sees the mean
+of the modality embeddings, GMC's rule for a missing modality applied to every step:
+the benchmark never tells a model which input is corrupted.
+
+Departures from the original: the joint encoder is an MLP over the concatenated modality
+latents, not a second set of raw-input encoders (capacity matched to the other models,
+as the MetricMM authors do by reusing the image encoder); ReLU instead of Swish in g.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from mmbench.models.base import FusionModel
+from mmbench.models.encoders import mlp
+from mmbench.models.losses import nt_xent
+
+DEFAULTS = {"temperature": 0.3, "joint_hidden": 256, "joint_layers": 1, "proj_hidden": 128}
+
+
+class GMC(FusionModel):
+    paper = "Poklukar et al. 2022, Geometric Multimodal Contrastive Representation Learning"
+
+    def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
+        super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
+        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        d = self.latent_dim
+        self.joint = mlp(len(self.keys) * d, d, int(self.p["joint_hidden"]),
+                         int(self.p["joint_layers"]))
+        self.proj = mlp(d, d, int(self.p["proj_hidden"]), 1)  # the shared head g
+
+    def project(self, h: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.proj(h), dim=-1)
+
+    def joint_embedding(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.project(self.joint(torch.cat([z[k] for k in self.keys], -1)))
+
+    def modality_embeddings(self, z: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: self.project(z[k]) for k in self.keys}
+
+    def fuse(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.joint_embedding(z)
+
+    def gmc_loss(self, z: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, Any]]:
+        joint = self.joint_embedding(z)
+        tau = float(self.p["temperature"])
+        terms = {k: nt_xent(e, joint, tau) for k, e in self.modality_embeddings(z).items()}
+        return torch.stack(list(terms.values())).sum(), terms
+
+    def loss(self, z, z_next, batch):
+        total, terms = self.gmc_loss(z)
+        return total, {f"ntxent_{k}": v.detach() for k, v in terms.items()}
+
+    @torch.no_grad()
+    def act(self, obs, prev_action, state, evaluate):
+        z = self.encode(obs)
+        if not evaluate:
+            return self.joint_embedding(z), state
+        return torch.stack(list(self.modality_embeddings(z).values())).mean(0), state

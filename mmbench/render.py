@@ -1,0 +1,242 @@
+"""Headless MuJoCo rendering: GL backend selection and a one-pass RGB + depth renderer.
+
+Backend: ``MUJOCO_GL`` when set; otherwise EGL, then OSMesa, each tried by creating a tiny
+context in a child process. PyOpenGL fixes its platform at its first import, so a failed
+in-process attempt would poison the fallback; the child keeps this process clean. The
+choice is exported (``MUJOCO_GL``, ``PYOPENGL_PLATFORM``) so later children skip the probe.
+
+``RGBDRenderer`` owns its GL context and ``MjrContext`` and reads colour and depth with one
+``mjr_render`` + one ``mjr_readPixels``: two renders (``mujoco.Renderer`` with depth
+enabled, Gymnasium's ``rgb_array`` then ``depth_array``) cost 1.6-1.9x (shared/MEASURED.md).
+The background segmentation is a second render and therefore optional.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from typing import Any
+
+import mujoco
+import numpy as np
+
+#: headless backends tried in order when ``MUJOCO_GL`` is unset
+HEADLESS = ("egl", "osmesa")
+#: Debian packages that provide each backend (Mesa's software llvmpipe is enough)
+DEBIAN_PACKAGES = {
+    "egl": "libegl1 libegl-mesa0 libgl1 libopengl0 libgl1-mesa-dri",
+    "osmesa": "libosmesa6",
+}
+QUALITIES = ("paper", "fast")
+
+_PROBE = ("import mujoco.{b} as m; c = m.GLContext(8, 8); c.make_current(); "
+          "from OpenGL import GL; assert GL.glGetString(GL.GL_VERSION); c.free()")
+_lock = threading.Lock()
+_backend: str | None = None
+
+
+class BackendUnavailable(RuntimeError):
+    """No headless OpenGL backend works; the message names the packages to install."""
+
+
+def _install_hint() -> str:
+    return ("install the Debian packages for EGL (apt-get install "
+            f"{DEBIAN_PACKAGES['egl']}) or OSMesa (apt-get install {DEBIAN_PACKAGES['osmesa']}), "
+            "or set MUJOCO_GL to a backend that works here")
+
+
+def _probe(backend: str) -> str | None:
+    """None when a context of ``backend`` can be created in a child process, else why not."""
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE.format(b=backend)], env=env,
+                              capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return str(err)
+    if proc.returncode == 0:
+        return None
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else f"exit code {proc.returncode}"
+
+
+def select_backend() -> str:
+    """The GL backend for this process (cached); sets the environment before GL is loaded."""
+    global _backend
+    with _lock:
+        if _backend is not None:
+            return _backend
+        chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+        if not chosen:
+            platform = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+            candidates = [platform] if platform in HEADLESS else list(HEADLESS)
+            errors = {}
+            for name in candidates:
+                why = _probe(name)
+                if why is None:
+                    chosen = name
+                    break
+                errors[name] = why
+            if not chosen:
+                tried = "; ".join(f"{k}: {v}" for k, v in errors.items())
+                raise BackendUnavailable(f"no headless OpenGL backend works ({tried}); "
+                                         + _install_hint())
+            os.environ["MUJOCO_GL"] = chosen
+        if chosen in HEADLESS:
+            os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
+        _backend = chosen
+        return chosen
+
+
+def gl_context(width: int, height: int) -> Any:
+    """A new offscreen GL context of the selected backend (a ``mujoco.*.GLContext``).
+
+    The backend module is imported directly: ``mujoco.GLContext`` was bound when mujoco was
+    first imported, possibly before ``MUJOCO_GL`` was set.
+    """
+    backend = select_backend()
+    try:
+        if backend == "egl":
+            from mujoco.egl import GLContext
+        elif backend == "osmesa":
+            from mujoco.osmesa import GLContext
+        else:
+            from mujoco.glfw import GLContext
+        return GLContext(width, height)
+    except Exception as err:  # ImportError, GLError, AttributeError from a missing library
+        raise BackendUnavailable(f"cannot create an OpenGL context with MUJOCO_GL={backend} "
+                                 f"({type(err).__name__}: {err}); " + _install_hint()) from err
+
+
+def apply_quality(model: mujoco.MjModel, quality: str) -> None:
+    """Render preset, applied before the first render (MSAA is fixed at context creation).
+
+    ``paper``: the model as shipped (4096^2 shadow map, reflective floor, 4x MSAA), as the
+    paper's images were. ``fast``: no shadows, reflections or multisampling, 10-30x faster
+    on llvmpipe; the shadow map is also shrunk since nothing casts into it.
+    """
+    if quality not in QUALITIES:
+        raise ValueError(f"unknown quality '{quality}'; valid choices: {', '.join(QUALITIES)}")
+    if quality == "fast":
+        model.light_castshadow[:] = 0
+        model.mat_reflectance[:] = 0
+        model.vis.quality.offsamples = 0
+        model.vis.quality.shadowsize = 0
+
+
+def depth_to_uint8(depth: np.ndarray, dmin: float, dmax: float) -> np.ndarray:
+    """Metric depth clipped to [dmin, dmax], mapped linearly to 0 (near) .. 255 (far)."""
+    scaled = (np.clip(depth, dmin, dmax) - dmin) * (255.0 / (dmax - dmin))
+    return np.rint(scaled).astype(np.uint8)
+
+
+class RGBDRenderer:
+    """Offscreen renderer of one model: RGB and metric depth from a single render pass.
+
+    ``camera``: a model camera name or id (rendered as a fixed camera, which also covers the
+    tracking modes), or a ready ``mujoco.MjvCamera`` (e.g. a free camera).
+    Images come back top row first (OpenGL's origin is bottom-left).
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int,
+                 camera: str | int | mujoco.MjvCamera = -1, max_geom: int = 1000):
+        self.model = model
+        self.width, self.height = int(width), int(height)
+        vis = model.vis.global_
+        vis.offwidth = max(vis.offwidth, self.width)  # the offscreen buffer must hold the image
+        vis.offheight = max(vis.offheight, self.height)
+        self._gl = gl_context(self.width, self.height)
+        self._gl.make_current()
+        self._con: mujoco.MjrContext | None = mujoco.MjrContext(
+            model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        if self._con.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
+            raise BackendUnavailable("the OpenGL context has no offscreen framebuffer")
+        self.scene = mujoco.MjvScene(model, maxgeom=max_geom)
+        self.opt = mujoco.MjvOption()
+        self._pert = mujoco.MjvPerturb()
+        self.cam = self._camera(camera)
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        extent = model.stat.extent
+        self.znear = float(model.vis.map.znear * extent)
+        self.zfar = float(model.vis.map.zfar * extent)
+        self._rgb = np.empty((self.height, self.width, 3), np.uint8)
+        self._zbuf = np.empty((self.height, self.width), np.float32)
+        self._seg = np.empty((self.height, self.width, 3), np.uint8)
+        self._plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+
+    def _camera(self, camera: str | int | mujoco.MjvCamera) -> mujoco.MjvCamera:
+        if isinstance(camera, mujoco.MjvCamera):
+            return camera
+        cam = mujoco.MjvCamera()
+        cid = camera
+        if isinstance(camera, str):
+            cid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            if cid < 0:
+                raise ValueError(f"the model has no camera '{camera}'")
+        if cid >= 0:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = int(cid)
+        else:
+            mujoco.mjv_defaultFreeCamera(self.model, cam)
+        return cam
+
+    def render(self, data: mujoco.MjData, segmentation: bool = False
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(rgb (H, W, 3) uint8, depth (H, W) float32 metres, background (H, W) bool | None)``.
+
+        Depth is the distance along the optical axis; background (only with
+        ``segmentation``, one more render) is True where no geom or a plane is seen.
+        """
+        if self._con is None:
+            raise RuntimeError("render called after close")
+        self._gl.make_current()
+        mujoco.mjv_updateScene(self.model, data, self.opt, self._pert, self.cam,
+                               mujoco.mjtCatBit.mjCAT_ALL, self.scene)
+        mujoco.mjr_render(self._rect, self.scene, self._con)
+        mujoco.mjr_readPixels(self._rgb, self._zbuf, self._rect, self._con)
+        rgb = self._rgb[::-1].copy()
+        z = self._zbuf[::-1].astype(np.float64)
+        n, f = self.znear, self.zfar
+        depth = (n / (1.0 - z * (1.0 - n / f))).astype(np.float32)
+        background = self._background() if segmentation else None
+        return rgb, depth, background
+
+    def _background(self) -> np.ndarray:
+        """Second pass with each geom drawn in its id colour; planes and nothing = background."""
+        flags = self.scene.flags
+        seg, idc = mujoco.mjtRndFlag.mjRND_SEGMENT, mujoco.mjtRndFlag.mjRND_IDCOLOR
+        flags[seg], flags[idc] = 1, 1
+        try:
+            mujoco.mjr_render(self._rect, self.scene, self._con)
+            mujoco.mjr_readPixels(self._seg, None, self._rect, self._con)
+        finally:
+            flags[seg], flags[idc] = 0, 0
+        ngeom = self.scene.ngeom
+        # lut[segid + 1]; the last slot catches colours that name no scene geom
+        lut = np.zeros(ngeom + 2, bool)
+        lut[0] = True
+        for i in range(ngeom):
+            g = self.scene.geoms[i]
+            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM and self._plane[g.objid]:
+                lut[g.segid + 1] = True
+        px = self._seg[::-1].astype(np.int32)
+        ids = px[..., 0] | (px[..., 1] << 8) | (px[..., 2] << 16)
+        return lut[np.minimum(ids, ngeom + 1)]
+
+    def close(self) -> None:
+        """Free the GL resources now (GC order of contexts is not to be relied on)."""
+        if self._con is not None:
+            try:
+                self._gl.make_current()
+                self._con.free()
+            finally:
+                self._con = None
+                self._gl.free()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: the GL library may be gone already
+            pass

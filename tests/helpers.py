@@ -1,0 +1,41 @@
+"""A trivially easy task for testing SAC: match the action to the observed target."""
+
+import numpy as np
+from gymnasium import spaces
+
+from mmbench.tasks import TASKS
+from mmbench.tasks.base import MultiModalEnv
+
+
+class MatchTarget(MultiModalEnv):
+    """Reward -(a - x)^2 for a target x seen by two vector sensors; 10-step episodes."""
+
+    modality_kinds = {"a": "vector", "b": "vector"}
+    state_dim = 1
+
+    def __init__(self, max_steps: int = 10):
+        self.max_steps = max_steps
+        self.task_params = {"max_steps": max_steps}
+        box = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_space = spaces.Dict({"a": box, "b": box})
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def _draw(self):
+        self.x = np.float32(self.np_random.uniform(-0.8, 0.8))
+        x = np.array([self.x], np.float32)
+        return {"a": x, "b": x.copy()}, {"state": x.copy()}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._draw()
+
+    def step(self, action):
+        r = -float((float(np.asarray(action).reshape(-1)[0]) - self.x) ** 2)
+        self.t += 1
+        obs, info = self._draw()
+        return obs, r, False, self.t >= self.max_steps, info
+
+
+if "test/match-target" not in TASKS:
+    TASKS.register("test/match-target", MatchTarget, "test-only bandit", suite="pendulum")

@@ -1,0 +1,121 @@
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from mmbench.tasks import TASKS, make_task
+from mmbench.tasks.pendulum import MICS, PendulumAV, sound
+from mmbench.wrappers import FrameStack
+
+
+def test_check_env_raw_and_stacked():
+    check_env(PendulumAV(image_size=32), skip_render_check=True)
+    check_env(make_task("pendulum-av", {"image_size": 32}).unwrapped, skip_render_check=True)
+
+
+def test_registered_with_gymnasium():
+    import gymnasium as gym
+
+    env = gym.make("mmbench/pendulum-av", image_size=24)
+    obs, _ = env.reset(seed=0)
+    assert obs["image"].shape == (3, 24, 24)
+    assert "pendulum-av" in TASKS
+
+
+def test_same_seed_same_observations_and_different_seed_differs():
+    def roll(seed):
+        env = make_task("pendulum-av", {"image_size": 32})
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        for t in range(5):
+            obs, *_ = env.step(np.array([0.5 * (-1) ** t], np.float32))
+            out.append(obs)
+        return out
+
+    a, b, c = roll(3), roll(3), roll(4)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x["image"], y["image"]) and np.array_equal(x["sound"], y["sound"])
+    assert not np.array_equal(a[0]["sound"], c[0]["sound"])
+
+
+def test_sound_hand_computed_at_rest():
+    # pendulum tip at theta = 0 -> source (1, 0); at rest: no Doppler shift
+    s = sound(0.0, 0.0)
+    d = np.linalg.norm(MICS - np.array([1.0, 0.0]), axis=1)
+    np.testing.assert_allclose(s[:3], 440.0 / 450.0, rtol=1e-6)
+    np.testing.assert_allclose(s[3:], 1 / d**2, rtol=1e-6)
+    # mic 3 at (-2.2, 0): distance 3.2 -> amplitude 1 / 10.24
+    assert s[5] == pytest.approx(1 / 10.24, rel=1e-6)
+
+
+def test_sound_doppler_sign():
+    # theta = 0, theta_dot = 2: the tip moves along +y at 2 m/s, towards mic 2 at (2.2, 2.2)
+    s = sound(0.0, 2.0)
+    to_mic2 = np.array([1.2, 2.2])
+    v = 2.0 * to_mic2[1] / np.linalg.norm(to_mic2)
+    assert s[1] == pytest.approx(440 * 20 / (20 - v) / 450, rel=1e-6)
+    assert s[1] > 440 / 450 > s[0]  # approaching mic 2, receding from mic 1 (2.2, -2.2)
+
+
+def test_dynamics_match_gymnasium_pendulum():
+    import gymnasium as gym
+
+    ref = gym.make("Pendulum-v1").unwrapped
+    env = PendulumAV(image_size=24)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    ref.state = np.array([env._th, env._thdot])
+    for u in (2.0, -1.0, 0.3, 0.0, -2.0):
+        _, r, *_ = env.step(np.array([u], np.float32))
+        _, r_ref, *_ = ref.step(np.array([u], np.float32))
+        assert r == pytest.approx(r_ref, rel=1e-5)
+        assert env._thdot == pytest.approx(ref.state[1], rel=1e-5)
+        assert math.cos(env._th) == pytest.approx(math.cos(ref.state[0]), rel=1e-5, abs=1e-6)
+
+
+def test_stochastic_variant_differs_but_is_seeded():
+    def final(sigma, seed):
+        env = PendulumAV(image_size=24, sigma=sigma)
+        env.reset(seed=seed)
+        for _ in range(20):
+            env.step(np.zeros(1, np.float32))
+        return env._th
+
+    assert final(0.0, 1) == final(0.0, 1)
+    assert final(2.0, 1) == final(2.0, 1)
+    assert final(2.0, 1) != final(0.0, 1)
+
+
+def test_episode_length_and_state_in_info():
+    env = make_task("pendulum-av", {"image_size": 24, "max_steps": 7})
+    _, info = env.reset(seed=0)
+    assert info["state"].shape == (3,)
+    n, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        n += 1
+        assert not term
+    assert n == 7
+
+
+def test_background_mask_is_the_white_background():
+    env = PendulumAV(image_size=48)
+    obs, info = env.reset(seed=0)
+    bg = info["background"]["image"]
+    img = obs["image"]
+    assert np.all(img[:, bg] == 255)
+    assert 0.6 < bg.mean() < 0.99
+
+
+def test_frame_stack_repeats_first_frame_and_shifts():
+    env = FrameStack(PendulumAV(image_size=24), 3)
+    obs, info = env.reset(seed=0)
+    assert obs["image"].shape == (3, 3, 24, 24) and obs["sound"].shape == (3, 6)
+    assert np.array_equal(obs["sound"][0], obs["sound"][2])
+    assert info["background"]["image"].shape == (3, 24, 24)
+    first = obs["sound"][2].copy()
+    obs2, *_ = env.step(np.array([2.0], np.float32))
+    assert np.array_equal(obs2["sound"][1], first)
+    assert not np.array_equal(obs2["sound"][2], first)
+    assert env.observation_space.contains(obs2)

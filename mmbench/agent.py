@@ -8,7 +8,8 @@ One step of data: env (Dict of uint8 / float32 stacks) -> [corruption wrapper] -
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

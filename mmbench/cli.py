@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -68,9 +68,9 @@ def train(
     task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
     model: Annotated[str, typer.Option(help="registered model name")] = "metricmm",
     seed: int = 0,
-    steps: Annotated[Optional[int], typer.Option(help="environment steps")] = None,
-    set_: Annotated[Optional[list[str]], typer.Option("--set", help="key=value override")] = None,
-    config: Annotated[Optional[Path], typer.Option(help="TOML file of overrides")] = None,
+    steps: Annotated[int | None, typer.Option(help="environment steps")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="key=value override")] = None,
+    config: Annotated[Path | None, typer.Option(help="TOML file of overrides")] = None,
     out: Path = Path("runs"),
     progress: bool = True,
 ) -> None:
@@ -116,9 +116,9 @@ def evaluate(
     checkpoint: Annotated[str, typer.Option(help="best | final")] = "best",
     results: Annotated[Path, typer.Option(help="results folder (Parquet)")] = Path("results"),
     eval_seed: int = 0,
-    set_: Annotated[Optional[list[str]], typer.Option(
+    set_: Annotated[list[str] | None, typer.Option(
         "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
-    device: Optional[str] = None,
+    device: str | None = None,
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
@@ -165,8 +165,8 @@ def report(
     results: Annotated[Path, typer.Option(help="results folder or Parquet file")] =
         Path("results"),
     format: Annotated[str, typer.Option(help="markdown | latex")] = "markdown",
-    out: Annotated[Optional[Path], typer.Option(help="write here instead of stdout")] = None,
-    figures: Annotated[Optional[Path], typer.Option(help="folder for severity plots")] = None,
+    out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
+    figures: Annotated[Path | None, typer.Option(help="folder for severity plots")] = None,
 ) -> None:
     """The paper's tables (mean ± std over seeds) from the results store."""
     from mmbench.report import FORMATS, render
@@ -192,7 +192,7 @@ def report(
 @app.command()
 def run(
     suite: Annotated[Path, typer.Argument(help="suite TOML file")],
-    jobs: Annotated[Optional[int], typer.Option(help="parallel worker processes")] = None,
+    jobs: Annotated[int | None, typer.Option(help="parallel worker processes")] = None,
 ) -> None:
     """Run a whole suite: train, evaluate, report (skipping what exists)."""
     from mmbench.suite import run_suite
@@ -209,7 +209,7 @@ def preview(
     task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
     out: Path = Path("corruptions.png"),
     seed: int = 0,
-    set_: Annotated[Optional[list[str]], typer.Option("--set", help="task.params.k=v")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="task.params.k=v")] = None,
 ) -> None:
     """One grid image: image modalities x (clean + each family that applies)."""
     from mmbench.config import parse_sets

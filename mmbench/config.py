@@ -89,7 +89,8 @@ def check_keys(cfg: dict[str, Any], ref: dict[str, Any] = DEFAULTS, path: str = 
         if k not in ref:
             if path.rstrip(".").split(".")[-1] in free or path == "model.":
                 continue
-            raise ValueError(f"unknown config key '{path}{k}'; valid keys: {', '.join(sorted(ref))}")
+            raise ValueError(f"unknown config key '{path}{k}'; "
+                             f"valid keys: {', '.join(sorted(ref))}")
         if isinstance(v, dict) and isinstance(ref[k], dict) and k not in free:
             check_keys(v, ref[k], f"{path}{k}.")
 

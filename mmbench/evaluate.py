@@ -7,8 +7,9 @@ every model and seed (paired comparisons): both are functions of (evaluation see
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pandas as pd
 import torch

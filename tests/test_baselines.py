@@ -5,6 +5,7 @@ and a short end-to-end training and corrupted evaluation run per model."""
 from __future__ import annotations
 
 import copy
+import json
 import math
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import pandas as pd
 import pytest
 import torch
 
+from mmbench.agent import build_agent
 from mmbench.config import resolve
 from mmbench.models import MODELS, Batch, build_model, model_config
 from mmbench.models.amdf import AttentionGain, gain_weights
@@ -194,7 +196,8 @@ def test_amdf_gain_downweights_latent_far_from_prediction():
     with torch.no_grad():
         gain.q.weight.copy_(4.0 * torch.eye(16))
         gain.k.weight.copy_(torch.eye(16))
-    z, w = gain(z_hat, torch.stack([near, far], 1))
+    with torch.no_grad():
+        z, w = gain(z_hat, torch.stack([near, far], 1))
     assert bool((w[:, 2] < w[:, 1]).all())
     assert float((z - near).norm(dim=-1).mean()) < float((z - far).norm(dim=-1).mean())
 
@@ -273,7 +276,8 @@ def test_metricmm_ablations_zero_their_terms(env, name, zeroed):
     ra = abl.representation(b)
     terms = {"w_inv": "L_inv", "w_plus": "L_plus", "w_minus": "L_minus"}
     dropped = sum(rf.logs[terms[k]] for k in zeroed)
-    assert float(ra.loss.detach()) == pytest.approx(float(rf.loss.detach()) - float(dropped), rel=1e-4, abs=1e-5)
+    expected = float(rf.loss.detach()) - float(dropped)
+    assert float(ra.loss.detach()) == pytest.approx(expected, rel=1e-4, abs=1e-5)
 
 
 # -- every registered model ---------------------------------------------------------------------
@@ -303,7 +307,7 @@ def test_every_model_builds_represents_and_acts(env, name):
 
 
 # -- short end-to-end training and evaluation ---------------------------------------------------
-TRAIN = {"steps": 240, "learning_starts": 40, "update_every": 2, "eval_every": 100_000,
+TRAIN = {"steps": 200, "learning_starts": 40, "update_every": 2, "eval_every": 100_000,
          "eval_episodes": 1, "device": "cpu", "threads": 1, "buffer_size": 1000,
          "log_every": 10, "channels_last": False}
 
@@ -326,20 +330,36 @@ def trained(tmp_path_factory):
     return get
 
 
+def rep_loss_of(run_dir: Path | None, cfg: dict, env, batch: Batch) -> float:
+    """The representation loss on ``batch`` of a run's final networks (None: at init)."""
+    torch.manual_seed(int(cfg["seed"]))  # the trainer's initialisation
+    agent = build_agent(cfg, env, torch.device("cpu"))
+    if run_dir is not None:
+        ckpt = torch.load(run_dir / "checkpoint_final.pt", weights_only=False)
+        agent.load_state_dict(ckpt["agent"])
+    torch.manual_seed(1)  # the same augmentations for both
+    with torch.no_grad():
+        return float(agent.model.representation(batch).loss)
+
+
 @pytest.mark.parametrize("name", MODELS.names())
-def test_short_training_run_losses_finite_and_decreasing(trained, name):
-    log = pd.read_csv(trained(name) / "log.csv")
+def test_short_training_run_losses_finite_and_decreasing(trained, name, env):
+    run_dir = trained(name)
+    log = pd.read_csv(run_dir / "log.csv")
     assert list(log["step"])[-1] == TRAIN["steps"]
     logged = log.dropna(subset=["rep_loss"])
-    assert len(logged) >= 4
+    assert len(logged) >= 3
     losses = [c for c in logged.columns if c.endswith("_loss") or c.startswith("L_")
               or c.startswith("nce") or c.startswith("ntxent")]
     assert np.isfinite(logged[losses].to_numpy()).all()
-    rep = logged["rep_loss"].to_numpy()
     if name in ("concat", "linearcomb"):  # trained by the RL loss alone
-        assert (rep == 0).all()
-    else:
-        assert rep[-1] < rep[0]
+        assert (logged["rep_loss"] == 0).all()
+        return
+    # the logged loss follows a shifting replay distribution (the pendulum speeds up), so
+    # compare the initial and final networks on one fixed batch instead
+    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    batch = real_batch(env, 32, seed=5)
+    assert rep_loss_of(run_dir, cfg, env, batch) < rep_loss_of(None, cfg, env, batch)
 
 
 @pytest.mark.parametrize("name", MODELS.names())

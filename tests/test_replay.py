@@ -16,7 +16,7 @@ def test_stacks_rebuilt_from_single_frames_with_episode_starts():
     rb = FrameReplay(100, _space(), 1, 1, np.random.default_rng(0))
     expected = {}
     step = 0
-    for ep in range(3):
+    for _ep in range(3):
         hist = [float(step)] * 3
         rb.start_episode(_obs(step, hist), np.array([step], np.float32))
         for _ in range(5):

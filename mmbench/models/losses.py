@@ -17,9 +17,10 @@ def info_nce(logits: torch.Tensor) -> torch.Tensor:
 
     The row max is subtracted first (CURL's logits trick); the loss is unchanged by it but
     the exponentials stay bounded at low temperatures."""
+    logits = logits.float()
     logits = logits - logits.max(dim=1, keepdim=True).values.detach()
     labels = torch.arange(logits.shape[0], device=logits.device)
-    return F.cross_entropy(logits.float(), labels)
+    return F.cross_entropy(logits, labels)
 
 
 def bilinear_logits(q: torch.Tensor, k: torch.Tensor, w: torch.Tensor,

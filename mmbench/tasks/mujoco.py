@@ -57,7 +57,7 @@ SPECS: dict[str, TaskSpec] = {s.env_id: s for s in (
 
 
 @contextlib.contextmanager
-def _no_log_file() -> Iterator[None]:
+def no_log_file() -> Iterator[None]:
     """MuJoCo writes compiler warnings (HalfCheetah's deprecated ``settotalmass``) to
     MUJOCO_LOG.TXT in the working directory; keep them on the console only."""
     cfg = mujoco.MjLogConfig.get()
@@ -110,7 +110,7 @@ class MujocoRGBD(MultiModalEnv):
         self.max_steps = int(max_steps)
         self.segmentation = bool(segmentation)
         self.render_mode = render_mode
-        with _no_log_file():
+        with no_log_file():
             self._env = gym.make(spec.env_id).unwrapped
         model = self._env.model
         apply_quality(model, self.quality)

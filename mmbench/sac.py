@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import math
 from contextlib import nullcontext
+from functools import partial
 from typing import Any
 
 import torch
@@ -84,10 +85,11 @@ class SAC(nn.Module):
         self.target_entropy = -float(a_dim)
         self.to(device)
         self.device = device
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg["lr_actor"])
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg["lr_critic"])
-        self.opt_model = torch.optim.Adam(model.parameters(), lr=model_lr)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg["lr_alpha"])
+        adam = partial(torch.optim.Adam, foreach=True)  # one kernel per step, not per tensor
+        self.opt_actor = adam(self.actor.parameters(), lr=cfg["lr_actor"])
+        self.opt_critic = adam(self.critic.parameters(), lr=cfg["lr_critic"])
+        self.opt_model = adam(model.parameters(), lr=model_lr)
+        self.opt_alpha = adam([self.log_alpha], lr=cfg["lr_alpha"])
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
                          else nullcontext())
 

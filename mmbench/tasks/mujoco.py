@@ -14,8 +14,11 @@ both uint8, from one render pass of the same camera:
   to 0 (near) .. 255 (far); the sky and the distant floor are 255.
 - ``info["state"]``: the Gymnasium env's own observation vector (x/y position excluded, as
   by default; Ant and Humanoid include their contact-force and inertia terms), i.e. what a
-  state-based SAC sees; the asymmetric critic gets the same. ``info["background"]["rgb"]``:
-  True where the camera sees a plane (floor) or no geom (with ``segmentation``).
+  state-based SAC sees; the asymmetric critic gets the same.
+- ``info["background"]["rgb"]``: True where the camera sees a plane (the floor) or no geom,
+  from a second, segmentation render. ``segmentation=False`` (or setting the attribute
+  between steps) skips it when no corruption needs the mask (``texture`` does): with the
+  fast preset it adds roughly a third to a half of the render time, with paper almost none.
 
 Episodes end on Gymnasium's termination or after ``max_steps`` steps (truncation).
 """
@@ -119,8 +122,8 @@ class MujocoRGBD(MultiModalEnv):
         self.task_params = {
             "env_id": spec.env_id, "image_size": self.image_size, "quality": self.quality,
             "depth_range": [dmin, dmax], "max_steps": self.max_steps,
-            "camera": spec.camera or "gymnasium-default-free", "segmentation": self.segmentation,
-        }
+            "camera": spec.camera or "gymnasium-default-free",
+        }  # not ``segmentation``: it changes the cost, never the observations
         s = self.image_size
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (3, s, s), np.uint8),

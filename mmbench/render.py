@@ -13,10 +13,12 @@ The background segmentation is a second render and therefore optional.
 
 from __future__ import annotations
 
+import atexit
 import os
 import subprocess
 import sys
 import threading
+import weakref
 from typing import Any
 
 import mujoco
@@ -26,7 +28,7 @@ import numpy as np
 HEADLESS = ("egl", "osmesa")
 #: Debian packages that provide each backend (Mesa's software llvmpipe is enough)
 DEBIAN_PACKAGES = {
-    "egl": "libegl1 libegl-mesa0 libgl1 libopengl0 libgl1-mesa-dri",
+    "egl": "libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri",
     "osmesa": "libosmesa6",
 }
 QUALITIES = ("paper", "fast")
@@ -35,6 +37,7 @@ _PROBE = ("import mujoco.{b} as m; c = m.GLContext(8, 8); c.make_current(); "
           "from OpenGL import GL; assert GL.glGetString(GL.GL_VERSION); c.free()")
 _lock = threading.Lock()
 _backend: str | None = None
+_live: weakref.WeakSet[RGBDRenderer] = weakref.WeakSet()
 
 
 class BackendUnavailable(RuntimeError):
@@ -165,6 +168,7 @@ class RGBDRenderer:
         self._zbuf = np.empty((self.height, self.width), np.float32)
         self._seg = np.empty((self.height, self.width, 3), np.uint8)
         self._plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        _live.add(self)
 
     def _camera(self, camera: str | int | mujoco.MjvCamera) -> mujoco.MjvCamera:
         if isinstance(camera, mujoco.MjvCamera):
@@ -239,4 +243,15 @@ class RGBDRenderer:
         try:
             self.close()
         except Exception:  # interpreter shutdown: the GL library may be gone already
+            pass
+
+
+@atexit.register
+def _close_all() -> None:
+    """Free contexts still open at exit while PyOpenGL can still import its handlers (the
+    OSMesa context's own ``__del__`` fails during interpreter shutdown)."""
+    for r in list(_live):
+        try:
+            r.close()
+        except Exception:
             pass

@@ -132,6 +132,7 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
     obs, info = env.reset(seed=int(env_rng.integers(2**31)))
     replay.start_episode(obs, info["state"])
     ep_ret, ep_len = 0.0, 0
+    act_state = agent.model.initial_state()
     last_ret = rows[-1]["episode_return"] if rows else float("nan")
     t0, s0 = time.perf_counter(), step
     with _progress(progress) as bar:
@@ -140,10 +141,11 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
         while step < total:
             if step < starts:
                 action = act_rng.uniform(low, high).astype(np.float32)
-            else:
+            else:  # recurrent models carry their state through the episode while collecting
                 with torch.no_grad():
                     o = obs_to_torch({k: v[None] for k, v in obs.items()}, device)
-                    feats, _ = agent.model.act(o, None, None, False)
+                    prev = None if ep_len == 0 else torch.as_tensor(action[None], device=device)
+                    feats, act_state = agent.model.act(o, prev, act_state, False)
                     action = agent.actor.sample(feats)[0][0].cpu().numpy()
             obs, reward, term, trunc, info = env.step(action)
             replay.add(action, reward, term, obs, info["state"])
@@ -185,6 +187,7 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
             obs, info = env.reset(seed=int(env_rng.integers(2**31)))
             replay.start_episode(obs, info["state"])
             ep_ret, ep_len = 0.0, 0
+            act_state = agent.model.initial_state()
     writer.close()
     final_ret = rows[-1]["eval_return"] if rows else float("nan")
     if not (run_dir / "checkpoint_best.pt").exists():

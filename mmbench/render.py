@@ -117,7 +117,10 @@ def apply_quality(model: mujoco.MjModel, quality: str) -> None:
 
     ``paper``: the model as shipped (4096^2 shadow map, reflective floor, 4x MSAA), as the
     paper's images were. ``fast``: no shadows, reflections or multisampling, 10-30x faster
-    on llvmpipe; the shadow map is also shrunk since nothing casts into it.
+    on llvmpipe; the shadow map is also dropped since nothing casts into it, and floor
+    planes are drawn with a render grid of at least 1 m instead of e.g. Hopper's 0.125 m
+    (160^2 quads lit per vertex: 3x the frame time, images within 1 grey level; a plane's
+    third size only sets this grid, collisions ignore it).
     """
     if quality not in QUALITIES:
         raise ValueError(f"unknown quality '{quality}'; valid choices: {', '.join(QUALITIES)}")
@@ -126,6 +129,9 @@ def apply_quality(model: mujoco.MjModel, quality: str) -> None:
         model.mat_reflectance[:] = 0
         model.vis.quality.offsamples = 0
         model.vis.quality.shadowsize = 0
+        plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        grid = model.geom_size[plane, 2]
+        model.geom_size[plane, 2] = np.where((grid > 0) & (grid < 1.0), 1.0, grid)
 
 
 def depth_to_uint8(depth: np.ndarray, dmin: float, dmax: float) -> np.ndarray:

@@ -8,11 +8,11 @@ need_gl=0
 ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || need_gl=1
 ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0' || need_gl=1
 if [ "$need_gl" = 1 ] && command -v apt-get >/dev/null 2>&1; then
-  echo "setup: installing Mesa headless OpenGL (libegl1 libgl1-mesa-dri libosmesa6)"
+  echo "setup: installing Mesa headless OpenGL (libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri libosmesa6)"
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
   $SUDO apt-get update -qq >/dev/null 2>&1 || true
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq \
-    libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 >/dev/null 2>&1 \
+    libegl1 libegl-mesa0 libopengl0 libgl1-mesa-dri libosmesa6 >/dev/null 2>&1 \
     || echo "setup: warning: could not install Mesa GL packages; MuJoCo rendering may fail"
 fi
 

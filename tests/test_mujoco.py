@@ -209,6 +209,7 @@ def test_quality_presets():
     m = fast._env.model
     assert not m.light_castshadow.any() and not m.mat_reflectance.any()
     assert m.vis.quality.offsamples == 0
+    assert m.geom_size[0, 2] == 1.0 and paper._env.model.geom_size[0, 2] == 0.125  # floor grid
     assert paper._env.model.light_castshadow.any() and paper._env.model.vis.quality.offsamples
     of, inf = fast.reset(seed=0)
     op, inp = paper.reset(seed=0)

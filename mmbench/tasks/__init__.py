@@ -6,7 +6,8 @@ default parameters of its factory.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 
@@ -37,13 +38,19 @@ def task_suite(name: str) -> str:
     return TASKS.entry(name).meta.get("suite", name)
 
 
+register_mujoco(TASKS)
+
+
+def gymnasium_id(name: str) -> str:
+    """``mujoco/Hopper-v5`` -> ``mmbench/mujoco-Hopper-v5`` (one namespace level only)."""
+    return "mmbench/" + name.replace("/", "-")
+
+
 def _register_with_gymnasium() -> None:
     for entry in TASKS:
-        gid = f"mmbench/{entry.name}"
+        gid = gymnasium_id(entry.name)
         if gid not in gym.registry:
             gym.register(gid, entry_point=entry.obj)
 
 
 _register_with_gymnasium()
-# after the Gymnasium registration: 'mmbench/mujoco/Hopper-v5' is no valid Gymnasium id
-register_mujoco(TASKS)

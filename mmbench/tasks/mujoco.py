@@ -18,7 +18,7 @@ both uint8, from one render pass of the same camera:
 - ``info["background"]["rgb"]``: True where the camera sees a plane (the floor) or no geom,
   from a second, segmentation render. ``segmentation=False`` (or setting the attribute
   between steps) skips it when no corruption needs the mask (``texture`` does): with the
-  fast preset it adds roughly a third to a half of the render time, with paper almost none.
+  fast preset it adds 40-110% to the render time, with paper 0-20% (bench/render.py).
 
 Episodes end on Gymnasium's termination or after ``max_steps`` steps (truncation).
 """
@@ -49,6 +49,10 @@ class TaskSpec:
     description: str
 
 
+# Depth ranges: body depths seen on random-action rollouts (4 episodes each, the track
+# camera 3 m or, Humanoid, 4 m to the side): planar bodies 2.94-3.04 m, Ant 1.85-4.00 (its
+# legs point at the camera when it turns), Humanoid 3.57-4.34, InvertedPendulum 1.57-2.03.
+# Each range adds a margin; the floor nearest the camera is at 2.2-2.9 m.
 SPECS: dict[str, TaskSpec] = {s.env_id: s for s in (
     TaskSpec("Hopper-v5", "track", (2.0, 4.0), 11, "one-legged hopper, forward speed"),
     TaskSpec("HalfCheetah-v5", "track", (2.0, 4.0), 17, "planar cheetah, forward speed"),

@@ -35,12 +35,13 @@ def task_spec(env: gym.Env) -> tuple[dict[str, str], int]:
     return env.get_wrapper_attr("modality_kinds"), int(env.unwrapped.state_dim)
 
 
-def build_agent(cfg: dict[str, Any], env: gym.Env, device: torch.device) -> SAC:
+def build_agent(cfg: dict[str, Any], env: gym.Env, device: torch.device,
+                train: bool = True) -> SAC:
     kinds, state_dim = task_spec(env)
     model = build_model(cfg, env.observation_space, kinds, int(env.action_space.shape[0]),
                         state_dim)
     return SAC(model, env.action_space, cfg["sac"], float(cfg["model"]["lr"]), device,
-               bf16=bool(cfg["train"]["bf16"]))
+               bf16=bool(cfg["train"]["bf16"]), train=train)
 
 
 def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:

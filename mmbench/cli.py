@@ -199,7 +199,7 @@ def run(
 
     with _Guard():
         report_path = run_suite(suite, jobs, console)
-    console.print(report_path.read_text(), markup=False, highlight=False)
+    sys.stdout.write(report_path.read_text())  # unwrapped: tables stay tables
     console.print(f"[bold]report:[/] {report_path} (LaTeX: {report_path.with_suffix('.tex')}, "
                   f"figures: {report_path.with_suffix('')}/)")
 

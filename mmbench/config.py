@@ -43,7 +43,6 @@ DEFAULTS: dict[str, Any] = {
         "channels_last": True,
         "bf16": False,  # bf16 autocast in the update (AMX on CPU, tensor cores on GPU)
         "threads": 0,  # torch CPU threads, 0 = torch's default
-        "log_every": 1000,
     },
     "corruption": {},  # per-family overrides of the suite's parameter table
 }
@@ -103,7 +102,14 @@ def resolve(*overrides: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
+#: keys that change how fast a run goes, not what it computes: left out of the hash
+NOT_HASHED = ("threads",)
+
+
 def config_hash(cfg: dict[str, Any]) -> str:
-    """A short stable hash of what defines a trained run (not where it is written)."""
+    """A short stable hash of what defines a trained run (not where or how fast)."""
+    cfg = copy.deepcopy(cfg)
+    for k in NOT_HASHED:
+        cfg.get("train", {}).pop(k, None)
     blob = json.dumps(cfg, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]

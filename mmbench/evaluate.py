@@ -89,7 +89,7 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     cfg = meta["config"]
     dev = pick_device(device or cfg["train"]["device"])
     probe = make_env(cfg)
-    agent = build_agent(cfg, probe, dev)
+    agent = build_agent(cfg, probe, dev, train=False)
     probe.close()
     ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
     agent.load_state_dict(ckpt["agent"])

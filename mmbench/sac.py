@@ -4,8 +4,8 @@
 state, the encoders learn from the actor loss plus the model's representation loss.
 ``"latent"``: critics see the fused features and their TD loss trains the encoders too
 (the actor then sees detached features, as in SAC-AE / CURL).
-Logs stay on the device as tensors; the trainer reads them only every ``log_every``
-steps, so a GPU update never waits on the host.
+Logs stay on the device as tensors; the trainer reads them once per episode, so a GPU
+update never waits on the host.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class TwinQ(nn.Module):
 
 class SAC(nn.Module):
     def __init__(self, model: FusionModel, action_space, cfg: dict[str, Any], model_lr: float,
-                 device: torch.device, bf16: bool = False):
+                 device: torch.device, bf16: bool = False, train: bool = True):
         super().__init__()
         self.model = model
         self.cfg = cfg
@@ -85,13 +85,15 @@ class SAC(nn.Module):
         self.target_entropy = -float(a_dim)
         self.to(device)
         self.device = device
+        self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
+                         else nullcontext())
+        if not train:  # evaluation: no optimisers (their first use imports torch._dynamo, ~6 s)
+            return
         adam = partial(torch.optim.Adam, foreach=True)  # one kernel per step, not per tensor
         self.opt_actor = adam(self.actor.parameters(), lr=cfg["lr_actor"])
         self.opt_critic = adam(self.critic.parameters(), lr=cfg["lr_critic"])
         self.opt_model = adam(model.parameters(), lr=model_lr)
         self.opt_alpha = adam([self.log_alpha], lr=cfg["lr_alpha"])
-        self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
-                         else nullcontext())
 
     @property
     def alpha(self) -> torch.Tensor:

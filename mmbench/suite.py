@@ -81,8 +81,12 @@ def _train_job(cfg: dict[str, Any], out: str) -> str:
 
 
 def _eval_job(run_dir: str, corruption: str, mods: int, persist: int, ev: dict[str, Any],
-              results: str) -> str:
+              results: str, threads: int = 0) -> str:
+    import torch
+
     from mmbench.evaluate import evaluate_run
+    if threads:  # one thread per worker: two 2-thread workers on 2 cores run 3-5x slower
+        torch.set_num_threads(threads)
     evaluate_run(Path(run_dir), corruption, mods, ev["levels"], int(ev["episodes"]), persist,
                  ev["checkpoint"], Path(results), int(ev["eval_seed"]))
     return run_dir
@@ -113,7 +117,7 @@ def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
     from mmbench.evaluate import families_for, load_run
     from mmbench.report import figures, render
     from mmbench.store import cell_name, read_results
-    from mmbench.train import is_finished, run_id
+    from mmbench.train import run_id, run_status
 
     console = console or Console()
     suite = load_suite(path)
@@ -122,7 +126,7 @@ def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
         for cfg in suite.runs:  # one torch thread per worker process
             cfg["train"]["threads"] = cfg["train"]["threads"] or 1
     todo = [(cfg, str(suite.out / (cfg["variant"] or ""))) for cfg in suite.runs
-            if not is_finished(suite.out / (cfg["variant"] or "") / run_id(cfg))]
+            if run_status(suite.out / (cfg["variant"] or "") / run_id(cfg), cfg) != "finished"]
     console.print(f"suite [bold]{suite.name}[/]: {len(suite.runs)} runs "
                   f"({len(suite.runs) - len(todo)} already trained), {jobs} worker(s)")
     _pool_map(jobs, _train_job, todo, "train", console)
@@ -139,7 +143,8 @@ def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
                     name = cell_name(meta["run_id"], c, m, k, ev["checkpoint"],
                                      int(ev["eval_seed"]))
                     if not (suite.results / name).exists():
-                        cells.append((str(run_dir), c, int(m), int(k), ev, str(suite.results)))
+                        cells.append((str(run_dir), c, int(m), int(k), ev, str(suite.results),
+                                      1 if jobs > 1 else 0))
     console.print(f"evaluating {len(cells)} cell(s)")
     _pool_map(jobs, _eval_job, cells, "evaluate", console)
 

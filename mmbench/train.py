@@ -40,6 +40,18 @@ def is_finished(run_dir: Path) -> bool:
     return (run_dir / "checkpoint_final.pt").exists() and (run_dir / "config.json").exists()
 
 
+def run_status(run_dir: Path, cfg: dict[str, Any]) -> str:
+    """``new``, ``resume`` or ``finished``; a folder holding another config is an error."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return "new"
+    old = json.loads(path.read_text()).get("config_hash")
+    if old != config_hash(cfg):
+        raise ValueError(f"run folder {run_dir} holds a run with another config "
+                         f"(hash {old} != {config_hash(cfg)}); use another --out")
+    return "finished" if is_finished(run_dir) else "resume"
+
+
 def make_env(cfg: dict[str, Any]):
     return make_task(cfg["task"]["name"], cfg["task"]["params"], cfg["task"]["frame_stack"])
 
@@ -70,13 +82,8 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
     out_dir = Path(out_dir)
     run_dir = out_dir / run_id(cfg)
     chash = config_hash(cfg)
-    if (run_dir / "config.json").exists():
-        old = json.loads((run_dir / "config.json").read_text())
-        if old.get("config_hash") != chash:
-            raise ValueError(f"run folder {run_dir} holds a run with another config "
-                             f"(hash {old.get('config_hash')} != {chash}); use another --out")
-        if is_finished(run_dir):
-            return run_dir
+    if run_status(run_dir, cfg) == "finished":
+        return run_dir
     tcfg = cfg["train"]
     device = pick_device(tcfg["device"])
     if tcfg.get("threads"):

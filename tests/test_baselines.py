@@ -309,7 +309,7 @@ def test_every_model_builds_represents_and_acts(env, name):
 # -- short end-to-end training and evaluation ---------------------------------------------------
 TRAIN = {"steps": 200, "learning_starts": 40, "update_every": 2, "eval_every": 100_000,
          "eval_episodes": 1, "device": "cpu", "threads": 1, "buffer_size": 1000,
-         "log_every": 10, "channels_last": False}
+         "channels_last": False}
 
 
 @pytest.fixture(scope="module")

@@ -109,7 +109,8 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
             rows.append({
                 "level": level, "episode": r["episode"], "return": r["return"],
                 "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
-                "corrupted_rate": n_corrupt / max(1, mods * max(1, r["length"] - 1)),
+                # every step but the first observation can be corrupted: length chances
+                "corrupted_rate": n_corrupt / max(1, mods * r["length"]),
             })
     df = pd.DataFrame(rows)
     df["task"] = cfg["task"]["name"]

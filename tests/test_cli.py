@@ -40,12 +40,13 @@ def test_run_folder_is_self_describing(run_dir):
 
 def test_evaluate_then_report(run_dir, tmp_path):
     res = runner.invoke(app, ["evaluate", str(run_dir), "--corruption", "failure", "--mods", "1",
-                              "--levels", "0,0.5", "--episodes", "2", "--checkpoint", "final",
+                              "--levels", "0,0.5,1", "--episodes", "2", "--checkpoint", "final",
                               "--results", str(tmp_path / "res")])
     assert res.exit_code == 0, res.output
     df = pd.read_parquet(next((tmp_path / "res").glob("*.parquet")))
-    assert len(df) == 4 and set(df["level"]) == {0.0, 0.5}
+    assert len(df) == 6 and set(df["level"]) == {0.0, 0.5, 1.0}
     assert (df.loc[df.level == 0.0, "corrupted_rate"] == 0).all()
+    assert (df.loc[df.level == 1.0, "corrupted_rate"] == 1).all()  # all steps but the first
     for col in ("task", "model", "seed", "checkpoint", "corruption", "mods", "persist", "level",
                 "episode", "return", "length", "run_id", "config_hash"):
         assert col in df.columns

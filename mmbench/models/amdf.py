@@ -72,7 +72,7 @@ class AMDF(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.transition = mlp(d + action_dim, d, int(self.p["transition_hidden"]),
                               int(self.p["transition_layers"]))

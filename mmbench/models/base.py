@@ -62,6 +62,10 @@ class FusionModel(nn.Module):
         })
         self.feature_dim = self.latent_dim
 
+    def options(self, defaults: dict[str, Any]) -> dict[str, Any]:
+        """The model's own settings: its defaults, overridden by ``model.<name>.<key>``."""
+        return {**defaults, **{k: self.cfg[k] for k in defaults if k in self.cfg}}
+
     # -- training ---------------------------------------------------------------------
     def encode(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {k: self.encoders[k](obs[k]) for k in self.keys}

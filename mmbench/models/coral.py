@@ -47,7 +47,7 @@ class CORAL(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.contrastive_keys = [k for k in self.keys if kinds[k] in CONTRASTIVE_KINDS]
         self.recon_keys = [k for k in self.keys if k not in self.contrastive_keys]

@@ -56,7 +56,7 @@ class CURL(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        self.p = self.options(DEFAULTS)
         self.key_encoders = copy.deepcopy(self.encoders).requires_grad_(False)
         d = self.latent_dim
         self.W = nn.ParameterDict({k: nn.Parameter(torch.rand(d, d)) for k in self.keys})

@@ -32,7 +32,7 @@ class GMC(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.joint = mlp(len(self.keys) * d, d, int(self.p["joint_hidden"]),
                          int(self.p["joint_layers"]))

@@ -69,7 +69,7 @@ class MetricMM(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = {**DEFAULTS, **{k: cfg[k] for k in DEFAULTS if k in cfg}}
+        self.p = self.options(DEFAULTS)
         self.transition = mlp(self.latent_dim + action_dim, self.latent_dim,
                               int(self.p["transition_hidden"]), int(self.p["transition_layers"]))
 

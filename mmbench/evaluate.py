@@ -96,12 +96,14 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     suite = task_suite(cfg["task"]["name"])
     params = params_for(suite, corruption,
                         corruption_overrides or cfg.get("corruption", {}))
-    bank = _bank_for(corruption, lambda: make_env(cfg), eval_seed, params)
+    masks = CORRUPTIONS.get(corruption).needs_background
+    bank = _bank_for(corruption, lambda: make_env(cfg, masks), eval_seed, params)
 
     rows: list[dict[str, Any]] = []
     for level in levels:
         def make(level: float = level):
-            return CorruptionWrapper(make_env(cfg), corruption, level, mods, persist, params,
+            return CorruptionWrapper(make_env(cfg, masks), corruption, level, mods, persist,
+                                     params,
                                      seed=eval_seed, bank=bank)
         for r in run_episodes(agent, make, episodes, eval_seed, batch=batch,
                               on_episode=on_episode):

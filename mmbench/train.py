@@ -52,8 +52,13 @@ def run_status(run_dir: Path, cfg: dict[str, Any]) -> str:
     return "finished" if is_finished(run_dir) else "resume"
 
 
-def make_env(cfg: dict[str, Any]):
-    return make_task(cfg["task"]["name"], cfg["task"]["params"], cfg["task"]["frame_stack"])
+def make_env(cfg: dict[str, Any], masks: bool = True):
+    """The run's task; ``masks=False`` skips the background segmentation render of tasks
+    that make one (MuJoCo: 40-110% of the fast render), which only ``texture`` needs."""
+    env = make_task(cfg["task"]["name"], cfg["task"]["params"], cfg["task"]["frame_stack"])
+    if not masks and hasattr(env.unwrapped, "segmentation"):
+        env.unwrapped.segmentation = False
+    return env
 
 
 def _save_checkpoint(path: Path, agent, step: int, clean_return: float) -> None:
@@ -95,7 +100,7 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
     env_rng = np.random.default_rng(env_ss)  # episode start seeds
     act_rng = np.random.default_rng(act_ss)  # warm-up random actions
 
-    env = make_env(cfg)
+    env = make_env(cfg, masks=False)
     agent = build_agent(cfg, env, device)
     kinds = env.get_wrapper_attr("modality_kinds")
     replay = FrameReplay(int(tcfg["buffer_size"]), env.observation_space,
@@ -176,7 +181,8 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
             episode += 1
             if step >= next_eval or step >= total:
                 next_eval = (step // eval_every + 1) * eval_every
-                res = run_episodes(agent, lambda: make_env(cfg), int(tcfg["eval_episodes"]),
+                res = run_episodes(agent, lambda: make_env(cfg, masks=False),
+                                   int(tcfg["eval_episodes"]),
                                    VALIDATION_SEED_OFFSET + seed)
                 row["eval_return"] = float(np.mean([r["return"] for r in res]))
                 if row["eval_return"] > best:

@@ -11,8 +11,10 @@ from mmbench.registry import Registry
 CORRUPTIONS: Registry[Family] = Registry("corruption")
 
 
-def _reg(name: str, kinds: frozenset[str], fn: FamilyFn, description: str) -> None:
-    CORRUPTIONS.register(name, Family(name, kinds, fn), description, kinds=sorted(kinds))
+def _reg(name: str, kinds: frozenset[str], fn: FamilyFn, description: str,
+         needs_background: bool = False) -> None:
+    CORRUPTIONS.register(name, Family(name, kinds, fn, needs_background), description,
+                         kinds=sorted(kinds))
 
 
 _reg("gaussian", F.ALL_KINDS, F.gaussian,
@@ -21,7 +23,8 @@ _reg("salt_pepper", F.ALL_KINDS, F.salt_pepper,
      "each element set to its min or max with probability ratio (50/50)")
 _reg("patches", F.IMAGE_KINDS, F.patches, "a random rectangle of the image (area fraction) zeroed")
 _reg("puzzle", F.IMAGE_KINDS, F.puzzle, "the image cut into a 3x3 grid and the tiles shuffled")
-_reg("texture", F.RGB_ONLY, F.texture, "the background replaced by a procedural texture")
+_reg("texture", F.RGB_ONLY, F.texture, "the background replaced by a procedural texture",
+     needs_background=True)
 _reg("failure", F.ALL_KINDS, F.failure, "the modality is set to zeros")
 _reg("hallucination", F.ALL_KINDS, F.hallucination,
      "replaced by a clean observation of the same modality from another episode")

@@ -40,6 +40,8 @@ class Family:
     name: str
     kinds: frozenset[str]
     fn: FamilyFn
+    #: needs the task's background mask (tasks skip the extra segmentation render otherwise)
+    needs_background: bool = False
 
     def applies_to(self, kind: str) -> bool:
         return kind in self.kinds

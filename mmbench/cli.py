@@ -137,7 +137,10 @@ def evaluate(
         metas = [load_run(r) for r in runs]
         plan = []
         for r, meta in zip(runs, metas, strict=True):
-            fams = families_for(meta) if corruption == "all" else [corruption]
+            fams = families_for(meta, mods) if corruption == "all" else [corruption]
+            if not fams:
+                raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
+                                 f"modalities of {r}")
             for f in fams:
                 check_request(meta, f, mods, lv, persist, checkpoint)
                 if not (r / f"checkpoint_{checkpoint}.pt").exists():

@@ -59,10 +59,12 @@ def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list
                          f"modalities of this task ({', '.join(cands)})")
 
 
-def families_for(meta: dict[str, Any]) -> list[str]:
-    """Every registered family that applies to at least one modality of the run's task."""
-    kinds = set(meta["modalities"].values())
-    return [e.name for e in CORRUPTIONS if any(e.obj.applies_to(k) for k in kinds)]
+def families_for(meta: dict[str, Any], mods: int = 1) -> list[str]:
+    """Every registered family that can corrupt ``mods`` modalities of the run's task at
+    once (``--corruption all``: with ``--mods 2``, image-only families drop out on a task
+    with one image modality)."""
+    kinds = list(meta["modalities"].values())
+    return [e.name for e in CORRUPTIONS if sum(e.obj.applies_to(k) for k in kinds) >= mods]
 
 
 def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str, Any]):

@@ -136,9 +136,9 @@ def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
     for cfg in suite.runs:
         run_dir = suite.out / (cfg["variant"] or "") / run_id(cfg)
         meta = load_run(run_dir)
-        fams = families_for(meta) if ev["corruptions"] == "all" else ev["corruptions"]
-        for c in fams:
-            for m in ev["mods"]:
+        for m in ev["mods"]:
+            fams = families_for(meta, m) if ev["corruptions"] == "all" else ev["corruptions"]
+            for c in fams:
                 for k in ev["persist"]:
                     name = cell_name(meta["run_id"], c, m, k, ev["checkpoint"],
                                      int(ev["eval_seed"]))

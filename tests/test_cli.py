@@ -108,3 +108,16 @@ def test_list_shows_every_registry():
     assert res.exit_code == 0
     for name in ("pendulum-av", "gaussian", "failure", "metricmm", "concat"):
         assert name in res.output
+
+
+def test_all_families_with_two_mods_corrupts_both(run_dir, tmp_path):
+    res = runner.invoke(app, ["evaluate", str(run_dir), "--corruption", "all", "--mods", "2",
+                              "--levels", "1", "--episodes", "1", "--checkpoint", "final",
+                              "--results", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    df = pd.concat(pd.read_parquet(p) for p in tmp_path.glob("*.parquet"))
+    # image-only families (patches, puzzle, texture) cannot corrupt two of image + sound
+    assert set(df["corruption"]) == {"gaussian", "salt_pepper", "failure", "hallucination"}
+    for counts in df["corrupted_steps"]:
+        c = json.loads(counts)
+        assert c["image"] == c["sound"] > 0

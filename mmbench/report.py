@@ -7,6 +7,7 @@ seeds, never a best-of), the best mean of each column in bold.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,11 +61,18 @@ def _order(models: list[str]) -> list[str]:
     return [m for m in known if m in models] + sorted(m for m in models if m not in known)
 
 
+def _natural(key: tuple) -> tuple:
+    """Sort keys with their digits as numbers: variant sigma5 before sigma10."""
+    return tuple(tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(k)))
+                 for k in key)
+
+
 def build_tables(df: pd.DataFrame) -> list[Table]:
     df = df.copy()
     df["variant"] = df["variant"].fillna("")
     tables = []
-    for key, g in df.groupby(KEYS, sort=True):
+    groups = sorted(df.groupby(KEYS), key=lambda kv: _natural(kv[0]))
+    for key, g in groups:
         per_seed = g.groupby(["model", "seed", "level"])["return"].mean().reset_index()
         agg = per_seed.groupby(["model", "level"])["return"].agg(["mean", "std", "count"])
         models = _order(sorted(g["model"].unique()))

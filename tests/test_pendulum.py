@@ -104,7 +104,9 @@ def test_background_mask_is_the_white_background():
     obs, info = env.reset(seed=0)
     bg = info["background"]["image"]
     img = obs["image"]
-    assert np.all(img[:, bg] == 255)
+    white = np.all(img == 255, axis=0)
+    assert white[bg].mean() > 0.97  # all but the anti-aliased fringe of the rod
+    assert not white[~bg].any()  # the drawn shape is never plain white
     assert 0.6 < bg.mean() < 0.99
 
 

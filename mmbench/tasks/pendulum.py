@@ -104,7 +104,7 @@ class PendulumAV(MultiModalEnv):
 
     # -- observation -----------------------------------------------------------------
     def _draw(self) -> tuple[np.ndarray, np.ndarray]:
-        """The image (3, s, s) and its background mask (s, s): white where nothing is drawn."""
+        """The image (3, s, s) and its background mask (s, s): True off the drawn shape."""
         s = self.image_size
         img = np.full((s, s, 3), 255, np.uint8)
         fg = np.zeros((s, s), np.uint8)
@@ -120,7 +120,9 @@ class PendulumAV(MultiModalEnv):
                      shift)
             cv2.circle(canvas, p0, int(width * 0.8 * 16), (0, 0, 0) if canvas is img else 1, -1,
                        cv2.LINE_AA if canvas is img else cv2.LINE_8, shift)
-        background = (fg == 0) & np.all(img == 255, axis=-1)
+        # the aliased (LINE_8) shape: its anti-aliased fringe counts as background, so
+        # ``texture`` leaves no light halo around the rod
+        background = fg == 0
         return np.ascontiguousarray(img.transpose(2, 0, 1)), background
 
     def _obs(self) -> dict[str, np.ndarray]:

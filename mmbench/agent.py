@@ -62,16 +62,17 @@ def episode_seed(eval_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([EVAL_TAG, eval_seed, episode]).generate_state(1)[0])
 
 
-def run_episodes(agent: SAC, make_env: Callable[[], gym.Env], episodes: int, eval_seed: int,
-                 first_episode: int = 0, batch: int = 10,
+def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
+                 first_episode: int = 0,
                  on_episode: Callable[[], None] | None = None) -> list[dict[str, Any]]:
-    """Roll out ``episodes`` deterministic-policy episodes, ``batch`` envs side by side
+    """Roll out ``episodes`` deterministic-policy episodes, the given envs side by side
     (one batched forward pass per step). Episode ``i`` starts from ``episode_seed`` and is
-    told its index, so corruption streams are paired across models."""
+    told its index, so corruption streams are paired across models. The envs are reused
+    (building a MuJoCo env and its GL context costs far more than resetting it); the
+    caller closes them."""
     device = agent.device
     model = agent.model
     out: list[dict[str, Any]] = []
-    envs = [make_env() for _ in range(min(batch, episodes))]
     agent.eval()
     try:
         for start in range(first_episode, first_episode + episodes, len(envs)):
@@ -107,6 +108,4 @@ def run_episodes(agent: SAC, make_env: Callable[[], gym.Env], episodes: int, eva
                     on_episode()
     finally:
         agent.train()
-        for e in envs:
-            e.close()
     return out

@@ -102,20 +102,27 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     bank = _bank_for(corruption, lambda: make_env(cfg, masks), eval_seed, params)
 
     rows: list[dict[str, Any]] = []
-    for level in levels:
-        def make(level: float = level):
-            return CorruptionWrapper(make_env(cfg, masks), corruption, level, mods, persist,
-                                     params,
-                                     seed=eval_seed, bank=bank)
-        for r in run_episodes(agent, make, episodes, eval_seed, batch=batch,
-                              on_episode=on_episode):
-            n_corrupt = sum(r["corrupted"].values())
-            rows.append({
-                "level": level, "episode": r["episode"], "return": r["return"],
-                "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
-                # every step but the first observation can be corrupted: length chances
-                "corrupted_rate": n_corrupt / max(1, mods * r["length"]),
-            })
+    envs = [CorruptionWrapper(make_env(cfg, masks), corruption, levels[0], mods, persist,
+                              params, seed=eval_seed, bank=bank)
+            for _ in range(min(batch, episodes))]
+    try:
+        rolled = []
+        for level in levels:
+            for e in envs:
+                e.set_level(level)
+            rolled += [(level, r) for r in run_episodes(agent, envs, episodes, eval_seed,
+                                                         on_episode=on_episode)]
+    finally:
+        for e in envs:
+            e.close()
+    for level, r in rolled:
+        n_corrupt = sum(r["corrupted"].values())
+        rows.append({
+            "level": level, "episode": r["episode"], "return": r["return"],
+            "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
+            # every step but the first observation can be corrupted: length chances
+            "corrupted_rate": n_corrupt / max(1, mods * r["length"]),
+        })
     df = pd.DataFrame(rows)
     df["task"] = cfg["task"]["name"]
     df["variant"] = cfg.get("variant", "")

@@ -101,6 +101,7 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
     act_rng = np.random.default_rng(act_ss)  # warm-up random actions
 
     env = make_env(cfg, masks=False)
+    val_envs = [make_env(cfg, masks=False) for _ in range(min(10, int(tcfg["eval_episodes"])))]
     agent = build_agent(cfg, env, device)
     kinds = env.get_wrapper_attr("modality_kinds")
     replay = FrameReplay(int(tcfg["buffer_size"]), env.observation_space,
@@ -181,8 +182,7 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
             episode += 1
             if step >= next_eval or step >= total:
                 next_eval = (step // eval_every + 1) * eval_every
-                res = run_episodes(agent, lambda: make_env(cfg, masks=False),
-                                   int(tcfg["eval_episodes"]),
+                res = run_episodes(agent, val_envs, int(tcfg["eval_episodes"]),
                                    VALIDATION_SEED_OFFSET + seed)
                 row["eval_return"] = float(np.mean([r["return"] for r in res]))
                 if row["eval_return"] > best:
@@ -207,7 +207,8 @@ def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
         _save_checkpoint(run_dir / "checkpoint_best.pt", agent, step, final_ret)
     _save_checkpoint(run_dir / "checkpoint_final.pt", agent, step, final_ret)
     resume.unlink(missing_ok=True)
-    env.close()
+    for e in (env, *val_envs):
+        e.close()
     return run_dir
 
 

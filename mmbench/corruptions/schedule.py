@@ -106,6 +106,12 @@ class CorruptionWrapper(gym.Wrapper):
         self.t = 0
         self.counts: dict[str, int] = {k: 0 for k in kinds}
 
+    def set_level(self, level: float) -> None:
+        """Reuse the wrapper (and the costly env below it) for another level."""
+        if not 0.0 <= level <= 1.0:
+            raise ValueError(f"level {level} outside [0, 1]")
+        self.schedule.level = float(level)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.episode = int((options or {}).get("episode", self.episode + 1))

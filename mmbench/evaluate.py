@@ -90,11 +90,6 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
     cfg = meta["config"]
     dev = pick_device(device or cfg["train"]["device"])
-    probe = make_env(cfg)
-    agent = build_agent(cfg, probe, dev, train=False)
-    probe.close()
-    ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
-    agent.load_state_dict(ckpt["agent"])
     suite = task_suite(cfg["task"]["name"])
     params = params_for(suite, corruption,
                         corruption_overrides or cfg.get("corruption", {}))
@@ -105,6 +100,9 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     envs = [CorruptionWrapper(make_env(cfg, masks), corruption, levels[0], mods, persist,
                               params, seed=eval_seed, bank=bank)
             for _ in range(min(batch, episodes))]
+    agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
+    ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
+    agent.load_state_dict(ckpt["agent"])
     try:
         rolled = []
         for level in levels:

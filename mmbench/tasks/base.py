@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 KINDS = ("rgb", "depth", "vector", "points")
 
@@ -23,7 +22,3 @@ class MultiModalEnv(gym.Env):
     state_dim: int = 0
     #: parameters that define the task, written with every result row
     task_params: dict[str, Any] = {}
-
-    def vector_bounds(self, key: str) -> tuple[np.ndarray, np.ndarray]:
-        space = self.observation_space[key]
-        return space.low, space.high

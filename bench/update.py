@@ -18,11 +18,11 @@ import torch
 from mmbench.agent import batch_to_torch, build_agent
 from mmbench.config import resolve
 from mmbench.replay import FrameReplay
-from mmbench.train import make_env
+from mmbench.tasks import make_env
 
 
 def fill(cfg, n: int = 600) -> tuple:
-    env = make_env(cfg)
+    env = make_env(cfg["task"])
     rb = FrameReplay(n + 10, env.observation_space, env.action_space.shape[0],
                      env.unwrapped.state_dim, np.random.default_rng(0))
     obs, info = env.reset(seed=0)

@@ -3,7 +3,7 @@ runner shared by training (clean evaluation) and ``mmbench evaluate``.
 
 One step of data: env (Dict of uint8 / float32 stacks) -> [corruption wrapper] ->
 ``obs_to_torch`` -> ``model.act`` (encoders + fusion, recurrent state per episode) ->
-``actor.deterministic`` -> env.
+``actor.deterministic`` (evaluation) or ``actor.sample`` (collection) -> env.
 """
 
 from __future__ import annotations
@@ -15,10 +15,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mmbench.config import Config, as_config
+from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.models import Batch, build_model
+from mmbench.protocol import EVAL_TAG
 from mmbench.sac import SAC
-
-EVAL_TAG = 0xE7A1
+from mmbench.tasks import contract
 
 
 def pick_device(name: str) -> torch.device:
@@ -31,17 +33,15 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def task_spec(env: gym.Env) -> tuple[dict[str, str], int]:
-    return env.get_wrapper_attr("modality_kinds"), int(env.unwrapped.state_dim)
-
-
-def build_agent(cfg: dict[str, Any], env: gym.Env, device: torch.device,
+def build_agent(cfg: dict[str, Any] | Config, env: gym.Env, device: torch.device, *,
                 train: bool = True) -> SAC:
-    kinds, state_dim = task_spec(env)
-    model = build_model(cfg, env.observation_space, kinds, int(env.action_space.shape[0]),
-                        state_dim)
-    return SAC(model, env.action_space, cfg["sac"], float(cfg["model"]["lr"]), device,
-               bf16=bool(cfg["train"]["bf16"]), train=train)
+    """The run's model under its SAC, shaped by the task's spaces and contract."""
+    c = as_config(cfg)
+    spec = contract(env)
+    model = build_model(c, env.observation_space, spec.modalities,
+                        int(env.action_space.shape[0]), spec.state_dim)
+    return SAC(model, env.action_space, c.sac, c.model.lr, device, bf16=c.train.bf16,
+               train=train)
 
 
 def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
@@ -60,6 +60,11 @@ def batch_to_torch(b: dict[str, Any], device: torch.device) -> Batch:
 def episode_seed(eval_seed: int, episode: int) -> int:
     """The start-state seed of evaluation episode ``episode``: the same for every model."""
     return int(np.random.SeedSequence([EVAL_TAG, eval_seed, episode]).generate_state(1)[0])
+
+
+def corrupted_counts(env: gym.Env) -> dict[str, int]:
+    """Corrupted steps per modality in the env's last episode ({} for a clean env)."""
+    return dict(env.counts) if isinstance(env, CorruptionWrapper) else {}
 
 
 def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
@@ -88,7 +93,8 @@ def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
             while not done.all():
                 obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
                 with torch.no_grad():
-                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state, True)
+                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state,
+                                             evaluate=True)
                     act_t = agent.actor.deterministic(feats)
                 actions = act_t.cpu().numpy()
                 prev_a = act_t
@@ -101,7 +107,7 @@ def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
                     length[j] += 1
                     done[j] = term or trunc
             for j, i in enumerate(ids):
-                counts = dict(getattr(active[j], "counts", {}))
+                counts = corrupted_counts(active[j])
                 out.append({"episode": i, "return": float(ret[j]), "length": int(length[j]),
                             "corrupted": counts})
                 if on_episode is not None:

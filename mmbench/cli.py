@@ -10,6 +10,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from mmbench.progress import progress_bar
+from mmbench.protocol import PAPER_LEVELS
 from mmbench.registry import UnknownName
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
@@ -63,6 +65,36 @@ def list_cmd() -> None:
                           soft_wrap=True)
 
 
+@app.command("config")
+def config_cmd(
+    task: Annotated[str | None, typer.Option(help="also list this task's parameters")] = None,
+    model: Annotated[str | None, typer.Option(help="also list this model's own keys")] = None,
+) -> None:
+    """Every config key with its default and meaning (what --set and suite files accept)."""
+    from mmbench.config import describe
+    from mmbench.models import MODELS
+    from mmbench.tasks import TASKS, task_parameters
+
+    def show(key: str, default: object, doc: str = "") -> None:
+        typer.echo(f"  {key:<32} {default!r:<14} {doc}".rstrip())
+
+    with _Guard():
+        tasks = [TASKS.entry(task).name] if task else TASKS.names()
+        models = [MODELS.entry(model).name] if model else MODELS.names()
+    typer.echo("run config (--set key=value, suite tables):")
+    for key, default, doc in describe():
+        show(key, default, doc)
+    typer.echo("model tables (model.<name>.<key>):")
+    for name in models:
+        entry = MODELS.entry(name)
+        for key, default in {**entry.obj.defaults, **entry.meta.get("defaults", {})}.items():
+            show(f"model.{name}.{key}", default)
+    typer.echo("task parameters (task.params.<key>, for the task named by task.name):")
+    for name in tasks:
+        for key, default in task_parameters(name).items():
+            show(f"{name}: {key}", default)
+
+
 @app.command()
 def train(
     task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
@@ -110,7 +142,7 @@ def evaluate(
     corruption: Annotated[str, typer.Option(help="family name, or 'all'")] = "gaussian",
     mods: Annotated[int, typer.Option(help="modalities corrupted at once")] = 1,
     levels: Annotated[str, typer.Option(help="per-step corruption probabilities")] =
-        "0,0.1,0.25,0.5,0.75,0.9,0.99",
+        ",".join(f"{x:g}" for x in PAPER_LEVELS),
     episodes: int = 50,
     persist: Annotated[int, typer.Option(help="an event holds K consecutive steps")] = 1,
     checkpoint: Annotated[str, typer.Option(help="best | final")] = "best",
@@ -121,11 +153,16 @@ def evaluate(
     device: str | None = None,
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from mmbench.config import parse_sets
     from mmbench.corruptions import CORRUPTIONS
-    from mmbench.evaluate import check_request, evaluate_run, families_for, load_run, summary
+    from mmbench.evaluate import (
+        check_request,
+        checkpoint_path,
+        evaluate_run,
+        families_for,
+        load_run,
+        summary,
+    )
 
     lv = _levels(levels)
     with _Guard():
@@ -143,12 +180,10 @@ def evaluate(
                                  f"modalities of {r}")
             for f in fams:
                 check_request(meta, f, mods, lv, persist, checkpoint)
-                if not (r / f"checkpoint_{checkpoint}.pt").exists():
-                    raise FileNotFoundError(f"run '{r}' has no {checkpoint} checkpoint")
+                checkpoint_path(r, checkpoint)
                 plan.append((r, f))
         total = len(plan) * len(lv) * episodes
-        with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=console) as bar:
+        with progress_bar(console=console) as bar:
             t = bar.add_task("episodes", total=total)
             frames = []
             for r, f in plan:

@@ -1,53 +1,137 @@
-"""Configs are data: nested dicts with the defaults below, overridden by suite TOML tables
-and ``--set key=value`` (a dotted key, a TOML literal value)."""
+"""Configs are data, and this schema is their documentation.
+
+A run config is a nested dict (defaults below, overridden by suite TOML tables, ``--config``
+files and ``--set key=value``). ``resolve`` merges the layers and checks every key and
+value against the typed sections here before any work starts: a bad value names the key,
+the value and what is expected; an unknown key suggests the nearest valid one. The
+free-form tables are checked against what the named task, model or family declares.
+Code reads the typed view (``Config.sac.batch_size``); the dict is what is hashed and
+written to ``config.json``, so a run folder records exactly what was asked for.
+
+``mmbench config`` prints every key with its default and its line below.
+"""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import difflib
 import hashlib
 import json
 import tomllib
+import typing
+from dataclasses import dataclass, field
 from typing import Any
 
-DEFAULTS: dict[str, Any] = {
-    "seed": 0,
-    "variant": "",  # a suite's name for a task variant (e.g. "sigma0.5"); part of the run id
-    "task": {"name": "pendulum-av", "params": {}, "frame_stack": 3},
-    "model": {
-        "name": "metricmm",
-        "latent_dim": 64,
-        "lr": 3e-4,
-        # model-specific keys live in the model's own table, e.g. model.metricmm.w_inv
-    },
-    "sac": {
-        "gamma": 0.99,
-        "tau": 0.005,
-        "lr_actor": 3e-4,
-        "lr_critic": 1e-3,
-        "lr_alpha": 3e-4,
-        "alpha_init": 0.1,
-        "hidden": 256,
-        "layers": 3,
-        "critic_input": "state",  # "state" (authors' protocol) | "latent"
-        "batch_size": 256,
-    },
-    "train": {
-        "steps": 200_000,
-        "buffer_size": 100_000,
-        "learning_starts": 1000,
-        "update_every": 1,  # env steps between update rounds
-        "updates_per_round": 1,
-        "eval_every": 10_000,  # env steps between clean evaluations (best checkpoint)
-        "eval_episodes": 5,
-        "device": "auto",  # cpu | cuda | auto
-        "channels_last": True,
-        "bf16": False,  # bf16 autocast in the update (AMX on CPU, tensor cores on GPU)
-        "threads": 0,  # torch CPU threads, 0 = torch's default
-    },
-    "corruption": {},  # per-family overrides of the suite's parameter table
-}
+from mmbench.protocol import FRAME_STACK
+
+SEED_MAX = 2**32 - 1  # numpy's SeedSequence and torch.manual_seed both take [0, 2**32)
 
 
+class ConfigError(ValueError):
+    """A config key or value that is not valid; the message is one line for the user."""
+
+
+def opt(default: Any, doc: str, *, ge: float | None = None, gt: float | None = None,
+        le: float | None = None, choices: tuple[str, ...] | None = None) -> Any:
+    """A config field: its default, its one-line documentation and its valid range."""
+    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "choices": choices}
+    if isinstance(default, dict):
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    name: str = opt("pendulum-av", "registered task (`mmbench list`)")
+    params: dict = opt({}, "keyword arguments of the task, checked against its signature")
+    frame_stack: int = opt(FRAME_STACK, "frames stacked per modality", ge=1)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str = opt("metricmm", "registered fusion model (`mmbench list`)")
+    latent_dim: int = opt(64, "size of every modality latent and of the fused features", ge=1)
+    lr: float = opt(3e-4, "Adam learning rate of the encoders and the fusion", gt=0)
+    #: model-specific tables, ``model.<model name>.<key>`` (checked against its defaults)
+    tables: dict = field(default_factory=dict, metadata={"doc": "", "internal": True})
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    gamma: float = opt(0.99, "discount factor", ge=0, le=1)
+    tau: float = opt(0.005, "Polyak rate of the target critics", gt=0, le=1)
+    lr_actor: float = opt(3e-4, "Adam learning rate of the actor (paper: 3e-4)", gt=0)
+    lr_critic: float = opt(1e-3, "Adam learning rate of the critics (paper: 1e-3)", gt=0)
+    lr_alpha: float = opt(3e-4, "Adam learning rate of the temperature", gt=0)
+    alpha_init: float = opt(0.1, "initial entropy temperature (paper: 0.1)", gt=0)
+    hidden: int = opt(256, "width of the actor and critic MLPs", ge=1)
+    layers: int = opt(3, "hidden layers of the actor and critic MLPs", ge=1)
+    critic_input: str = opt("state", "critic sees the true state (authors' protocol) or the "
+                            "fused latent (trains the encoders through the TD loss)",
+                            choices=("state", "latent"))
+    batch_size: int = opt(256, "transitions per update", ge=1)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = opt(200_000, "environment steps of the run", ge=1)
+    buffer_size: int = opt(100_000, "replay capacity in transitions", ge=1)
+    learning_starts: int = opt(1000, "uniform random actions before the first update", ge=0)
+    update_every: int = opt(1, "environment steps between update rounds", ge=1)
+    updates_per_round: int = opt(1, "SAC updates per round", ge=0)
+    eval_every: int = opt(10_000, "environment steps between clean validations", ge=1)
+    eval_episodes: int = opt(5, "clean validation episodes (best checkpoint)", ge=1)
+    device: str = opt("auto", "where networks run", choices=("auto", "cpu", "cuda"))
+    channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
+    bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
+    threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
+
+
+@dataclass(frozen=True)
+class Config:
+    seed: int = opt(0, "seed of every generator of the run", ge=0, le=SEED_MAX)
+    variant: str = opt("", "a suite's name for a task variant; part of the run id")
+    task: TaskConfig = field(default_factory=TaskConfig, metadata={"doc": ""})
+    model: ModelConfig = field(default_factory=ModelConfig, metadata={"doc": ""})
+    sac: SACConfig = field(default_factory=SACConfig, metadata={"doc": ""})
+    train: TrainConfig = field(default_factory=TrainConfig, metadata={"doc": ""})
+    corruption: dict = opt({}, "per-family overrides of the task's corruption parameters")
+    #: the validated dict this view was made from (hashed, written to config.json)
+    raw: dict = field(default_factory=dict, compare=False, repr=False,
+                      metadata={"doc": "", "internal": True})
+
+    @property
+    def model_options(self) -> dict[str, Any]:
+        """The table of the configured model (``model.<name>``), empty when absent."""
+        return dict(self.model.tables.get(self.model.name, {}))
+
+
+SECTIONS: dict[str, type] = {"task": TaskConfig, "model": ModelConfig, "sac": SACConfig,
+                             "train": TrainConfig}
+
+
+def _public_fields(cls: type) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in _public_fields(cls):
+        if f.name in SECTIONS:
+            out[f.name] = _defaults(SECTIONS[f.name])
+        elif f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        else:
+            out[f.name] = f.default_factory()  # type: ignore[misc]
+    return out
+
+
+#: the defaults as the nested dict that overrides are merged onto
+DEFAULTS: dict[str, Any] = _defaults(Config)
+
+
+# -- merging and parsing ---------------------------------------------------------------
 def deep_update(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for k, v in over.items():
@@ -71,45 +155,174 @@ def parse_sets(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            raise ValueError(f"--set '{item}' is not key=value")
+            raise ConfigError(f"--set '{item}' is not key=value")
         key, value = item.split("=", 1)
-        node = out
         parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError(f"--set '{item}': '{key.strip()}' is not a dotted key")
+        node = out
         for p in parts[:-1]:
-            node = node.setdefault(p, {})
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set '{item}': '{p}' is set to a value and a table")
+            node = nxt
         node[parts[-1]] = parse_value(value.strip())
     return out
 
 
-def check_keys(cfg: dict[str, Any], ref: dict[str, Any] = DEFAULTS, path: str = "") -> None:
-    """Refuse misspelt keys in the fixed sections (free-form tables are left alone)."""
-    free = {"params", "corruption", "model"}
-    for k, v in cfg.items():
-        if k not in ref:
-            if path.rstrip(".").split(".")[-1] in free or path == "model.":
+# -- checking ----------------------------------------------------------------------------
+def _unknown(key: str, valid: list[str], what: str = "config key") -> ConfigError:
+    name = key.rsplit(".", 1)[-1]
+    near = difflib.get_close_matches(name, valid, n=1)
+    hint = f"did you mean '{near[0]}'? " if near else ""
+    return ConfigError(f"unknown {what} '{key}'; {hint}valid: {', '.join(sorted(valid))}")
+
+
+def _type_name(t: Any) -> str:
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false",
+            dict: "a table"}.get(t, str(t))
+
+
+def check_value(key: str, value: Any, t: Any, meta: dict[str, Any] | None = None) -> None:
+    """Raise ``ConfigError`` unless ``value`` is of type ``t`` and within ``meta``'s range."""
+    meta = meta or {}
+    ok = {int: isinstance(value, int) and not isinstance(value, bool),
+          float: isinstance(value, (int, float)) and not isinstance(value, bool),
+          bool: isinstance(value, bool), str: isinstance(value, str),
+          dict: isinstance(value, dict)}.get(t, True)
+    if not ok:
+        raise ConfigError(f"{key}: {value!r} is not {_type_name(t)}")
+    if meta.get("choices") and value not in meta["choices"]:
+        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")
+    for bound, test, word in (("ge", lambda v, b: v >= b, ">="), ("gt", lambda v, b: v > b, ">"),
+                              ("le", lambda v, b: v <= b, "<=")):
+        b = meta.get(bound)
+        if b is not None and not test(value, b):
+            raise ConfigError(f"{key}: {value!r} must be {word} {b:g}")
+
+
+def _check_section(cls: type, values: dict[str, Any], path: str) -> None:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in _public_fields(cls)}
+    for k, v in values.items():
+        key = f"{path}{k}"
+        if k not in fields:
+            if cls is ModelConfig and isinstance(v, dict):
+                continue  # a model-specific table, checked against the model's defaults
+            raise _unknown(key, list(fields))
+        if k in SECTIONS and cls is Config:
+            if not isinstance(v, dict):
+                raise ConfigError(f"{key}: {v!r} is not a table")
+            _check_section(SECTIONS[k], v, f"{key}.")
+            continue
+        check_value(key, v, hints[k], dict(fields[k].metadata))
+
+
+def _check_params(key: str, given: dict[str, Any], defaults: dict[str, Any]) -> None:
+    """Keys of a free-form table against the defaults its owner declares, types by default."""
+    for k, v in given.items():
+        if k not in defaults:
+            raise _unknown(f"{key}.{k}", list(defaults), "parameter")
+        d = defaults[k]
+        if d is not None and type(d) in (int, float, bool, str):
+            check_value(f"{key}.{k}", v, type(d))
+        elif isinstance(d, (list, tuple)) and not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{key}.{k}: {v!r} is not a list")
+
+
+def check_names(cfg: dict[str, Any]) -> None:
+    """The registered names and the free-form tables they own."""
+    from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
+    from mmbench.models import MODELS
+    from mmbench.tasks import TASKS, task_parameters, task_suite
+
+    task = cfg["task"]["name"]
+    TASKS.entry(task)
+    _check_params("task.params", cfg["task"]["params"], task_parameters(task))
+    MODELS.entry(cfg["model"]["name"])
+    for name, table in cfg["model"].items():
+        if isinstance(table, dict):
+            if name not in MODELS:
+                raise _unknown(f"model.{name}", [f.name for f in _public_fields(ModelConfig)]
+                               + MODELS.names(), "config key")
+            _check_params(f"model.{name}", table, MODELS.get(name).defaults)
+    suite = task_suite(task)
+    for family, over in cfg["corruption"].items():
+        CORRUPTIONS.entry(family)
+        if not isinstance(over, dict):
+            raise ConfigError(f"corruption.{family}: {over!r} is not a table")
+        table = PARAMS.get(suite, {}).get(family)
+        if table is None:
+            params_for(suite, family, {family: over})
+        else:
+            _check_params(f"corruption.{family}", over, table)
+
+
+def validate(cfg: dict[str, Any]) -> Config:
+    """Check a full config dict and return its typed view."""
+    _check_section(Config, cfg, "")
+    check_names(cfg)
+    return typed(cfg)
+
+
+def typed(cfg: dict[str, Any]) -> Config:
+    """The typed view of an already validated config dict (numbers as their field type)."""
+    def build(cls: type, values: dict[str, Any]) -> Any:
+        hints = typing.get_type_hints(cls)
+        kw = {}
+        for f in _public_fields(cls):
+            if f.name not in values:
                 continue
-            raise ValueError(f"unknown config key '{path}{k}'; "
-                             f"valid keys: {', '.join(sorted(ref))}")
-        if isinstance(v, dict) and isinstance(ref[k], dict) and k not in free:
-            check_keys(v, ref[k], f"{path}{k}.")
+            v = values[f.name]
+            if f.name in SECTIONS and cls is Config:
+                v = build(SECTIONS[f.name], v)
+            elif hints[f.name] is float:
+                v = float(v)
+            kw[f.name] = v
+        if cls is ModelConfig:
+            kw["tables"] = {k: v for k, v in values.items() if isinstance(v, dict)}
+        return cls(**kw)
+
+    out = build(Config, cfg)
+    object.__setattr__(out, "raw", cfg)
+    return out
+
+
+def as_config(cfg: dict[str, Any] | Config) -> Config:
+    return cfg if isinstance(cfg, Config) else typed(cfg)
 
 
 def resolve(*overrides: dict[str, Any]) -> dict[str, Any]:
+    """Defaults, then each override in turn; the result is validated (``ConfigError``)."""
     cfg = copy.deepcopy(DEFAULTS)
     for o in overrides:
-        check_keys(o)
+        _check_section(Config, o, "")
         cfg = deep_update(cfg, o)
+    validate(cfg)
     return cfg
+
+
+def describe() -> list[tuple[str, Any, str]]:
+    """(dotted key, default, documentation) of every fixed config key."""
+    rows = []
+    for f in _public_fields(Config):
+        if f.name in SECTIONS:
+            for g in _public_fields(SECTIONS[f.name]):
+                rows.append((f"{f.name}.{g.name}", DEFAULTS[f.name][g.name], g.metadata["doc"]))
+        else:
+            rows.append((f.name, DEFAULTS[f.name], f.metadata["doc"]))
+    return rows
 
 
 #: keys that change how fast a run goes, not what it computes: left out of the hash
 NOT_HASHED = ("threads",)
 
 
-def config_hash(cfg: dict[str, Any]) -> str:
+def config_hash(cfg: dict[str, Any] | Config) -> str:
     """A short stable hash of what defines a trained run (not where or how fast)."""
-    cfg = copy.deepcopy(cfg)
+    raw = cfg.raw if isinstance(cfg, Config) else cfg
+    raw = copy.deepcopy(raw)
     for k in NOT_HASHED:
-        cfg.get("train", {}).pop(k, None)
-    blob = json.dumps(cfg, sort_keys=True, default=str).encode()
+        raw.get("train", {}).pop(k, None)
+    blob = json.dumps(raw, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]

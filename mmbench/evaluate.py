@@ -17,12 +17,9 @@ import torch
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
 from mmbench.store import cell_name, write_cell
-from mmbench.tasks import task_suite
-from mmbench.train import make_env
-
-PAPER_LEVELS = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99)
-CHECKPOINTS = ("best", "final")
+from mmbench.tasks import make_env, task_suite
 
 
 def load_run(run_dir: Path) -> dict[str, Any]:
@@ -32,10 +29,12 @@ def load_run(run_dir: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def corruption_candidates(env, corruption: str) -> list[str]:
-    family = CORRUPTIONS.get(corruption)
-    kinds = env.get_wrapper_attr("modality_kinds")
-    return [k for k, kind in kinds.items() if family.applies_to(kind)]
+def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
+    """The run's ``best`` or ``final`` checkpoint; an unfinished run has neither."""
+    path = Path(run_dir) / f"checkpoint_{checkpoint}.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
+    return path
 
 
 def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list[float],
@@ -48,9 +47,8 @@ def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list
         raise ValueError(f"level {bad[0]} outside [0, 1]")
     if persist < 1:
         raise ValueError(f"--persist {persist}: must be >= 1")
-    family = CORRUPTIONS.get(corruption)
     kinds: dict[str, str] = meta["modalities"]
-    cands = [k for k, kind in kinds.items() if family.applies_to(kind)]
+    cands = CORRUPTIONS.get(corruption).candidates(kinds)
     if not cands:
         raise ValueError(f"corruption '{corruption}' applies to none of the modalities "
                          f"{', '.join(kinds)}")
@@ -63,8 +61,7 @@ def families_for(meta: dict[str, Any], mods: int = 1) -> list[str]:
     """Every registered family that can corrupt ``mods`` modalities of the run's task at
     once (``--corruption all``: with ``--mods 2``, image-only families drop out on a task
     with one image modality)."""
-    kinds = list(meta["modalities"].values())
-    return [e.name for e in CORRUPTIONS if sum(e.obj.applies_to(k) for k in kinds) >= mods]
+    return [e.name for e in CORRUPTIONS if len(e.obj.candidates(meta["modalities"])) >= mods]
 
 
 def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str, Any]):
@@ -85,19 +82,17 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     meta = load_run(run_dir)
     levels = [float(x) for x in levels]
     check_request(meta, corruption, mods, levels, persist, checkpoint)
-    ckpt_path = run_dir / f"checkpoint_{checkpoint}.pt"
-    if not ckpt_path.exists():
-        raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
+    ckpt_path = checkpoint_path(run_dir, checkpoint)
     cfg = meta["config"]
     dev = pick_device(device or cfg["train"]["device"])
     suite = task_suite(cfg["task"]["name"])
     params = params_for(suite, corruption,
                         corruption_overrides or cfg.get("corruption", {}))
     masks = CORRUPTIONS.get(corruption).needs_background
-    bank = _bank_for(corruption, lambda: make_env(cfg, masks), eval_seed, params)
+    bank = _bank_for(corruption, lambda: make_env(cfg["task"], masks), eval_seed, params)
 
     rows: list[dict[str, Any]] = []
-    envs = [CorruptionWrapper(make_env(cfg, masks), corruption, levels[0], mods, persist,
+    envs = [CorruptionWrapper(make_env(cfg["task"], masks), corruption, levels[0], mods, persist,
                               params, seed=eval_seed, bank=bank)
             for _ in range(min(batch, episodes))]
     agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
@@ -147,4 +142,5 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
-__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "evaluate_run", "families_for", "summary"]
+__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "checkpoint_path", "evaluate_run", "families_for",
+           "summary"]

@@ -1,9 +1,14 @@
 """Soft Actor-Critic on top of a fusion model, trained end to end (the paper's table).
 
-``critic_input = "state"`` is the authors' asymmetric protocol: critics see the true
-state, the encoders learn from the actor loss plus the model's representation loss.
-``"latent"``: critics see the fused features and their TD loss trains the encoders too
-(the actor then sees detached features, as in SAC-AE / CURL).
+One update is four steps, each returning its metrics: the critic step (TD loss), the
+actor step (policy loss), the temperature step, and the Polyak update of the targets.
+Where the encoders learn is chosen once, by ``sac.critic_input``:
+
+* ``"state"`` (the authors' asymmetric protocol): critics see the true state; the
+  encoders learn from the actor loss plus the model's representation loss.
+* ``"latent"``: critics see the fused features and their TD loss plus the representation
+  loss trains the encoders; the actor then sees detached features (as SAC-AE / CURL).
+
 Logs stay on the device as tensors; the trainer reads them once per episode, so a GPU
 update never waits on the host.
 """
@@ -14,13 +19,13 @@ import copy
 import math
 from contextlib import nullcontext
 from functools import partial
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mmbench.models.base import Batch, FusionModel
+from mmbench.config import SACConfig
+from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.encoders import mlp
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -67,21 +72,21 @@ class TwinQ(nn.Module):
 
 
 class SAC(nn.Module):
-    def __init__(self, model: FusionModel, action_space, cfg: dict[str, Any], model_lr: float,
-                 device: torch.device, bf16: bool = False, train: bool = True):
+    def __init__(self, model: FusionModel, action_space, cfg: SACConfig, model_lr: float,
+                 device: torch.device, *, bf16: bool = False, train: bool = True):
         super().__init__()
         self.model = model
         self.cfg = cfg
-        self.state_critic = cfg["critic_input"] == "state"
-        if cfg["critic_input"] not in ("state", "latent"):
-            raise ValueError(f"sac.critic_input '{cfg['critic_input']}'; valid: state, latent")
+        #: True: the encoders learn through the critic (TD loss + representation loss);
+        #: False: the critic sees the true state and the encoders learn with the actor
+        self.encoders_in_critic = cfg.critic_input == "latent"
         a_dim = int(action_space.shape[0])
-        h, n = int(cfg["hidden"]), int(cfg["layers"])
-        self.actor = Actor(model.feature_dim, action_space.low, action_space.high, h, n)
-        critic_in = model.state_dim if self.state_critic else model.feature_dim
-        self.critic = TwinQ(critic_in, a_dim, h, n)
+        self.actor = Actor(model.feature_dim, action_space.low, action_space.high,
+                           cfg.hidden, cfg.layers)
+        critic_in = model.feature_dim if self.encoders_in_critic else model.state_dim
+        self.critic = TwinQ(critic_in, a_dim, cfg.hidden, cfg.layers)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg["alpha_init"])))
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.alpha_init)))
         self.target_entropy = -float(a_dim)
         self.to(device)
         self.device = device
@@ -90,73 +95,90 @@ class SAC(nn.Module):
         if not train:  # evaluation: no optimisers (their first use imports torch._dynamo, ~6 s)
             return
         adam = partial(torch.optim.Adam, foreach=True)  # one kernel per step, not per tensor
-        self.opt_actor = adam(self.actor.parameters(), lr=cfg["lr_actor"])
-        self.opt_critic = adam(self.critic.parameters(), lr=cfg["lr_critic"])
+        self.opt_actor = adam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.opt_critic = adam(self.critic.parameters(), lr=cfg.lr_critic)
         self.opt_model = adam(model.parameters(), lr=model_lr)
-        self.opt_alpha = adam([self.log_alpha], lr=cfg["lr_alpha"])
+        self.opt_alpha = adam([self.log_alpha], lr=cfg.lr_alpha)
 
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        gamma, alpha = self.cfg["gamma"], self.alpha.detach()
+        """One SAC update of the model, critics, actor and temperature."""
         with self.autocast:
             rep = self.model.representation(batch)
-        feats, next_feats = rep.features.float(), rep.next_features.float()
-        x = batch.state if self.state_critic else feats
-        x_next = batch.next_state if self.state_critic else next_feats.detach()
+        alpha = self.alpha.detach()
+        logs = self.critic_step(batch, rep, alpha)
+        actor_logs, logp = self.actor_step(batch, rep, alpha)
+        logs |= actor_logs
+        logs |= self.temperature_step(logp)
+        self.soft_update_targets()
+        self.model.after_update()
+        logs["alpha"] = alpha
+        logs["rep_loss"] = rep.loss.detach()
+        logs.update({k: torch.as_tensor(v) for k, v in rep.logs.items()})
+        return logs
 
+    def critic_inputs(self, batch: Batch, rep: RepOut) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the critics see at t and t+1: the fused latent or the true state."""
+        if self.encoders_in_critic:
+            return rep.features.float(), rep.next_features.float().detach()
+        return batch.state, batch.next_state
+
+    def critic_step(self, batch: Batch, rep: RepOut,
+                    alpha: torch.Tensor) -> dict[str, torch.Tensor]:
+        x, x_next = self.critic_inputs(batch, rep)
         with torch.no_grad():
-            next_a, next_logp = self.actor.sample(next_feats.detach())
+            next_a, next_logp = self.actor.sample(rep.next_features.float().detach())
             tq1, tq2 = self.critic_target(x_next, next_a)
-            target = batch.reward + gamma * (1 - batch.done) * (
+            target = batch.reward + self.cfg.gamma * (1 - batch.done) * (
                 torch.min(tq1, tq2) - alpha * next_logp)
         q1, q2 = self.critic(x, batch.action)
         critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
-
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_model.zero_grad(set_to_none=True)
-        if self.state_critic:
-            critic_loss.backward()
-            self.opt_critic.step()
-            actor_feats = feats
-        else:  # the TD loss and the representation loss train the encoders
+        if self.encoders_in_critic:
             (critic_loss + rep.loss).backward()
             self.opt_critic.step()
             self.opt_model.step()
             self.opt_model.zero_grad(set_to_none=True)
-            actor_feats = feats.detach()
+        else:
+            critic_loss.backward()
+            self.opt_critic.step()
+        return {"critic_loss": critic_loss.detach()}
 
-        a_pi, logp = self.actor.sample(actor_feats)
-        x_pi = batch.state if self.state_critic else feats.detach()
+    def actor_step(self, batch: Batch, rep: RepOut,
+                   alpha: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """The policy loss against the (frozen) critics; returns the log-probabilities."""
+        feats = rep.features.float()
+        a_pi, logp = self.actor.sample(feats.detach() if self.encoders_in_critic else feats)
+        x_pi = feats.detach() if self.encoders_in_critic else batch.state
         self.critic.requires_grad_(False)
         pq1, pq2 = self.critic(x_pi, a_pi)
         self.critic.requires_grad_(True)
         actor_loss = (alpha * logp - torch.min(pq1, pq2)).mean()
         self.opt_actor.zero_grad(set_to_none=True)
-        if self.state_critic:
+        if self.encoders_in_critic:
+            actor_loss.backward()
+        else:  # the encoders learn here: the policy gradient plus the representation loss
             (actor_loss + rep.loss).backward()
             self.opt_model.step()
-        else:
-            actor_loss.backward()
         self.opt_actor.step()
+        return {"actor_loss": actor_loss.detach()}, logp.detach()
 
-        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+    def temperature_step(self, logp: torch.Tensor) -> dict[str, torch.Tensor]:
+        alpha_loss = -(self.log_alpha * (logp + self.target_entropy)).mean()
         self.opt_alpha.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.opt_alpha.step()
+        return {}
 
-        with torch.no_grad():
-            tau = self.cfg["tau"]
-            for p, tp in zip(self.critic.parameters(), self.critic_target.parameters(),
-                             strict=True):
-                tp.lerp_(p, tau)
-        self.model.after_update()
-        logs = {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss.detach(),
-                "alpha": alpha, "rep_loss": rep.loss.detach()}
-        logs.update({k: torch.as_tensor(v) for k, v in rep.logs.items()})
-        return logs
+    @torch.no_grad()
+    def soft_update_targets(self) -> None:
+        for p, tp in zip(self.critic.parameters(), self.critic_target.parameters(),
+                         strict=True):
+            tp.lerp_(p, self.cfg.tau)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "model": self.opt_model,

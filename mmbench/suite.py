@@ -23,6 +23,8 @@ from typing import Any
 from mmbench.config import deep_update, resolve
 from mmbench.corruptions import CORRUPTIONS
 from mmbench.models import MODELS
+from mmbench.progress import progress_bar
+from mmbench.protocol import PAPER_LEVELS
 from mmbench.tasks import TASKS
 
 OVERRIDE_SECTIONS = ("task", "train", "sac", "model", "corruption")
@@ -65,7 +67,7 @@ def load_suite(path: Path) -> Suite:
                                         "seed": int(seed), "variant": var.get("name", "")})
                     runs.append(resolve(o))
     ev = {"corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
-          "levels": [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99], "checkpoint": "best",
+          "levels": list(PAPER_LEVELS), "checkpoint": "best",
           "eval_seed": 0, **spec.get("evaluate", {})}
     if ev["corruptions"] != "all":
         for c in ev["corruptions"]:
@@ -93,10 +95,8 @@ def _eval_job(run_dir: str, corruption: str, mods: int, persist: int, ev: dict[s
 
 
 def _pool_map(jobs: int, fn, arglist: list[tuple], label: str, console) -> list[Any]:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     out = []
-    with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console) as bar:
+    with progress_bar(console=console) as bar:
         task = bar.add_task(label, total=len(arglist))
         if jobs <= 1:
             for args in arglist:

@@ -2,16 +2,19 @@
 
 A run folder holds ``config.json`` (the resolved config, package version, config hash),
 ``checkpoint_final.pt``, ``checkpoint_best.pt`` (best clean validation return),
-``log.csv`` and TensorBoard events under ``tb/``. ``resume.pt`` (networks, optimisers,
-replay, generator states) is written at validation points, always at an episode boundary,
-so an interrupted run continues where it stopped; it is removed when the run finishes.
+``log.csv`` and TensorBoard events under ``tb/``. ``resume.pt`` is the trainer's snapshot
+(every name in ``Trainer.keys_to_save``), written at validation points, always at an
+episode boundary, so an interrupted run continues exactly where it stopped; it is
+removed when the run finishes.
+
+The loop reads top to bottom in ``Trainer.run``: collect one step, maybe run an update
+round, and at each episode boundary log, validate, checkpoint and snapshot.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -22,25 +25,30 @@ import torch
 
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
-from mmbench.config import config_hash
+from mmbench.config import Config, as_config, config_hash, describe
+from mmbench.io import atomic_write, atomic_write_text
+from mmbench.progress import progress_bar
+from mmbench.protocol import VALIDATION_SEED_OFFSET
 from mmbench.replay import FrameReplay
-from mmbench.tasks import make_task
+from mmbench.tasks import contract, make_env
 
-VALIDATION_SEED_OFFSET = 1_000_003  # validation episodes never coincide with test episodes
+__all__ = ["VALIDATION_SEED_OFFSET", "Every", "Trainer", "is_finished", "run_id", "run_status",
+           "train"]
 
 
-def run_id(cfg: dict[str, Any]) -> str:
-    task = cfg["task"]["name"].replace("/", "-")
-    if cfg.get("variant"):
-        task = f"{task}[{cfg['variant']}]"
-    return f"{task}__{cfg['model']['name']}__seed{cfg['seed']}"
+def run_id(cfg: dict[str, Any] | Config) -> str:
+    c = as_config(cfg)
+    task = c.task.name.replace("/", "-")
+    if c.variant:
+        task = f"{task}[{c.variant}]"
+    return f"{task}__{c.model.name}__seed{c.seed}"
 
 
 def is_finished(run_dir: Path) -> bool:
     return (run_dir / "checkpoint_final.pt").exists() and (run_dir / "config.json").exists()
 
 
-def run_status(run_dir: Path, cfg: dict[str, Any]) -> str:
+def run_status(run_dir: Path, cfg: dict[str, Any] | Config) -> str:
     """``new``, ``resume`` or ``finished``; a folder holding another config is an error."""
     path = run_dir / "config.json"
     if not path.exists():
@@ -52,173 +60,231 @@ def run_status(run_dir: Path, cfg: dict[str, Any]) -> str:
     return "finished" if is_finished(run_dir) else "resume"
 
 
-def make_env(cfg: dict[str, Any], masks: bool = True):
-    """The run's task; ``masks=False`` skips the background segmentation render of tasks
-    that make one (MuJoCo: 40-110% of the fast render), which only ``texture`` needs."""
-    env = make_task(cfg["task"]["name"], cfg["task"]["params"], cfg["task"]["frame_stack"])
-    if not masks and hasattr(env.unwrapped, "segmentation"):
-        env.unwrapped.segmentation = False
-    return env
+class Every:
+    """Fires at the first check at or after each multiple of ``every`` (episode boundaries,
+    where validation happens, rarely fall on the multiple itself)."""
+
+    def __init__(self, every: int, step: int = 0):
+        self.every = int(every)
+        self.next = (step // self.every + 1) * self.every
+
+    def __call__(self, step: int) -> bool:
+        if step < self.next:
+            return False
+        self.next = (step // self.every + 1) * self.every
+        return True
 
 
-def _save_checkpoint(path: Path, agent, step: int, clean_return: float) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"agent": agent.state_dict(), "step": step, "clean_return": clean_return}, tmp)
-    os.replace(tmp, path)
+class Trainer:
+    """One (task, model, seed) run. Its whole mutable state is named in ``keys_to_save``
+    and goes through ``snapshot`` / ``restore`` only."""
+
+    keys_to_save = ("agent", "optim", "replay", "env_rng", "act_rng", "replay_rng",
+                    "torch_rng", "step", "episode", "best", "rows")
+
+    def __init__(self, cfg: dict[str, Any] | Config, out_dir: Path, progress: bool = True):
+        self.cfg = as_config(cfg)
+        self.run_dir = Path(out_dir) / run_id(self.cfg)
+        self.progress = progress
+        c = self.cfg
+        self.device = pick_device(c.train.device)
+        if c.train.threads:
+            torch.set_num_threads(c.train.threads)
+        # every draw of the run comes from here: torch (network init, policy noise) and
+        # three numpy streams (episode start seeds, warm-up actions, replay sampling)
+        torch.manual_seed(c.seed)
+        env_ss, replay_ss, act_ss = np.random.SeedSequence(c.seed).spawn(3)
+        self.env_rng = np.random.default_rng(env_ss)
+        self.act_rng = np.random.default_rng(act_ss)
+        self.env = make_env(c.task, background=False)
+        self.val_envs = [make_env(c.task, background=False)
+                         for _ in range(min(10, c.train.eval_episodes))]
+        self.agent = build_agent(c, self.env, self.device)
+        self.replay = FrameReplay(c.train.buffer_size, self.env.observation_space,
+                                  int(self.env.action_space.shape[0]),
+                                  contract(self.env).state_dim, np.random.default_rng(replay_ss))
+        self.step, self.episode, self.best = 0, 0, -math.inf
+        self.rows: list[dict[str, Any]] = []
+        self._sums: dict[str, torch.Tensor] = {}
+        self._n_logged = 0
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self) -> Path:
+        c = self.cfg.train
+        self.write_config()
+        if self.resume_path.exists():
+            self.restore(torch.load(self.resume_path, weights_only=False))
+        from torch.utils.tensorboard import SummaryWriter
+        self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        if not self.step:
+            self.writer.add_text("hyperparameters", self.hyperparameter_table())
+        validate_due = Every(c.eval_every, self.step)
+        self.begin_episode()
+        t0, s0 = time.perf_counter(), self.step
+        with progress_bar("speed", "ret", enabled=self.progress) as bar:
+            last = f"{self.rows[-1]['episode_return']:.1f}" if self.rows else "nan"
+            task = bar.add_task(run_id(self.cfg), total=c.steps, completed=self.step,
+                                speed=0.0, ret=last)
+            while self.step < c.steps:
+                done = self.collect_step()
+                if self.step >= c.learning_starts and self.step % c.update_every == 0:
+                    self.update_round()
+                if not done:
+                    continue
+                row = self.end_of_episode(validate_due(self.step) or self.step >= c.steps)
+                speed = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
+                bar.update(task, completed=self.step, speed=speed,
+                           ret=f"{row['episode_return']:.1f}")
+                self.begin_episode()
+        self.finish()
+        return self.run_dir
+
+    def begin_episode(self) -> None:
+        self.obs, info = self.env.reset(seed=int(self.env_rng.integers(2**31)))
+        self.replay.start_episode(self.obs, info["state"])
+        self.ep_ret, self.ep_len = 0.0, 0
+        self.act_state = self.agent.model.initial_state()
+
+    def act(self) -> np.ndarray:
+        """Uniform actions during the warm-up, then the stochastic policy; recurrent models
+        carry their state through the episode while collecting."""
+        if self.step < self.cfg.train.learning_starts:
+            space = self.env.action_space
+            return self.act_rng.uniform(space.low, space.high).astype(np.float32)
+        with torch.no_grad():
+            o = obs_to_torch({k: v[None] for k, v in self.obs.items()}, self.device)
+            prev = (None if self.ep_len == 0
+                    else torch.as_tensor(self.action[None], device=self.device))
+            feats, self.act_state = self.agent.model.act(o, prev, self.act_state,
+                                                         evaluate=False)
+            return self.agent.actor.sample(feats)[0][0].cpu().numpy()
+
+    def collect_step(self) -> bool:
+        """One env step into the replay; True at the end of an episode."""
+        self.action = self.act()
+        self.obs, reward, term, trunc, info = self.env.step(self.action)
+        self.replay.add(self.action, reward, term, self.obs, info["state"])
+        self.ep_ret += float(reward)
+        self.ep_len += 1
+        self.step += 1
+        return bool(term or trunc)
+
+    def update_round(self) -> None:
+        """``updates_per_round`` SAC updates; their logs are summed on the device."""
+        for _ in range(self.cfg.train.updates_per_round):
+            batch = batch_to_torch(self.replay.sample(self.cfg.sac.batch_size), self.device)
+            for k, v in self.agent.update(batch).items():
+                self._sums[k] = self._sums[k] + v.float() if k in self._sums else v.float().clone()
+            self._n_logged += 1
+
+    def end_of_episode(self, validate: bool) -> dict[str, Any]:
+        """Log the episode (mean update losses since the last one), validate when due,
+        and snapshot after a validation unless the run is over."""
+        row: dict[str, Any] = {"step": self.step, "episode": self.episode,
+                               "episode_return": self.ep_ret, "episode_length": self.ep_len,
+                               "eval_return": float("nan")}
+        if self._n_logged:
+            row.update({k: float(v) / self._n_logged for k, v in self._sums.items()})
+            self._sums, self._n_logged = {}, 0
+        self.episode += 1
+        if validate:
+            row["eval_return"] = self.validate()
+        self.rows.append(row)
+        self.write_log(row)
+        if validate and self.step < self.cfg.train.steps:
+            atomic_write(self.resume_path, lambda p: torch.save(self.snapshot(), p))
+        return row
+
+    def validate(self) -> float:
+        """Mean clean return on validation episodes; keeps the best checkpoint."""
+        res = run_episodes(self.agent, self.val_envs, self.cfg.train.eval_episodes,
+                           VALIDATION_SEED_OFFSET + self.cfg.seed)
+        ret = float(np.mean([r["return"] for r in res]))
+        if ret > self.best:
+            self.best = ret
+            self.save_checkpoint("best", ret)
+        return ret
+
+    def finish(self) -> None:
+        self.writer.close()
+        final = self.rows[-1]["eval_return"] if self.rows else float("nan")
+        if not (self.run_dir / "checkpoint_best.pt").exists():
+            self.save_checkpoint("best", final)
+        self.save_checkpoint("final", final)
+        self.resume_path.unlink(missing_ok=True)
+        for e in (self.env, *self.val_envs):
+            e.close()
+
+    # -- files -----------------------------------------------------------------------------
+    @property
+    def resume_path(self) -> Path:
+        return self.run_dir / "resume.pt"
+
+    def write_config(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
+                "version": __version__, "run_id": run_id(self.cfg),
+                "modalities": contract(self.env).modalities, "torch": torch.__version__,
+                "device": str(self.device)}
+        atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2, default=str))
+
+    def write_log(self, row: dict[str, Any]) -> None:
+        for k, v in row.items():
+            if k not in ("step", "episode") and isinstance(v, float) and not math.isnan(v):
+                self.writer.add_scalar(k, v, self.step)
+        frame = pd.DataFrame(self.rows)
+        atomic_write(self.run_dir / "log.csv", lambda p: frame.to_csv(p, index=False))
+
+    def save_checkpoint(self, name: str, clean_return: float) -> None:
+        state = {"agent": self.agent.state_dict(), "step": self.step,
+                 "clean_return": clean_return}
+        atomic_write(self.run_dir / f"checkpoint_{name}.pt", lambda p: torch.save(state, p))
+
+    def hyperparameter_table(self) -> str:
+        """The resolved config as a Markdown table (TensorBoard's text tab)."""
+        raw = self.cfg.raw
+        rows = [f"|{key}|{_lookup(raw, key)}|" for key, _, _ in describe()]
+        return "|key|value|\n|-|-|\n" + "\n".join(rows)
+
+    # -- snapshot ------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Everything a continued run needs to match an uninterrupted one, bit for bit."""
+        state = {"agent": self.agent.state_dict(),
+                 "optim": {k: o.state_dict() for k, o in self.agent.optimizers().items()},
+                 "replay": self.replay.state_dict(),
+                 "env_rng": self.env_rng.bit_generator.state,
+                 "act_rng": self.act_rng.bit_generator.state,
+                 "replay_rng": self.replay.rng.bit_generator.state,
+                 "torch_rng": torch.get_rng_state(), "step": self.step,
+                 "episode": self.episode, "best": self.best, "rows": self.rows}
+        assert tuple(state) == self.keys_to_save
+        return state
+
+    def restore(self, state: dict[str, Any]) -> None:
+        missing = set(self.keys_to_save) - set(state)
+        if missing:
+            raise ValueError(f"{self.resume_path}: snapshot lacks {', '.join(sorted(missing))}")
+        self.agent.load_state_dict(state["agent"])
+        for name, opt in self.agent.optimizers().items():
+            opt.load_state_dict(state["optim"][name])
+        self.replay.load_state_dict(state["replay"])
+        self.env_rng.bit_generator.state = state["env_rng"]
+        self.act_rng.bit_generator.state = state["act_rng"]
+        self.replay.rng.bit_generator.state = state["replay_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
+        self.rows = state["rows"]
 
 
-def _progress(enabled: bool):
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[speed]:.0f} steps/s"),
-                    TextColumn("return {task.fields[ret]}"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), disable=not enabled, transient=False)
+def _lookup(d: dict[str, Any], dotted: str) -> Any:
+    for part in dotted.split("."):
+        d = d[part]
+    return d
 
 
-def train(cfg: dict[str, Any], out_dir: Path, progress: bool = True) -> Path:
+def train(cfg: dict[str, Any] | Config, out_dir: Path, progress: bool = True) -> Path:
     """Train one (task, model, seed) run into ``out_dir/<run id>``; resume or skip if present."""
-    out_dir = Path(out_dir)
-    run_dir = out_dir / run_id(cfg)
-    chash = config_hash(cfg)
+    run_dir = Path(out_dir) / run_id(cfg)
     if run_status(run_dir, cfg) == "finished":
         return run_dir
-    tcfg = cfg["train"]
-    device = pick_device(tcfg["device"])
-    if tcfg.get("threads"):
-        torch.set_num_threads(int(tcfg["threads"]))
-    seed = int(cfg["seed"])
-    torch.manual_seed(seed)
-    ss = np.random.SeedSequence(seed)
-    env_ss, replay_ss, act_ss = ss.spawn(3)
-    env_rng = np.random.default_rng(env_ss)  # episode start seeds
-    act_rng = np.random.default_rng(act_ss)  # warm-up random actions
-
-    env = make_env(cfg, masks=False)
-    val_envs = [make_env(cfg, masks=False) for _ in range(min(10, int(tcfg["eval_episodes"])))]
-    agent = build_agent(cfg, env, device)
-    kinds = env.get_wrapper_attr("modality_kinds")
-    replay = FrameReplay(int(tcfg["buffer_size"]), env.observation_space,
-                         int(env.action_space.shape[0]), int(env.unwrapped.state_dim),
-                         np.random.default_rng(replay_ss))
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    meta = {"config": cfg, "config_hash": chash, "version": __version__,
-            "run_id": run_id(cfg), "modalities": kinds, "torch": torch.__version__,
-            "device": str(device)}
-    (run_dir / "config.json").write_text(json.dumps(meta, indent=2, default=str))
-
-    step, episode, best = 0, 0, -math.inf
-    rows: list[dict[str, Any]] = []
-    resume = run_dir / "resume.pt"
-    if resume.exists():
-        r = torch.load(resume, weights_only=False)
-        agent.load_state_dict(r["agent"])
-        for name, opt in agent.optimizers().items():
-            opt.load_state_dict(r["optim"][name])
-        replay.load_state_dict(r["replay"])
-        env_rng.bit_generator.state = r["env_rng"]
-        act_rng.bit_generator.state = r["act_rng"]
-        replay.rng.bit_generator.state = r["replay_rng"]
-        torch.set_rng_state(r["torch_rng"])
-        step, episode, best = r["step"], r["episode"], r["best"]
-        rows = r["rows"]
-
-    from torch.utils.tensorboard import SummaryWriter
-    writer = SummaryWriter(str(run_dir / "tb"), purge_step=step or None)
-
-    total = int(tcfg["steps"])
-    starts, every = int(tcfg["learning_starts"]), int(tcfg["update_every"])
-    n_updates, bs = int(tcfg["updates_per_round"]), int(cfg["sac"]["batch_size"])
-    eval_every, next_eval = int(tcfg["eval_every"]), 0
-    next_eval = (step // eval_every + 1) * eval_every
-    low, high = env.action_space.low, env.action_space.high
-    sums: dict[str, torch.Tensor] = {}
-    n_logged = 0
-
-    obs, info = env.reset(seed=int(env_rng.integers(2**31)))
-    replay.start_episode(obs, info["state"])
-    ep_ret, ep_len = 0.0, 0
-    act_state = agent.model.initial_state()
-    last_ret = rows[-1]["episode_return"] if rows else float("nan")
-    t0, s0 = time.perf_counter(), step
-    with _progress(progress) as bar:
-        task = bar.add_task(run_id(cfg), total=total, completed=step, speed=0.0,
-                            ret=f"{last_ret:.1f}")
-        while step < total:
-            if step < starts:
-                action = act_rng.uniform(low, high).astype(np.float32)
-            else:  # recurrent models carry their state through the episode while collecting
-                with torch.no_grad():
-                    o = obs_to_torch({k: v[None] for k, v in obs.items()}, device)
-                    prev = None if ep_len == 0 else torch.as_tensor(action[None], device=device)
-                    feats, act_state = agent.model.act(o, prev, act_state, False)
-                    action = agent.actor.sample(feats)[0][0].cpu().numpy()
-            obs, reward, term, trunc, info = env.step(action)
-            replay.add(action, reward, term, obs, info["state"])
-            ep_ret += float(reward)
-            ep_len += 1
-            step += 1
-            if step >= starts and step % every == 0:
-                for _ in range(n_updates):
-                    logs = agent.update(batch_to_torch(replay.sample(bs), device))
-                    for k, v in logs.items():
-                        sums[k] = sums[k] + v.float() if k in sums else v.float().clone()
-                    n_logged += 1
-            if not (term or trunc):
-                continue
-            # -- episode boundary: log, validate, checkpoint ---------------------------------
-            row: dict[str, Any] = {"step": step, "episode": episode, "episode_return": ep_ret,
-                                   "episode_length": ep_len, "eval_return": float("nan")}
-            if n_logged:
-                row.update({k: float(v) / n_logged for k, v in sums.items()})
-                sums, n_logged = {}, 0
-            episode += 1
-            if step >= next_eval or step >= total:
-                next_eval = (step // eval_every + 1) * eval_every
-                res = run_episodes(agent, val_envs, int(tcfg["eval_episodes"]),
-                                   VALIDATION_SEED_OFFSET + seed)
-                row["eval_return"] = float(np.mean([r["return"] for r in res]))
-                if row["eval_return"] > best:
-                    best = row["eval_return"]
-                    _save_checkpoint(run_dir / "checkpoint_best.pt", agent, step, best)
-            rows.append(row)
-            for k, v in row.items():
-                if k not in ("step", "episode") and isinstance(v, float) and not math.isnan(v):
-                    writer.add_scalar(k, v, step)
-            pd.DataFrame(rows).to_csv(run_dir / "log.csv", index=False)
-            if not math.isnan(row["eval_return"]) and step < total:
-                _save_resume(resume, agent, replay, env_rng, act_rng, step, episode, best, rows)
-            speed = (step - s0) / max(time.perf_counter() - t0, 1e-9)
-            bar.update(task, completed=step, speed=speed, ret=f"{ep_ret:.1f}")
-            obs, info = env.reset(seed=int(env_rng.integers(2**31)))
-            replay.start_episode(obs, info["state"])
-            ep_ret, ep_len = 0.0, 0
-            act_state = agent.model.initial_state()
-    writer.close()
-    final_ret = rows[-1]["eval_return"] if rows else float("nan")
-    if not (run_dir / "checkpoint_best.pt").exists():
-        _save_checkpoint(run_dir / "checkpoint_best.pt", agent, step, final_ret)
-    _save_checkpoint(run_dir / "checkpoint_final.pt", agent, step, final_ret)
-    resume.unlink(missing_ok=True)
-    for e in (env, *val_envs):
-        e.close()
-    return run_dir
-
-
-def _save_resume(path: Path, agent, replay, env_rng, act_rng, step, episode, best, rows) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save({"agent": agent.state_dict(),
-                "optim": {k: o.state_dict() for k, o in agent.optimizers().items()},
-                "replay": replay.state_dict(), "env_rng": env_rng.bit_generator.state,
-                "act_rng": act_rng.bit_generator.state,
-                "replay_rng": replay.rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(), "step": step, "episode": episode,
-                "best": best, "rows": rows}, tmp)
-    os.replace(tmp, path)
+    return Trainer(cfg, out_dir, progress).run()

@@ -38,4 +38,4 @@ class MatchTarget(MultiModalEnv):
 
 
 if "test/match-target" not in TASKS:
-    TASKS.register("test/match-target", MatchTarget, "test-only bandit", suite="pendulum")
+    TASKS.register("test/match-target", MatchTarget, "test-only bandit", suite="test")

@@ -176,7 +176,7 @@ def test_gmc_pulls_joint_and_modality_embeddings_together(env):
     # features are unit vectors; when evaluating, the mean of the modality embeddings
     with torch.no_grad():
         z = m.encode(b.obs)
-        f, _ = m.act(b.obs, None, None, True)
+        f, _ = m.act(b.obs, None, None, evaluate=True)
         mean = torch.stack(list(m.modality_embeddings(z).values())).mean(0)
     assert torch.allclose(f, mean, atol=1e-5)
     assert torch.allclose(m.features(b.obs).norm(dim=-1), torch.ones(16), atol=1e-5)
@@ -217,8 +217,8 @@ def test_amdf_state_supervision_falls_and_act_carries_the_filtered_state(env):
     assert losses[-1] < 0.7 * losses[0]
     assert set(rep.logs) == {"L_update", "L_pred", "L_modality"}
     obs = {k: v[:2] for k, v in b.obs.items()}
-    f0, s0 = m.act(obs, None, m.initial_state(), True)
-    f1, s1 = m.act(obs, torch.zeros(2, 1), s0, True)
+    f0, s0 = m.act(obs, None, m.initial_state(), evaluate=True)
+    f1, s1 = m.act(obs, torch.zeros(2, 1), s0, evaluate=True)
     assert torch.equal(f0, s0) and torch.equal(f1, s1)
     assert torch.allclose(f1, m.update(m.predict(s0, torch.zeros(2, 1)), m.encode(obs)))
 
@@ -298,7 +298,7 @@ def test_every_model_builds_represents_and_acts(env, name):
         obs, _ = env.reset(seed=3)
         for _ in range(4):
             o = {k: torch.from_numpy(v[None]) for k, v in obs.items()}
-            f, state = m.act(o, prev, state, evaluate)
+            f, state = m.act(o, prev, state, evaluate=evaluate)
             assert f.shape == (1, m.feature_dim) and bool(torch.isfinite(f).all())
             prev = torch.zeros(1, 1)
             obs = env.step(np.zeros(1, np.float32))[0]

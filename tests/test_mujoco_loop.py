@@ -2,7 +2,8 @@
 
 from mmbench.config import resolve
 from mmbench.evaluate import evaluate_run
-from mmbench.train import make_env, train
+from mmbench.tasks import make_env
+from mmbench.train import train
 
 
 def test_train_then_texture_evaluation_on_mujoco(tmp_path):
@@ -11,10 +12,10 @@ def test_train_then_texture_evaluation_on_mujoco(tmp_path):
                    "model": {"name": "concat"}, "sac": {"batch_size": 8},
                    "train": {"steps": 60, "learning_starts": 30, "eval_every": 60,
                              "eval_episodes": 1, "device": "cpu"}})
-    env = make_env(cfg, masks=False)
+    env = make_env(cfg["task"], background=False)
     _, info = env.reset(seed=0)
     assert "background" not in info and env.unwrapped.segmentation is False
-    _, info = make_env(cfg).reset(seed=0)
+    _, info = make_env(cfg["task"]).reset(seed=0)
     assert info["background"]["rgb"].shape == (3, 24, 24)
     run = train(cfg, tmp_path / "runs", progress=False)
     df = evaluate_run(run, "texture", 1, [0.0, 1.0], 2, 1, "final", tmp_path / "res")

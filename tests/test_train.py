@@ -1,7 +1,9 @@
 """Run folders: resume after an interruption, refuse another config, reproduce from a seed."""
 
 import json
+import math
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -17,27 +19,100 @@ def _cfg(**train):
                               "eval_episodes": 1, "device": "cpu", **train}})
 
 
-def test_interrupted_run_resumes_where_it_stopped(tmp_path, monkeypatch):
-    real = T._save_resume
-    calls = {"n": 0}
+def _equal(a, b) -> bool:
+    """Deep equality of snapshots: tensors and arrays bit for bit, NaN equal to NaN."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if isinstance(a, float) and math.isnan(a):
+        return isinstance(b, float) and math.isnan(b)
+    return a == b
 
-    def crash_after_first(*args, **kw):
-        real(*args, **kw)
-        calls["n"] += 1
-        raise KeyboardInterrupt
 
-    monkeypatch.setattr(T, "_save_resume", crash_after_first)
-    with pytest.raises(KeyboardInterrupt):
-        T.train(_cfg(), tmp_path, progress=False)
-    run = tmp_path / T.run_id(_cfg())
-    assert (run / "resume.pt").exists() and not (run / "checkpoint_final.pt").exists()
-    assert T.run_status(run, _cfg()) == "resume"
-    monkeypatch.setattr(T, "_save_resume", real)
-    T.train(_cfg(), tmp_path, progress=False)
+def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
+    """Train, optionally crash right after the n-th snapshot, rerun; return the trainer's
+    snapshot taken just before it finished."""
+    seen = {}
+    real_finish, real_end = T.Trainer.finish, T.Trainer.end_of_episode
+    crashes = {"left": crash_after_snapshots}
+
+    def finish(self):
+        seen["state"] = self.snapshot()
+        real_finish(self)
+
+    def end_of_episode(self, validate):
+        row = real_end(self, validate)
+        if self.resume_path.exists() and crashes["left"] > 0:
+            crashes["left"] -= 1
+            if crashes["left"] == 0:
+                raise KeyboardInterrupt
+        return row
+
+    monkeypatch.setattr(T.Trainer, "finish", finish)
+    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    if crash_after_snapshots:
+        with pytest.raises(KeyboardInterrupt):
+            T.train(cfg, out, progress=False)
+        run = out / T.run_id(cfg)
+        assert (run / "resume.pt").exists() and not (run / "checkpoint_final.pt").exists()
+        assert T.run_status(run, cfg) == "resume"
+        snap = torch.load(run / "resume.pt", weights_only=False)
+        assert tuple(snap) == T.Trainer.keys_to_save and 0 < snap["step"] < 300
+    T.train(cfg, out, progress=False)
+    return seen["state"]
+
+
+@pytest.mark.parametrize("model", ["concat", "amdf"])
+def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model):
+    cfg = _cfg()
+    cfg["model"]["name"] = model  # amdf: a recurrent model, its state carried in collection
+    whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
+    cut = _final_state(monkeypatch, cfg, tmp_path / "cut", crash_after_snapshots=2)
+    assert set(whole) == set(T.Trainer.keys_to_save)
+    for key in T.Trainer.keys_to_save:  # weights, optimisers, replay, generators, log
+        assert _equal(whole[key], cut[key]), f"{key} differs after resuming"
+    for name in ("final", "best"):
+        a = torch.load(tmp_path / "whole" / T.run_id(cfg) / f"checkpoint_{name}.pt",
+                       weights_only=False)
+        b = torch.load(tmp_path / "cut" / T.run_id(cfg) / f"checkpoint_{name}.pt",
+                       weights_only=False)
+        assert _equal(a, b), name
+    la = pd.read_csv(tmp_path / "whole" / T.run_id(cfg) / "log.csv")
+    lb = pd.read_csv(tmp_path / "cut" / T.run_id(cfg) / "log.csv")
+    pd.testing.assert_frame_equal(la, lb)
+    assert la["episode"].tolist() == list(range(len(la))) and la["step"].iloc[-1] == 300
+    assert not (tmp_path / "cut" / T.run_id(cfg) / "resume.pt").exists()
+    assert not list((tmp_path / "cut" / T.run_id(cfg)).glob("*.tmp"))
+
+
+def test_best_checkpoint_holds_the_weights_of_the_best_validation(tmp_path, monkeypatch):
+    cfg = _cfg(eval_every=50)
+    seen = []
+    real = T.Trainer.validate
+
+    def validate(self):
+        ret = real(self)
+        seen.append((self.step, ret, {k: v.clone() for k, v in self.agent.state_dict().items()}))
+        return ret
+
+    monkeypatch.setattr(T.Trainer, "validate", validate)
+    run = T.train(cfg, tmp_path, progress=False)
+    returns = [r for _, r, _ in seen]
+    assert len(seen) >= 5 and len(set(returns)) > 1
+    i = int(np.argmax(returns))  # the first of equal maxima: a later tie does not replace it
+    best = torch.load(run / "checkpoint_best.pt", weights_only=False)
+    assert best["clean_return"] == returns[i] == max(returns)
+    assert best["step"] == seen[i][0]
+    assert _equal(best["agent"], seen[i][2])
+    final = torch.load(run / "checkpoint_final.pt", weights_only=False)
+    assert final["step"] == 300 and _equal(final["agent"], seen[-1][2])
     log = pd.read_csv(run / "log.csv")
-    assert log["step"].is_monotonic_increasing and log["step"].iloc[-1] == 300
-    assert log["episode"].tolist() == list(range(len(log)))
-    assert not (run / "resume.pt").exists() and T.run_status(run, _cfg()) == "finished"
+    assert log["eval_return"].dropna().tolist() == pytest.approx(returns)
 
 
 def test_finished_run_is_skipped_and_other_config_refused(tmp_path):

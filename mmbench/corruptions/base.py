@@ -46,6 +46,10 @@ class Family:
     def applies_to(self, kind: str) -> bool:
         return kind in self.kinds
 
+    def candidates(self, kinds: dict[str, str]) -> list[str]:
+        """The modality keys (of a task's ``{key: kind}``) this family can corrupt."""
+        return [k for k, kind in kinds.items() if kind in self.kinds]
+
     def __call__(self, x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
                  ctx: Context) -> np.ndarray:
         if ctx.kind not in self.kinds:

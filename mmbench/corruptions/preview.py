@@ -45,11 +45,11 @@ def _newest(x: np.ndarray, stacked: bool) -> np.ndarray:
 def preview(task_name: str, out: Path, seed: int = 0, task_params: dict[str, Any] | None = None,
             steps: int = 5, echo: Callable[[str], None] | None = print) -> Path:
     """Write the grid PNG to ``out`` and return its path; ``echo`` gets the text summary."""
-    from mmbench.tasks import make_task, task_suite
+    from mmbench.tasks import contract, make_task, task_suite
 
     out = Path(out)
     env = make_task(task_name, task_params)
-    kinds: dict[str, str] = env.get_wrapper_attr("modality_kinds")
+    kinds = contract(env).modalities
     suite = task_suite(task_name)
     obs, info = env.reset(seed=seed)
     env.action_space.seed(seed)

@@ -19,9 +19,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from mmbench.corruptions import CORRUPTIONS
 from mmbench.corruptions.base import Context, compact_bounds
 from mmbench.corruptions.params import complete
+from mmbench.corruptions.registry import CORRUPTIONS
+from mmbench.tasks.base import contract
 
 STREAM_TAG = 0xC0DE  # separates the corruption stream from other seeded streams
 
@@ -91,9 +92,9 @@ class CorruptionWrapper(gym.Wrapper):
             raise ValueError("corruption 'hallucination' needs a bank: CorruptionWrapper(..., "
                              "bank=HallucinationBank().warmup(make_task(name), episodes, seed))")
         self.bank = bank
-        kinds: dict[str, str] = env.get_wrapper_attr("modality_kinds")
+        kinds = contract(env).modalities
         self.kinds = kinds
-        candidates = [k for k, kind in kinds.items() if self.family.applies_to(kind)]
+        candidates = self.family.candidates(kinds)
         if not candidates:
             raise ValueError(f"corruption '{family}' applies to none of this task's modalities "
                              f"({', '.join(f'{k}:{v}' for k, v in kinds.items())})")

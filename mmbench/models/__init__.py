@@ -10,6 +10,7 @@ from typing import Any
 
 from gymnasium import spaces
 
+from mmbench.config import Config, as_config
 from mmbench.models.amdf import AMDF
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.concat import ConCat
@@ -43,19 +44,19 @@ MODELS.register("coral", CORAL, "CoRAL (Becker et al. 2023): reconstruction for 
                 "temporal InfoNCE for images, joint recurrent latent")
 
 
-def model_config(cfg: dict[str, Any]) -> dict[str, Any]:
-    """The flat config a model is built from: shared keys, the name's defaults, overrides."""
-    m = cfg["model"]
-    name = m["name"]
-    entry = MODELS.entry(name)
-    shared = {k: v for k, v in m.items() if not isinstance(v, dict) and k != "name"}
-    shared["channels_last"] = bool(cfg.get("train", {}).get("channels_last", False))
-    return {**shared, **entry.meta.get("defaults", {}), **m.get(name, {})}
+def model_config(cfg: dict[str, Any] | Config) -> dict[str, Any]:
+    """The flat config a model is built from: shared keys, the name's defaults (ablations),
+    then the run's ``model.<name>`` table."""
+    c = as_config(cfg)
+    entry = MODELS.entry(c.model.name)
+    shared = {"latent_dim": c.model.latent_dim, "lr": c.model.lr,
+              "channels_last": c.train.channels_last}
+    return {**shared, **entry.meta.get("defaults", {}), **c.model_options}
 
 
-def build_model(cfg: dict[str, Any], obs_space: spaces.Dict, kinds: dict[str, str],
+def build_model(cfg: dict[str, Any] | Config, obs_space: spaces.Dict, kinds: dict[str, str],
                 action_dim: int, state_dim: int) -> FusionModel:
-    cls = MODELS.get(cfg["model"]["name"])
+    cls = MODELS.get(as_config(cfg).model.name)
     return cls(obs_space, kinds, action_dim, state_dim, model_config(cfg))
 
 

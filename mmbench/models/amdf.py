@@ -68,11 +68,11 @@ class AttentionGain(nn.Module):
 
 
 class AMDF(FusionModel):
+    defaults = DEFAULTS
     paper = "Liu et al. 2023, alpha-MDF: An Attention-based Multimodal Differentiable Filter"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.transition = mlp(d + action_dim, d, int(self.p["transition_hidden"]),
                               int(self.p["transition_layers"]))
@@ -117,7 +117,7 @@ class AMDF(FusionModel):
         return RepOut(z_t, z_t1, loss, {k: v.detach() for k, v in terms.items()})
 
     @torch.no_grad()
-    def act(self, obs, prev_action, state, evaluate):
+    def act(self, obs, prev_action, state, *, evaluate):
         z = self.encode(obs)
         if state is None:  # first step of the episode
             fused = self.fuse(z)

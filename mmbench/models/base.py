@@ -3,7 +3,7 @@
 Training: ``representation(batch)`` encodes obs and next_obs in one pass and returns the
 policy features of both plus the model's own representation loss; SAC adds its actor
 (and, with ``critic_input = "latent"``, critic) loss on top, end to end.
-Acting: ``act(obs, prev_action, state, evaluate)`` fuses one step with a recurrent state
+Acting: ``act(obs, prev_action, state, evaluate=...)`` fuses one step with a recurrent state
 that the caller resets per episode (``initial_state()``); MetricMM uses it for
 inverse-distance weighting against its transition prediction.
 """
@@ -11,7 +11,7 @@ inverse-distance weighting against its transition prediction.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from gymnasium import spaces
@@ -45,6 +45,8 @@ class FusionModel(nn.Module):
 
     #: the paper the model follows, shown by ``mmbench list``
     paper: str = ""
+    #: the model's own settings (``model.<name>.<key>``); a key not here is refused
+    defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, obs_space: spaces.Dict, kinds: dict[str, str], action_dim: int,
                  state_dim: int, cfg: dict[str, Any]):
@@ -55,6 +57,8 @@ class FusionModel(nn.Module):
         self.state_dim = state_dim
         self.latent_dim = int(cfg.get("latent_dim", 64))
         self.cfg = cfg
+        #: the model's own settings, ``defaults`` overridden by the run's model table
+        self.p = self.options()
         self.encoders = nn.ModuleDict({
             k: make_encoder(kinds[k], obs_space[k].shape, self.latent_dim,
                             channels_last=bool(cfg.get("channels_last", False)))
@@ -62,8 +66,9 @@ class FusionModel(nn.Module):
         })
         self.feature_dim = self.latent_dim
 
-    def options(self, defaults: dict[str, Any]) -> dict[str, Any]:
+    def options(self, defaults: dict[str, Any] | None = None) -> dict[str, Any]:
         """The model's own settings: its defaults, overridden by ``model.<name>.<key>``."""
+        defaults = self.defaults if defaults is None else defaults
         return {**defaults, **{k: self.cfg[k] for k in defaults if k in self.cfg}}
 
     # -- training ---------------------------------------------------------------------
@@ -101,6 +106,6 @@ class FusionModel(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None, state: Any,
-            evaluate: bool) -> tuple[torch.Tensor, Any]:
+            *, evaluate: bool) -> tuple[torch.Tensor, Any]:
         """Policy features for one step (batch of envs); ``state`` is per-episode memory."""
         return self.features(obs), state

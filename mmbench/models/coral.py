@@ -42,12 +42,12 @@ CONTRASTIVE_KINDS = ("rgb", "depth", "points")
 
 
 class CORAL(FusionModel):
+    defaults = DEFAULTS
     paper = ("Becker et al. 2023, Combining Reconstruction and Contrastive Methods for "
              "Multimodal Representations in RL (CoRAL)")
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.contrastive_keys = [k for k in self.keys if kinds[k] in CONTRASTIVE_KINDS]
         self.recon_keys = [k for k in self.keys if k not in self.contrastive_keys]
@@ -113,7 +113,7 @@ class CORAL(FusionModel):
         return RepOut(z_t, z_t1, loss, {k: v.detach() for k, v in terms.items()})
 
     @torch.no_grad()
-    def act(self, obs, prev_action, state, evaluate):
+    def act(self, obs, prev_action, state, *, evaluate):
         z = self.encode(obs)
         fused = self.aggregate(z, state, prev_action if state is not None else None)
         return fused, fused

@@ -52,11 +52,11 @@ def jitter(x: torch.Tensor, std: float) -> torch.Tensor:
 
 
 class CURL(FusionModel):
+    defaults = DEFAULTS
     paper = "Laskin, Srinivas & Abbeel 2020, CURL: Contrastive Unsupervised Representations"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = self.options(DEFAULTS)
         self.key_encoders = copy.deepcopy(self.encoders).requires_grad_(False)
         d = self.latent_dim
         self.W = nn.ParameterDict({k: nn.Parameter(torch.rand(d, d)) for k in self.keys})

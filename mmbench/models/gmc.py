@@ -28,11 +28,11 @@ DEFAULTS = {"temperature": 0.3, "joint_hidden": 256, "joint_layers": 1, "proj_hi
 
 
 class GMC(FusionModel):
+    defaults = DEFAULTS
     paper = "Poklukar et al. 2022, Geometric Multimodal Contrastive Representation Learning"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = self.options(DEFAULTS)
         d = self.latent_dim
         self.joint = mlp(len(self.keys) * d, d, int(self.p["joint_hidden"]),
                          int(self.p["joint_layers"]))
@@ -61,7 +61,7 @@ class GMC(FusionModel):
         return total, {f"ntxent_{k}": v.detach() for k, v in terms.items()}
 
     @torch.no_grad()
-    def act(self, obs, prev_action, state, evaluate):
+    def act(self, obs, prev_action, state, *, evaluate):
         z = self.encode(obs)
         if not evaluate:
             return self.joint_embedding(z), state

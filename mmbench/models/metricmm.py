@@ -65,11 +65,11 @@ def idw_weights(zs: torch.Tensor, z_hat: torch.Tensor, delta: float = 1e-5) -> t
 
 
 class MetricMM(FusionModel):
+    defaults = DEFAULTS
     paper = "this paper (MetricMM)"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
-        self.p = self.options(DEFAULTS)
         self.transition = mlp(self.latent_dim + action_dim, self.latent_dim,
                               int(self.p["transition_hidden"]), int(self.p["transition_layers"]))
 
@@ -94,7 +94,7 @@ class MetricMM(FusionModel):
         return total, {k: v.detach() for k, v in terms.items()}
 
     @torch.no_grad()
-    def act(self, obs, prev_action, state, evaluate):
+    def act(self, obs, prev_action, state, *, evaluate):
         z = self.encode(obs)
         if not evaluate:
             return self.fuse(z), None

@@ -1,18 +1,21 @@
-"""The task registry: one line per task, ``make_task`` builds it with its frame stack.
+"""The task registry: one line per task; ``make_env`` builds a run's task with its frame
+stack, ``contract`` says what it observes.
 
-A task entry's ``meta`` says which corruption-parameter table it uses (``suite``) and the
-default parameters of its factory.
+A task entry's ``meta`` says which corruption-parameter table it uses (``suite``); the
+parameters a task takes are its factory's keyword arguments (``task_parameters``).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 
+from mmbench.protocol import FRAME_STACK
 from mmbench.registry import Registry
-from mmbench.tasks.base import MultiModalEnv
+from mmbench.tasks.base import MultiModalEnv, TaskContract, contract
 from mmbench.tasks.mujoco import register_mujoco
 from mmbench.tasks.pendulum import PendulumAV
 from mmbench.wrappers import FrameStack
@@ -23,8 +26,6 @@ TASKS.register("pendulum-av", PendulumAV,
                "Pendulum swing-up seen by an RGB camera and heard by 3 microphones "
                "(sigma > 0: stochastic dynamics)", suite="pendulum")
 
-FRAME_STACK = 3
-
 
 def make_task(name: str, params: dict[str, Any] | None = None,
               frame_stack: int = FRAME_STACK) -> gym.Env:
@@ -32,6 +33,30 @@ def make_task(name: str, params: dict[str, Any] | None = None,
     factory = TASKS.get(name)
     env = factory(**(params or {}))
     return FrameStack(env, frame_stack)
+
+
+def make_env(task: Any, background: bool = True) -> gym.Env:
+    """A run's task from its config section (``Config.task`` or the ``task`` dict).
+
+    ``background=False`` tells tasks that segment their images not to: only ``texture``
+    reads the mask, and on MuJoCo it costs a second render."""
+    get = task.get if isinstance(task, dict) else lambda k: getattr(task, k)
+    env = make_task(get("name"), get("params"), get("frame_stack"))
+    if not background:
+        env.unwrapped.set_background(False)
+    return env
+
+
+#: factory arguments that are not task parameters
+_NOT_PARAMS = ("self", "render_mode")
+
+
+def task_parameters(name: str) -> dict[str, Any]:
+    """The parameters task ``name`` takes, with their defaults (``task.params`` keys)."""
+    sig = inspect.signature(TASKS.get(name))
+    return {p.name: (None if p.default is inspect.Parameter.empty else p.default)
+            for p in sig.parameters.values()
+            if p.name not in _NOT_PARAMS and p.kind is p.POSITIONAL_OR_KEYWORD}
 
 
 def task_suite(name: str) -> str:
@@ -54,3 +79,6 @@ def _register_with_gymnasium() -> None:
 
 
 _register_with_gymnasium()
+
+__all__ = ["FRAME_STACK", "TASKS", "MultiModalEnv", "TaskContract", "contract", "gymnasium_id",
+           "make_env", "make_task", "task_parameters", "task_suite"]

@@ -102,6 +102,7 @@ class MujocoRGBD(MultiModalEnv):
 
     spec_: TaskSpec  # set by each registered subclass
     modality_kinds = {"rgb": "rgb", "depth": "depth"}
+    has_background = True
 
     def __init__(self, image_size: int = 84, quality: str = "paper",
                  depth_range: tuple[float, float] | list[float] | None = None,
@@ -168,6 +169,10 @@ class MujocoRGBD(MultiModalEnv):
         if getattr(self, "_env", None) is not None:
             self._env.close()
         super().close()
+
+    def set_background(self, on: bool) -> None:
+        """The mask is a second render (40-110% of the fast one): only ``texture`` reads it."""
+        self.segmentation = bool(on)
 
     # -- observation -----------------------------------------------------------------
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray | None]:

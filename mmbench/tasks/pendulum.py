@@ -53,6 +53,7 @@ class PendulumAV(MultiModalEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     modality_kinds = {"image": "rgb", "sound": "vector"}
     state_dim = 3
+    has_background = True  # the drawing knows its foreground: the mask costs nothing
 
     g, m, length, dt = 10.0, 1.0, 1.0, 0.05
     max_speed, max_torque = 8.0, 2.0

@@ -1,0 +1,29 @@
+"""The corruption registry. A new family is one function plus one registration line here
+(and its parameters in each suite's table in ``params.py``)."""
+
+from __future__ import annotations
+
+from mmbench.corruptions import families as F
+from mmbench.corruptions.base import Family, FamilyFn
+from mmbench.registry import Registry
+
+CORRUPTIONS: Registry[Family] = Registry("corruption")
+
+
+def _reg(name: str, kinds: frozenset[str], fn: FamilyFn, description: str,
+         needs_background: bool = False) -> None:
+    CORRUPTIONS.register(name, Family(name, kinds, fn, needs_background), description,
+                         kinds=sorted(kinds))
+
+
+_reg("gaussian", F.ALL_KINDS, F.gaussian,
+     "additive N(0, sigma^2) noise, clipped to the valid range")
+_reg("salt_pepper", F.ALL_KINDS, F.salt_pepper,
+     "each element set to its min or max with probability ratio (50/50)")
+_reg("patches", F.IMAGE_KINDS, F.patches, "a random rectangle of the image (area fraction) zeroed")
+_reg("puzzle", F.IMAGE_KINDS, F.puzzle, "the image cut into a 3x3 grid and the tiles shuffled")
+_reg("texture", F.RGB_ONLY, F.texture, "the background replaced by a procedural texture",
+     needs_background=True)
+_reg("failure", F.ALL_KINDS, F.failure, "the modality is set to zeros")
+_reg("hallucination", F.ALL_KINDS, F.hallucination,
+     "replaced by a clean observation of the same modality from another episode")

@@ -33,17 +33,28 @@ class _Guard:
         return self
 
     def __exit__(self, et, ev, tb):
-        if et is not None and issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
+        if et is None:
+            return False
+        if issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
             fail(str(ev))
+        if issubclass(et, OSError):  # a full or read-only disk, a path that is a file, ...
+            where = f"{ev.filename}: " if getattr(ev, "filename", None) else ""
+            fail(f"{where}{ev.strerror or ev}")
         return False
 
 
 def _levels(text: str) -> list[float]:
+    """``--levels``: distinct numbers in [0, 1], comma-separated, at least one."""
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        levels = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
+        levels = []
+    if not levels or any(not 0.0 <= x <= 1.0 for x in levels):
         fail(f"--levels '{text}' is not a comma-separated list of numbers in [0, 1]")
-        raise
+    if len(set(levels)) != len(levels):
+        twice = sorted({x for x in levels if levels.count(x) > 1})
+        fail(f"--levels '{text}' repeats {', '.join(f'{x:g}' for x in twice)}")
+    return levels
 
 
 @app.command("list")
@@ -112,7 +123,7 @@ def train(
     from mmbench.config import parse_sets, resolve
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS
-    from mmbench.train import run_id
+    from mmbench.train import run_id, run_status
     from mmbench.train import train as do_train
 
     with _Guard():
@@ -124,13 +135,19 @@ def train(
         if config is not None:
             if not config.exists():
                 raise FileNotFoundError(f"config file '{config}' not found")
-            file_over = tomllib.loads(config.read_text())
+            try:
+                file_over = tomllib.loads(config.read_text())
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{config}: not valid TOML ({e})") from None
         cli = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
         if steps is not None:
             cli["train"] = {"steps": steps}
         cfg = resolve(file_over, parse_sets(set_ or []), cli)
         from mmbench.agent import pick_device
         pick_device(cfg["train"]["device"])
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out}: is a file, not a folder")
+        run_status(out / run_id(cfg), cfg)  # a damaged or foreign run folder: refuse now
         console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
         run_dir = do_train(cfg, out, progress=progress)
     console.print(f"run folder: {run_dir}")
@@ -263,3 +280,7 @@ def preview(
 
 def main() -> None:  # pragma: no cover
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

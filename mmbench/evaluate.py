@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-import torch
 
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.io import check_torch_file, load_json, load_torch
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
 from mmbench.store import cell_name, write_cell
 from mmbench.tasks import make_env, task_suite
@@ -26,7 +26,10 @@ def load_run(run_dir: Path) -> dict[str, Any]:
     path = Path(run_dir) / "config.json"
     if not path.exists():
         raise FileNotFoundError(f"run folder '{run_dir}' not found (no config.json)")
-    return json.loads(path.read_text())
+    meta = load_json(path)
+    if not isinstance(meta, dict) or not {"config", "run_id", "modalities"} <= set(meta):
+        raise ValueError(f"{path}: not an mmbench run config")
+    return meta
 
 
 def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
@@ -34,7 +37,7 @@ def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
     path = Path(run_dir) / f"checkpoint_{checkpoint}.pt"
     if not path.exists():
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
-    return path
+    return check_torch_file(path)
 
 
 def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list[float],
@@ -96,7 +99,7 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                               params, seed=eval_seed, bank=bank)
             for _ in range(min(batch, episodes))]
     agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
-    ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
+    ckpt = load_torch(ckpt_path, map_location=dev)
     agent.load_state_dict(ckpt["agent"])
     try:
         rolled = []

@@ -8,11 +8,11 @@ cell replaces its file, evaluating a new cell adds one.
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import pandas as pd
+
+from mmbench.io import atomic_write
 
 COLUMNS = {
     "task": "string", "variant": "string", "model": "string", "seed": "int64",
@@ -36,11 +36,7 @@ def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     if missing:
         raise ValueError(f"result rows lack columns: {sorted(missing)}")
     df = df[list(COLUMNS)].astype(COLUMNS)
-    path = results / name
-    tmp = results / f".{name}.{uuid.uuid4().hex}.tmp"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(results / name, lambda p: df.to_parquet(p, index=False))
 
 
 def read_results(results: Path) -> pd.DataFrame:
@@ -50,4 +46,11 @@ def read_results(results: Path) -> pd.DataFrame:
     files = sorted(results.glob("*.parquet")) if results.exists() else []
     if not files:
         raise FileNotFoundError(f"no results (*.parquet) under {results}")
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    return pd.concat([_read_cell(f) for f in files], ignore_index=True)
+
+
+def _read_cell(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:  # pyarrow raises its own error types for a damaged file
+        raise ValueError(f"{path}: truncated or corrupt Parquet file ({e})") from None

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,7 @@ import torch
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, as_config, config_hash, describe
-from mmbench.io import atomic_write, atomic_write_text
+from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
 from mmbench.replay import FrameReplay
@@ -53,7 +55,7 @@ def run_status(run_dir: Path, cfg: dict[str, Any] | Config) -> str:
     path = run_dir / "config.json"
     if not path.exists():
         return "new"
-    old = json.loads(path.read_text()).get("config_hash")
+    old = load_json(path).get("config_hash")
     if old != config_hash(cfg):
         raise ValueError(f"run folder {run_dir} holds a run with another config "
                          f"(hash {old} != {config_hash(cfg)}); use another --out")
@@ -113,7 +115,7 @@ class Trainer:
         c = self.cfg.train
         self.write_config()
         if self.resume_path.exists():
-            self.restore(torch.load(self.resume_path, weights_only=False))
+            self.restore(load_torch(self.resume_path))
         from torch.utils.tensorboard import SummaryWriter
         self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
         if not self.step:
@@ -283,8 +285,21 @@ def _lookup(d: dict[str, Any], dotted: str) -> Any:
 
 
 def train(cfg: dict[str, Any] | Config, out_dir: Path, progress: bool = True) -> Path:
-    """Train one (task, model, seed) run into ``out_dir/<run id>``; resume or skip if present."""
+    """Train one (task, model, seed) run into ``out_dir/<run id>``; resume or skip if present.
+
+    The run folder is locked while training: a second process on it waits, then finds the
+    run finished. A run that fails before its first file leaves no folder behind."""
     run_dir = Path(out_dir) / run_id(cfg)
     if run_status(run_dir, cfg) == "finished":
         return run_dir
-    return Trainer(cfg, out_dir, progress).run()
+    created = not run_dir.exists()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with folder_lock(run_dir, run_id(cfg), echo=lambda m: print(m, file=sys.stderr)):
+            if run_status(run_dir, cfg) == "finished":  # done by the process we waited for
+                return run_dir
+            return Trainer(cfg, out_dir, progress).run()
+    except BaseException:
+        if created and not (run_dir / "config.json").exists():
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise

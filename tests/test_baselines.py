@@ -173,13 +173,28 @@ def test_gmc_pulls_joint_and_modality_embeddings_together(env):
         opt.step()
     assert float(m.gmc_loss(m.encode(b.obs))[0].detach()) < first
     assert paired_similarity() > sim0
-    # features are unit vectors; when evaluating, the mean of the modality embeddings
-    with torch.no_grad():
-        z = m.encode(b.obs)
-        f, _ = m.act(b.obs, None, None, evaluate=True)
-        mean = torch.stack(list(m.modality_embeddings(z).values())).mean(0)
-    assert torch.allclose(f, mean, atol=1e-5)
     assert torch.allclose(m.features(b.obs).norm(dim=-1), torch.ones(16), atol=1e-5)
+
+
+def test_gmc_acts_at_evaluation_on_what_it_learned_on(env):
+    """The policy's input at test time comes from the training fusion (the joint embedding);
+    the mean of the modality embeddings is an explicit option, off by default."""
+    torch.manual_seed(0)
+    m = build("gmc", env)
+    b = real_batch(env, 8)
+    with torch.no_grad():
+        rep = m.representation(b)
+        f_eval, _ = m.act(b.obs, None, None, evaluate=True)
+        f_train, _ = m.act(b.obs, None, None, evaluate=False)
+        z = m.encode(b.obs)
+        mean = torch.stack(list(m.modality_embeddings(z).values())).mean(0)
+    assert torch.equal(f_eval, f_train) and torch.allclose(f_eval, rep.features, atol=1e-6)
+    assert not torch.allclose(f_eval, mean, atol=1e-3)
+    m.p["eval_fusion"] = "modality_mean"
+    with torch.no_grad():
+        assert torch.allclose(m.act(b.obs, None, None, evaluate=True)[0], mean, atol=1e-6)
+    with pytest.raises(ValueError, match="eval_fusion"):
+        build("gmc", env, eval_fusion="mean")
 
 
 # -- alpha-MDF -------------------------------------------------------------------------------

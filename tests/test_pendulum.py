@@ -14,6 +14,18 @@ def test_check_env_raw_and_stacked():
     check_env(make_task("pendulum-av", {"image_size": 32}).unwrapped, skip_render_check=True)
 
 
+def test_import_mmbench_alone_registers_the_gymnasium_ids():
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym, mmbench; "
+            "e = gym.make('mmbench/pendulum-av', image_size=24); "
+            "print(e.reset(seed=0)[0]['image'].shape, 'mmbench/mujoco-Hopper-v5' in gym.registry)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "(3, 24, 24) True"
+
+
 def test_registered_with_gymnasium():
     import gymnasium as gym
 

@@ -24,7 +24,11 @@ from mmbench.models.base import FusionModel
 from mmbench.models.encoders import mlp
 from mmbench.models.losses import nt_xent
 
-DEFAULTS = {"temperature": 0.3, "joint_hidden": 256, "joint_layers": 1, "proj_hidden": 128}
+DEFAULTS = {"temperature": 0.3, "joint_hidden": 256, "joint_layers": 1, "proj_hidden": 128,
+            # what the policy sees at evaluation: "joint" (what it learned on, as the authors'
+            # code) | "modality_mean" (mean of the unit-norm modality embeddings; an input the
+            # policy never saw in training, kept only to reproduce older mmbench results)
+            "eval_fusion": "joint"}
 
 
 class GMC(FusionModel):
@@ -33,6 +37,9 @@ class GMC(FusionModel):
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
+        if self.p["eval_fusion"] not in ("joint", "modality_mean"):
+            raise ValueError(f"model.gmc.eval_fusion: {self.p['eval_fusion']!r} is not one of "
+                             "joint, modality_mean")
         d = self.latent_dim
         self.joint = mlp(len(self.keys) * d, d, int(self.p["joint_hidden"]),
                          int(self.p["joint_layers"]))
@@ -62,7 +69,8 @@ class GMC(FusionModel):
 
     @torch.no_grad()
     def act(self, obs, prev_action, state, *, evaluate):
+        """The training fusion in training and evaluation alike, unless asked otherwise."""
         z = self.encode(obs)
-        if not evaluate:
-            return self.joint_embedding(z), state
-        return torch.stack(list(self.modality_embeddings(z).values())).mean(0), state
+        if evaluate and self.p["eval_fusion"] == "modality_mean":
+            return torch.stack(list(self.modality_embeddings(z).values())).mean(0), state
+        return self.fuse(z), state

@@ -78,6 +78,7 @@ class TrainConfig:
     steps: int = opt(200_000, "environment steps of the run", ge=1)
     buffer_size: int = opt(100_000, "replay capacity in transitions", ge=1)
     learning_starts: int = opt(1000, "uniform random actions before the first update", ge=0)
+    envs: int = opt(1, "copies of the task collecting side by side (paper: 2 workers)", ge=1)
     update_every: int = opt(1, "environment steps between update rounds", ge=1)
     updates_per_round: int = opt(1, "SAC updates per round", ge=0)
     eval_every: int = opt(10_000, "environment steps between clean validations", ge=1)
@@ -316,13 +317,20 @@ def describe() -> list[tuple[str, Any, str]]:
 
 #: keys that change how fast a run goes, not what it computes: left out of the hash
 NOT_HASHED = ("threads",)
+#: keys added after runs were made: hashed only when set away from this value, so the run
+#: folders made before them keep their hash (and are resumed, not refused)
+HASHED_IF_NOT = {"envs": 1}
 
 
 def config_hash(cfg: dict[str, Any] | Config) -> str:
     """A short stable hash of what defines a trained run (not where or how fast)."""
     raw = cfg.raw if isinstance(cfg, Config) else cfg
     raw = copy.deepcopy(raw)
+    train = raw.get("train", {})
     for k in NOT_HASHED:
-        raw.get("train", {}).pop(k, None)
+        train.pop(k, None)
+    for k, neutral in HASHED_IF_NOT.items():
+        if train.get(k, neutral) == neutral:
+            train.pop(k, None)
     blob = json.dumps(raw, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]

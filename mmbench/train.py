@@ -79,7 +79,13 @@ class Every:
 
 class Trainer:
     """One (task, model, seed) run. Its whole mutable state is named in ``keys_to_save``
-    and goes through ``snapshot`` / ``restore`` only."""
+    and goes through ``snapshot`` / ``restore`` only.
+
+    ``train.envs = N`` steps N copies of the task side by side (one batched forward pass
+    to act) in lock-step episodes: a finished copy waits for the others, then all reset.
+    Each copy has its own replay stream (stacks are rebuilt by index within a stream) and
+    a batch draws evenly from all of them; update rounds follow the transitions collected,
+    so N copies make the same number of updates per transition as one."""
 
     keys_to_save = ("agent", "optim", "replay", "env_rng", "act_rng", "replay_rng",
                     "torch_rng", "step", "episode", "best", "rows")
@@ -98,13 +104,17 @@ class Trainer:
         env_ss, replay_ss, act_ss = np.random.SeedSequence(c.seed).spawn(3)
         self.env_rng = np.random.default_rng(env_ss)
         self.act_rng = np.random.default_rng(act_ss)
-        self.env = make_env(c.task, background=False)
+        n = c.train.envs
+        self.envs = [make_env(c.task, background=False) for _ in range(n)]
         self.val_envs = [make_env(c.task, background=False)
                          for _ in range(min(10, c.train.eval_episodes))]
-        self.agent = build_agent(c, self.env, self.device)
-        self.replay = FrameReplay(c.train.buffer_size, self.env.observation_space,
-                                  int(self.env.action_space.shape[0]),
-                                  contract(self.env).state_dim, np.random.default_rng(replay_ss))
+        self.agent = build_agent(c, self.envs[0], self.device)
+        streams = [replay_ss] if n == 1 else replay_ss.spawn(n)
+        space = self.envs[0].observation_space
+        a_dim = int(self.envs[0].action_space.shape[0])
+        state_dim = contract(self.envs[0]).state_dim
+        self.replays = [FrameReplay(-(-c.train.buffer_size // n), space, a_dim, state_dim,
+                                    np.random.default_rng(ss)) for ss in streams]
         self.step, self.episode, self.best = 0, 0, -math.inf
         self.rows: list[dict[str, Any]] = []
         self._sums: dict[str, torch.Tensor] = {}
@@ -121,81 +131,113 @@ class Trainer:
         if not self.step:
             self.writer.add_text("hyperparameters", self.hyperparameter_table())
         validate_due = Every(c.eval_every, self.step)
-        self.begin_episode()
+        self.begin_episodes()
         t0, s0 = time.perf_counter(), self.step
         with progress_bar("speed", "ret", enabled=self.progress) as bar:
             last = f"{self.rows[-1]['episode_return']:.1f}" if self.rows else "nan"
             task = bar.add_task(run_id(self.cfg), total=c.steps, completed=self.step,
                                 speed=0.0, ret=last)
             while self.step < c.steps:
-                done = self.collect_step()
-                if self.step >= c.learning_starts and self.step % c.update_every == 0:
+                before = self.step
+                all_done = self.collect_step()
+                for _ in range(self.rounds_due(before, self.step)):
                     self.update_round()
-                if not done:
+                if not all_done:
                     continue
-                row = self.end_of_episode(validate_due(self.step) or self.step >= c.steps)
+                row = self.end_of_episodes(validate_due(self.step) or self.step >= c.steps)
                 speed = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
                 bar.update(task, completed=self.step, speed=speed,
                            ret=f"{row['episode_return']:.1f}")
-                self.begin_episode()
+                self.begin_episodes()
         self.finish()
         return self.run_dir
 
-    def begin_episode(self) -> None:
-        self.obs, info = self.env.reset(seed=int(self.env_rng.integers(2**31)))
-        self.replay.start_episode(self.obs, info["state"])
-        self.ep_ret, self.ep_len = 0.0, 0
+    def begin_episodes(self) -> None:
+        self.obs = []
+        for env, replay in zip(self.envs, self.replays, strict=True):
+            obs, info = env.reset(seed=int(self.env_rng.integers(2**31)))
+            replay.start_episode(obs, info["state"])
+            self.obs.append(obs)
+        n = len(self.envs)
+        self.ep_ret, self.ep_len = [0.0] * n, [0] * n
+        self.ep_done = [False] * n
+        self.t = 0  # steps into the current (lock-step) episodes
         self.act_state = self.agent.model.initial_state()
 
     def act(self) -> np.ndarray:
         """Uniform actions during the warm-up, then the stochastic policy; recurrent models
         carry their state through the episode while collecting."""
         if self.step < self.cfg.train.learning_starts:
-            space = self.env.action_space
-            return self.act_rng.uniform(space.low, space.high).astype(np.float32)
+            space = self.envs[0].action_space
+            return np.stack([self.act_rng.uniform(space.low, space.high).astype(np.float32)
+                             if not done else np.zeros(space.shape, np.float32)
+                             for done in self.ep_done])
         with torch.no_grad():
-            o = obs_to_torch({k: v[None] for k, v in self.obs.items()}, self.device)
-            prev = (None if self.ep_len == 0
-                    else torch.as_tensor(self.action[None], device=self.device))
-            feats, self.act_state = self.agent.model.act(o, prev, self.act_state,
-                                                         evaluate=False)
-            return self.agent.actor.sample(feats)[0][0].cpu().numpy()
+            obs = {k: np.stack([o[k] for o in self.obs]) for k in self.obs[0]}
+            prev = None if self.t == 0 else torch.as_tensor(self.action, device=self.device)
+            feats, self.act_state = self.agent.model.act(obs_to_torch(obs, self.device), prev,
+                                                         self.act_state, evaluate=False)
+            return self.agent.actor.sample(feats)[0].cpu().numpy()
 
     def collect_step(self) -> bool:
-        """One env step into the replay; True at the end of an episode."""
+        """One step of every copy still in its episode; True when all have finished."""
         self.action = self.act()
-        self.obs, reward, term, trunc, info = self.env.step(self.action)
-        self.replay.add(self.action, reward, term, self.obs, info["state"])
-        self.ep_ret += float(reward)
-        self.ep_len += 1
-        self.step += 1
-        return bool(term or trunc)
+        for j, (env, replay) in enumerate(zip(self.envs, self.replays, strict=True)):
+            if self.ep_done[j]:
+                continue
+            obs, reward, term, trunc, info = env.step(self.action[j])
+            replay.add(self.action[j], reward, term, obs, info["state"])
+            self.obs[j] = obs
+            self.ep_ret[j] += float(reward)
+            self.ep_len[j] += 1
+            self.step += 1
+            self.ep_done[j] = bool(term or trunc)
+        self.t += 1
+        return all(self.ep_done)
+
+    def rounds_due(self, before: int, after: int) -> int:
+        """Update rounds owed for the transitions ``before+1 .. after``: one at every
+        multiple of ``update_every`` from ``learning_starts`` on."""
+        c = self.cfg.train
+        return sum(1 for s in range(before + 1, after + 1)
+                   if s >= c.learning_starts and s % c.update_every == 0)
+
+    def sample(self) -> dict[str, Any]:
+        """A batch drawn evenly from the replay streams of all copies."""
+        if len(self.replays) == 1:
+            return self.replays[0].sample(self.cfg.sac.batch_size)
+        n, bs = len(self.replays), self.cfg.sac.batch_size
+        parts = [r.sample(bs // n + (j < bs % n)) for j, r in enumerate(self.replays)]
+        return _concat(parts)
 
     def update_round(self) -> None:
         """``updates_per_round`` SAC updates; their logs are summed on the device."""
         for _ in range(self.cfg.train.updates_per_round):
-            batch = batch_to_torch(self.replay.sample(self.cfg.sac.batch_size), self.device)
+            batch = batch_to_torch(self.sample(), self.device)
             for k, v in self.agent.update(batch).items():
                 self._sums[k] = self._sums[k] + v.float() if k in self._sums else v.float().clone()
             self._n_logged += 1
 
-    def end_of_episode(self, validate: bool) -> dict[str, Any]:
-        """Log the episode (mean update losses since the last one), validate when due,
-        and snapshot after a validation unless the run is over."""
-        row: dict[str, Any] = {"step": self.step, "episode": self.episode,
-                               "episode_return": self.ep_ret, "episode_length": self.ep_len,
-                               "eval_return": float("nan")}
+    def end_of_episodes(self, validate: bool) -> dict[str, Any]:
+        """Log each copy's episode (the mean update losses since the last log go on the
+        first row), validate when due, and snapshot after a validation unless the run is
+        over. Returns the last row."""
+        rows = []
+        for j in range(len(self.envs)):
+            rows.append({"step": self.step, "episode": self.episode,
+                         "episode_return": self.ep_ret[j], "episode_length": self.ep_len[j],
+                         "eval_return": float("nan")})
+            self.episode += 1
         if self._n_logged:
-            row.update({k: float(v) / self._n_logged for k, v in self._sums.items()})
+            rows[0].update({k: float(v) / self._n_logged for k, v in self._sums.items()})
             self._sums, self._n_logged = {}, 0
-        self.episode += 1
         if validate:
-            row["eval_return"] = self.validate()
-        self.rows.append(row)
-        self.write_log(row)
+            rows[-1]["eval_return"] = self.validate()
+        self.rows += rows
+        self.write_log(rows)
         if validate and self.step < self.cfg.train.steps:
             atomic_write(self.resume_path, lambda p: torch.save(self.snapshot(), p))
-        return row
+        return rows[-1]
 
     def validate(self) -> float:
         """Mean clean return on validation episodes; keeps the best checkpoint."""
@@ -214,7 +256,7 @@ class Trainer:
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
         self.resume_path.unlink(missing_ok=True)
-        for e in (self.env, *self.val_envs):
+        for e in (*self.envs, *self.val_envs):
             e.close()
 
     # -- files -----------------------------------------------------------------------------
@@ -226,14 +268,15 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
                 "version": __version__, "run_id": run_id(self.cfg),
-                "modalities": contract(self.env).modalities, "torch": torch.__version__,
+                "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,
                 "device": str(self.device)}
         atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2, default=str))
 
-    def write_log(self, row: dict[str, Any]) -> None:
-        for k, v in row.items():
-            if k not in ("step", "episode") and isinstance(v, float) and not math.isnan(v):
-                self.writer.add_scalar(k, v, self.step)
+    def write_log(self, rows: list[dict[str, Any]]) -> None:
+        for row in rows:
+            for k, v in row.items():
+                if k not in ("step", "episode") and isinstance(v, float) and not math.isnan(v):
+                    self.writer.add_scalar(k, v, self.step)
         frame = pd.DataFrame(self.rows)
         atomic_write(self.run_dir / "log.csv", lambda p: frame.to_csv(p, index=False))
 
@@ -253,10 +296,10 @@ class Trainer:
         """Everything a continued run needs to match an uninterrupted one, bit for bit."""
         state = {"agent": self.agent.state_dict(),
                  "optim": {k: o.state_dict() for k, o in self.agent.optimizers().items()},
-                 "replay": self.replay.state_dict(),
+                 "replay": [r.state_dict() for r in self.replays],
                  "env_rng": self.env_rng.bit_generator.state,
                  "act_rng": self.act_rng.bit_generator.state,
-                 "replay_rng": self.replay.rng.bit_generator.state,
+                 "replay_rng": [r.rng.bit_generator.state for r in self.replays],
                  "torch_rng": torch.get_rng_state(), "step": self.step,
                  "episode": self.episode, "best": self.best, "rows": self.rows}
         assert tuple(state) == self.keys_to_save
@@ -269,13 +312,23 @@ class Trainer:
         self.agent.load_state_dict(state["agent"])
         for name, opt in self.agent.optimizers().items():
             opt.load_state_dict(state["optim"][name])
-        self.replay.load_state_dict(state["replay"])
+        if len(state["replay"]) != len(self.replays):
+            raise ValueError(f"{self.resume_path}: snapshot of {len(state['replay'])} "
+                             f"env copies, config asks {len(self.replays)}")
+        for r, rs, gs in zip(self.replays, state["replay"], state["replay_rng"], strict=True):
+            r.load_state_dict(rs)
+            r.rng.bit_generator.state = gs
         self.env_rng.bit_generator.state = state["env_rng"]
         self.act_rng.bit_generator.state = state["act_rng"]
-        self.replay.rng.bit_generator.state = state["replay_rng"]
         torch.set_rng_state(state["torch_rng"])
         self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
         self.rows = state["rows"]
+
+
+def _concat(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One batch from several (nested dicts of arrays, concatenated along the batch)."""
+    return {k: (_concat([p[k] for p in parts]) if isinstance(v, dict)
+                else np.concatenate([p[k] for p in parts])) for k, v in parts[0].items()}
 
 
 def _lookup(d: dict[str, Any], dotted: str) -> Any:

@@ -76,6 +76,15 @@ def digests(model: str, critic: str, root: Path) -> dict[str, str]:
     return out
 
 
+def test_config_hashes_of_existing_run_folders_do_not_move():
+    """Run folders are keyed by this hash: a new config key must not change it at its
+    default, or every existing run would be refused as "another config"."""
+    from mmbench.config import config_hash
+    assert config_hash(resolve({})) == "c1576f997756"
+    assert config_hash(resolve({"model": {"name": "concat"}, "train": {"steps": 5}})) == \
+        "50cfa3faf12f"
+
+
 def test_tiny_runs_give_the_pinned_numbers(tmp_path):
     for (model, critic), want in PINNED.items():
         got = digests(model, critic, tmp_path / f"{model}-{critic}")

@@ -38,7 +38,7 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
     """Train, optionally crash right after the n-th snapshot, rerun; return the trainer's
     snapshot taken just before it finished."""
     seen = {}
-    real_finish, real_end = T.Trainer.finish, T.Trainer.end_of_episode
+    real_finish, real_end = T.Trainer.finish, T.Trainer.end_of_episodes
     crashes = {"left": crash_after_snapshots}
 
     def finish(self):
@@ -54,7 +54,7 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
         return row
 
     monkeypatch.setattr(T.Trainer, "finish", finish)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episode)
     if crash_after_snapshots:
         with pytest.raises(KeyboardInterrupt):
             T.train(cfg, out, progress=False)
@@ -67,9 +67,10 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
     return seen["state"]
 
 
-@pytest.mark.parametrize("model", ["concat", "amdf"])
-def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model):
-    cfg = _cfg()
+@pytest.mark.parametrize("model,envs", [("concat", 1), ("amdf", 1), ("concat", 2)])
+def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model,
+                                                              envs):
+    cfg = _cfg(envs=envs)
     cfg["model"]["name"] = model  # amdf: a recurrent model, its state carried in collection
     whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
     cut = _final_state(monkeypatch, cfg, tmp_path / "cut", crash_after_snapshots=2)
@@ -136,3 +137,28 @@ def test_same_seed_same_weights(tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     la, lb = pd.read_csv(a / "log.csv"), pd.read_csv(b / "log.csv")
     pd.testing.assert_frame_equal(la, lb)
+
+
+def test_env_copies_side_by_side_make_the_same_updates_per_transition(tmp_path, monkeypatch):
+    from mmbench.sac import SAC
+
+    counts = {}
+    real = SAC.update
+
+    for n in (1, 2):
+        calls = []
+
+        def update(self, batch, calls=calls):
+            calls.append(batch.action.shape[0])
+            return real(self, batch)
+
+        monkeypatch.setattr(SAC, "update", update)
+        run = T.train(_cfg(envs=n, steps=200), tmp_path / f"n{n}", progress=False)
+        counts[n] = calls
+        log = pd.read_csv(run / "log.csv")
+        assert log["step"].iloc[-1] == 200 and len(log) == 4  # 50-step episodes
+        assert log["step"].tolist() == ([50, 100, 150, 200] if n == 1 else [100, 100, 200, 200])
+        snap_replays = [len(r) for r in T.Trainer(_cfg(envs=n), tmp_path / "x").replays]
+        assert len(snap_replays) == n
+    assert len(counts[1]) == len(counts[2]) == 200 - 60 + 1
+    assert set(counts[1]) == set(counts[2]) == {16}  # the batch size, drawn from both streams

@@ -167,20 +167,33 @@ def evaluate(
 def report(
     results: Annotated[Path, typer.Option(help="results folder or Parquet file")] =
         Path("results"),
-    format: Annotated[str, typer.Option(help="markdown | latex")] = "markdown",
+    format: Annotated[str, typer.Option(help="markdown | latex | html")] = "markdown",
     out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
-    figures: Annotated[Path | None, typer.Option(help="folder for severity plots")] = None,
+    figures: Annotated[Path | None, typer.Option(
+        help="folder for the figures (PNG and PDF)")] = None,
+    compare: Annotated[str | None, typer.Option(
+        help="'published': ours next to the paper's numbers, cell by cell")] = None,
+    standalone: Annotated[bool, typer.Option(
+        help="LaTeX: a whole document that compiles")] = False,
+    runs: Annotated[Path | None, typer.Option(
+        help="folder searched for run folders (log.csv): learning curves")] = None,
+    seed: Annotated[int, typer.Option(help="bootstrap seed")] = 0,
+    bootstrap: Annotated[int, typer.Option(help="bootstrap resamples")] = 2000,
 ) -> None:
-    """The paper's tables (mean ± std over seeds) from the results store."""
-    from mmbench.report import FORMATS, render
+    """The paper's tables, statistics, claims and figures from the results store."""
+    from mmbench.report import check_options, load_results, render
     from mmbench.report import figures as make_figures
-    from mmbench.store import read_results
 
-    with _Guard():
-        if format not in FORMATS:
-            raise ValueError(f"format '{format}'; valid choices: {', '.join(FORMATS)}")
-        df = read_results(results)
-        text = render(df, format)
+    with _Guard():  # everything is checked and made before anything is written
+        check_options(format, compare)
+        if bootstrap < 100:
+            raise ValueError(f"--bootstrap {bootstrap}: must be >= 100")
+        if runs is not None and not runs.is_dir():
+            raise FileNotFoundError(f"--runs '{runs}' is not a folder")
+        df = load_results(results)
+        text = render(df, format, compare_with=compare, standalone=standalone, seed=seed,
+                      reps=bootstrap, runs=runs, source=str(results),
+                      figures_dir=figures if format == "html" else None)
     if out is None:
         sys.stdout.write(text)
     else:
@@ -188,8 +201,10 @@ def report(
         out.write_text(text)
         console.print(f"report: {out}")
     if figures is not None:
-        for p in make_figures(df, figures):
-            console.print(f"figure: {p}")
+        paths = (sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
+                 if format == "html" else make_figures(df, figures, runs))
+        for p in paths:
+            console.print(f"figure: {p}", highlight=False)
 
 
 @app.command()

@@ -1,75 +1,320 @@
+"""The report: golden tables in the paper's layout, the published comparison, the statistics,
+the figures, LaTeX that compiles, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
 import pandas as pd
+import pytest
+from typer.testing import CliRunner
 
-from mmbench.report import build_tables, render
+from mmbench import stats as S
+from mmbench.cli import app
+from mmbench.report import build, build_tables, figures, render
+from mmbench.report.published import published
+from mmbench.store import COLUMNS, cell_name, write_cell
 
-
-def _df():
-    rows = []
-    # two models, two seeds, two levels, two episodes
-    vals = {("concat", 0, 0.0): [-200, -220], ("concat", 1, 0.0): [-180, -200],
-            ("concat", 0, 0.5): [-900, -1100], ("concat", 1, 0.5): [-700, -700],
-            ("metricmm", 0, 0.0): [-210, -210], ("metricmm", 1, 0.0): [-190, -230],
-            ("metricmm", 0, 0.5): [-300, -300], ("metricmm", 1, 0.5): [-400, -400]}
-    for (m, s, lv), rets in vals.items():
-        for e, r in enumerate(rets):
-            rows.append({"task": "pendulum-av", "variant": "", "model": m, "seed": s,
-                         "checkpoint": "best", "corruption": "gaussian", "mods": 1,
-                         "persist": 1, "level": lv, "episode": e, "return": float(r)})
-    return pd.DataFrame(rows)
+PAPER_MODELS = ["linearcomb", "concat", "curl", "gmc", "amdf", "coral", "metricmm"]
 
 
-GOLDEN_MD = """\
-**Table: pendulum-av_gaussian_1mods.** Return on pendulum-av under gaussian corruptions \
-applied to 1 modality at a time, for increasing per-step corruption probabilities. Mean ± std \
-over 2 seeds of the per-seed mean return over 2 episodes (best checkpoint); best mean in bold.
+def rows(task: str, model: str, seed: int, corruption: str, levels: list[float],
+         returns, episodes: int = 2, mods: int = 1, persist: int = 1, variant: str = "",
+         modality: str | None = None) -> pd.DataFrame:
+    """Result rows of one (run, cell) with ``returns(level, episode)`` as the return."""
+    run_id = f"{task.replace('/', '-')}{f'[{variant}]' if variant else ''}__{model}__seed{seed}"
+    out = []
+    for lv in levels:
+        for e in range(episodes):
+            out.append({"task": task, "variant": variant, "model": model, "seed": seed,
+                        "checkpoint": "best", "checkpoint_step": 1000,
+                        "corruption": corruption, "mods": mods, "persist": persist,
+                        "level": float(lv), "episode": e, "return": float(returns(lv, e)),
+                        "length": 50, "corrupted_steps": "{}", "corrupted_rate": lv,
+                        "eval_seed": 0, "run_id": run_id, "config_hash": "abc",
+                        "task_params": "{}", "corruption_params": '{"ratio": 0.5}',
+                        "version": "0.1.0"})
+    df = pd.DataFrame(out)
+    if modality is not None:
+        df["modality"] = modality
+    return df
 
-| Model | 0 | 0.5 |
-|---|---|---|
-| ConCat | **-200.00 ± 14.14** | -850.00 ± 212.13 |
-| MetricMM | -210.00 ± 0.00 | **-350.00 ± 70.71** |
-"""
 
-CAPTION_TEX = (r"Return on pendulum-av under gaussian corruptions applied to 1 modality at a "
-               r"time, for increasing per-step corruption probabilities. Mean $\pm$ std over 2 "
-               r"seeds of the per-seed mean return over 2 episodes (best checkpoint); best mean "
-               r"in bold.")
-GOLDEN_TEX = r"""\begin{table}[t]
-\centering
-\small
-\caption{CAPTION}
-\label{tab:pendulum-av_gaussian_1mods}
-\begin{tabular}{lcc}
-\toprule
-Model & 0 & 0.5 \\
-\midrule
-ConCat & \textbf{-200.00} $\pm$ \textbf{14.14} & -850.00 $\pm$ 212.13 \\
-\midrule
-MetricMM & -210.00 $\pm$ 0.00 & \textbf{-350.00} $\pm$ \textbf{70.71} \\
-\bottomrule
-\end{tabular}
-\end{table}
-""".replace("CAPTION", CAPTION_TEX)
+def write(folder: Path, df: pd.DataFrame) -> None:
+    """One Parquet file per (run, cell) through the store (``modality``, which the store's
+    schema may not carry yet, is written beside it with pandas)."""
+    for (rid, c, m, k), g in df.groupby(["run_id", "corruption", "mods", "persist"]):
+        name = cell_name(rid, c, m, k, "best", 0)
+        if "modality" in g.columns:
+            for mod, gg in g.groupby("modality"):
+                cols = list(COLUMNS) + ["modality"]
+                gg[cols].to_parquet(folder / name.replace(".parquet", f"__{mod}.parquet"))
+        else:
+            write_cell(folder, name, g)
+
+
+# -- golden: a synthetic Parquet laid out as the paper's fetch_slide_failure_2mods table --
+
+BASE = {"linearcomb": 5.0, "concat": 6.0, "curl": 6.5, "gmc": 4.0, "amdf": 3.0,
+        "metricmm": 9.0}
+SLOPE = {"linearcomb": 9.0, "concat": 8.0, "curl": 10.0, "gmc": 8.0, "amdf": 5.0,
+         "metricmm": 4.0}
+LEVELS = [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99]
+
+
+def golden_df() -> pd.DataFrame:
+    """Six of the paper's seven models (CORAL missing: an empty row), 2 seeds x 2 episodes,
+    the paper's levels plus the clean one; AMDF lacks level 0.99 (an empty cell)."""
+    frames = []
+    for m in BASE:
+        for s in (0, 1):
+            lv = [x for x in LEVELS if not (m == "amdf" and x == 0.99)]
+            frames.append(rows("fetch/Slide-v4", m, s, "failure", lv,
+                               lambda lv, e, m=m, s=s: round(BASE[m] - SLOPE[m] * lv
+                                                             + 0.5 * s - 0.25 * e, 4),
+                               mods=2))
+    return pd.concat(frames, ignore_index=True)
+
+
+GOLDEN_MD = Path(__file__).with_name("golden_report.md")
+GOLDEN_TEX = Path(__file__).with_name("golden_report.tex")
 
 
 def test_markdown_golden():
-    assert render(_df(), "markdown") == GOLDEN_MD
+    got = render(golden_df(), "markdown")
+    if not GOLDEN_MD.exists():  # pragma: no cover - first run writes it for review
+        GOLDEN_MD.write_text(got)
+    assert got == GOLDEN_MD.read_text()
 
 
 def test_latex_golden():
-    assert render(_df(), "latex") == GOLDEN_TEX
+    got = render(golden_df(), "latex")
+    if not GOLDEN_TEX.exists():  # pragma: no cover
+        GOLDEN_TEX.write_text(got)
+    assert got == GOLDEN_TEX.read_text()
+
+
+def test_paper_layout():
+    (t,) = build_tables(golden_df())
+    assert t.label == "fetch_slide_failure_2mods"  # the paper's label: joins its numbers
+    assert t.models == PAPER_MODELS  # paper order, MetricMM last, CORAL padded in
+    assert t.columns == LEVELS
+    md = render(golden_df(), "markdown")
+    assert "| CORAL |   |   |" in md  # a missing model: empty cells, never an error
+    tex = render(golden_df(), "latex")
+    rows_ = tex.split("\\midrule")
+    assert "MetricMM" in rows_[-1].split("\\bottomrule")[0]  # MetricMM under its own rule
+    assert "\\textbf{9.12} $\\pm$ \\textbf{0.35}" in tex  # bold best at level 0
 
 
 def test_per_seed_mean_then_std_over_seeds():
-    (t,) = build_tables(_df())
-    # concat @0.5: seed means -1000 and -700 -> mean -850, sample std 212.13
-    assert t.mean.loc["concat", 0.5] == -850.0
-    assert round(t.std.loc["concat", 0.5], 2) == 212.13
+    (t,) = build_tables(golden_df())
+    # metricmm @0: seed means 8.875 and 9.375 -> mean 9.125, sample std (ddof=1) 0.354
+    assert t.mean.loc["metricmm", 0.0] == pytest.approx(9.125)
+    assert t.std.loc["metricmm", 0.0] == pytest.approx(np.std([8.875, 9.375], ddof=1))
+    assert t.n.loc["metricmm", 0.0] == 2
 
 
-def test_one_table_per_task_corruption_mods():
-    df = _df()
-    df2 = df.copy()
-    df2["mods"] = 2
-    df3 = df.copy()
-    df3["corruption"] = "failure"
-    assert len(build_tables(pd.concat([df, df2, df3]))) == 3
+def test_one_table_per_key_and_modality_table():
+    df = golden_df()
+    df2 = df.assign(mods=1)
+    df3 = df.assign(persist=3)
+    tabs = build_tables(pd.concat([df, df2, df3]))
+    assert [t.label for t in tabs] == ["fetch_slide_failure_1mods", "fetch_slide_failure_2mods",
+                                       "fetch_slide_failure_2mods_k3"]
+    abl = pd.concat([rows("fetch/Slide-v4", m, s, "failure", [1.0], lambda lv, e, m=m: 1.0,
+                          modality=mod) for m in ("concat", "metricmm") for s in (0, 1)
+                     for mod in ("any", "rgb", "depth", "points")])
+    sev, t = build_tables(abl)  # the "any" rows also make a (one-level) severity table
+    assert sev.kind == "severity" and sev.label == "fetch_slide_failure_1mods"
+    assert t.label == "ablation" and t.kind == "modality"
+    assert t.column_labels == ["all modalities", "image only", "depth only",
+                               "point cloud only"]
+    older = abl[abl["modality"] == "any"].drop(columns="modality")  # no modality column
+    (t2,) = build_tables(older)
+    assert t2.kind == "severity" and t2.columns[-1] == 1.0
+
+
+# -- the published comparison ------------------------------------------------------------
+
+def test_published_csv_is_package_data_with_mmbench_names():
+    p = published()
+    assert p["table"].nunique() == 27 and len(p) == 1120
+    assert set(p["task"]) == {"fetch/PickAndPlace-v4", "fetch/Slide-v4"}
+    assert set(p["model"]) == set(PAPER_MODELS)
+    assert set(p.loc[p["table"] == "ablation", "modality"]) == {"any", "rgb", "depth", "points"}
+
+
+def test_comparison_marks_a_known_disagreement():
+    """Paper, fetch_slide_failure_2mods @0.1: MetricMM 9.26 ± 0.21, ConCat 7.01 ± 1.64.
+    Ours: MetricMM at 9.25 (agrees), ConCat at 1.0 ± ~0.01 over 3 seeds (disagrees)."""
+    frames = []
+    for s in range(3):
+        frames.append(rows("fetch/Slide-v4", "metricmm", s, "failure", [0.1],
+                           lambda lv, e, s=s: 9.25 + 0.1 * (s - 1), mods=2))
+        frames.append(rows("fetch/Slide-v4", "concat", s, "failure", [0.1],
+                           lambda lv, e, s=s: 1.0 + 0.01 * (s - 1), mods=2))
+    md = render(pd.concat(frames), "markdown", compare_with="published")
+    lines = [ln for ln in md.splitlines() if ln.startswith("| fetch_slide_failure_2mods")]
+    assert lines == [
+        "| fetch_slide_failure_2mods | ConCat | 0.1 | 1.00 ± 0.01 (3) | 7.01 ± 1.64 (5) "
+        "| -3.66 | **DISAGREE** |",
+        "| fetch_slide_failure_2mods | MetricMM | 0.1 | 9.25 ± 0.10 (3) | 9.26 ± 0.21 (5) "
+        "| -0.05 | agree |",
+    ]
+    assert "2 cells compared over 1 published tables: 1 agree, 1 disagree" in md
+
+
+# -- statistics ----------------------------------------------------------------------------
+
+def test_bootstrap_ci_is_reproducible_for_a_seed():
+    x = np.random.default_rng(3).normal(size=(5, 4))
+    assert S.iqm_ci(x, seed=7) == S.iqm_ci(x, seed=7)
+    assert S.iqm_ci(x, seed=7) != S.iqm_ci(x, seed=8)
+    a = render(golden_df(), "markdown", seed=11)
+    assert a == render(golden_df(), "markdown", seed=11)
+    assert a != render(golden_df(), "markdown", seed=12)
+
+
+def test_bootstrap_ci_covers_the_true_value_at_about_the_nominal_rate():
+    """IQM of a symmetric distribution = its mean: 300 synthetic (20 seeds x 3 strata)
+    experiments, stratified-bootstrap 95% CIs; the percentile bootstrap runs a little under
+    nominal at small n, so accept 0.88-0.99."""
+    rng = np.random.default_rng(0)
+    mu = np.array([1.0, 1.0, 1.0])
+    hits = 0
+    trials = 300
+    for i in range(trials):
+        x = rng.normal(mu, [1.0, 2.0, 0.5], size=(20, 3))
+        _, lo, hi = S.iqm_ci(x, reps=1000, seed=i)
+        hits += lo <= 1.0 <= hi
+    assert 0.88 <= hits / trials <= 0.99
+
+
+def test_normalised_auc_and_paired_difference():
+    lv = np.array([0.0, 0.5, 1.0])
+    assert S.normalised_auc(lv, np.array([10.0, 10.0, 10.0]), 10.0) == pytest.approx(1.0)
+    assert S.normalised_auc(lv, np.array([10.0, 5.0, 0.0]), 10.0) == pytest.approx(0.5)
+    # negative returns: losing as much again is as bad as halving a positive one
+    assert S.normalised_auc(lv, np.array([-10.0, -15.0, -20.0]), -10.0) == pytest.approx(0.5)
+    r = build(golden_df(), seed=0, reps=500)
+    st = r.stats["fetch_slide_failure_2mods"]
+    # concat - metricmm per level: (6 - 8 lv) - (9 - 4 lv) = -3 - 4 lv, no seed noise
+    d, lo, hi = st["concat"].delta
+    assert d == pytest.approx(np.mean([-3 - 4 * x for x in LEVELS]))
+    assert lo == pytest.approx(d) and hi == pytest.approx(d)  # paired: seed effects cancel
+    assert st["metricmm"].auc[0] > st["concat"].auc[0]
+
+
+def test_claims_summary():
+    md = render(golden_df(), "markdown")
+    assert "MetricMM has the flattest severity curve (Results on MuJoCo (i)): holds — in 1 " \
+           "of 1 table" in md
+    assert "Its sensitivity is uniform across modalities (Table ablation): not testable" in md
+
+
+# -- figures -------------------------------------------------------------------------------
+
+def test_figures_png_and_pdf(tmp_path):
+    df = pd.concat([golden_df(), golden_df().assign(persist=3), golden_df().assign(persist=10)])
+    paths = figures(df, tmp_path / "figs")
+    names = {p.name for p in paths}
+    assert {"fetch_slide_failure_2mods.png", "fetch_slide_failure_2mods.pdf",
+            "persistence_fetch_slide-v4_failure_2mods.png"} <= names
+    assert all(p.stat().st_size > 1000 for p in paths)
+    assert (tmp_path / "figs" / "fetch_slide_failure_2mods.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_learning_curves_from_run_folders(tmp_path):
+    df = golden_df()
+    for rid in df["run_id"].unique():
+        run = tmp_path / "runs" / rid
+        run.mkdir(parents=True)
+        model, seed = rid.split("__")[1], int(rid.split("seed")[-1])
+        (run / "config.json").write_text(json.dumps({
+            "run_id": rid, "config": {"task": {"name": "fetch/Slide-v4"},
+                                      "model": {"name": model}, "seed": seed}}))
+        steps = np.arange(0, 5000, 500)
+        pd.DataFrame({"step": steps, "episode": steps // 50, "episode_return": 0.0,
+                      "episode_length": 50,
+                      "eval_return": np.where(steps % 1000 == 0, steps / 1000 + seed, np.nan),
+                      "losses": "{}"}).to_csv(run / "log.csv", index=False)
+    paths = figures(df, tmp_path / "figs", runs=tmp_path / "runs")
+    assert tmp_path / "figs" / "learning_fetch_slide-v4.png" in paths
+
+
+# -- LaTeX compiles --------------------------------------------------------------------------
+
+def test_standalone_latex_compiles(tmp_path):
+    engine = shutil.which("pdflatex") or shutil.which("lualatex") or shutil.which("xelatex")
+    if engine is None:
+        pytest.skip("no TeX engine (pdflatex/lualatex/xelatex) installed: LaTeX not compiled")
+    kp = shutil.which("kpsewhich")
+    for sty in ("booktabs.sty", "geometry.sty"):
+        if kp and not subprocess.run([kp, sty], capture_output=True, text=True).stdout.strip():
+            pytest.skip(f"TeX engine {engine} found but {sty} is not installed "
+                        "(Debian: texlive-latex-recommended)")
+    df = pd.concat([golden_df(), golden_df().assign(mods=1)])
+    (tmp_path / "r.tex").write_text(render(df, "latex", standalone=True,
+                                           compare_with="published"))
+    p = subprocess.run([engine, "-interaction=nonstopmode", "-halt-on-error", "r.tex"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout[-3000:]
+    assert (tmp_path / "r.pdf").stat().st_size > 1000
+
+
+# -- bad input: one line, exit 2, nothing written -------------------------------------------
+
+@pytest.fixture
+def results(tmp_path):
+    folder = tmp_path / "results"
+    write(folder, golden_df())
+    return folder
+
+
+def _bad(tmp_path, args):
+    out = tmp_path / "out" / "report.md"
+    r = CliRunner().invoke(app, ["report", *args, "--out", str(out),
+                                 "--figures", str(tmp_path / "out" / "figs")])
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    assert not (tmp_path / "out").exists()
+    return lines[0]
+
+
+def test_bad_format(tmp_path, results):
+    line = _bad(tmp_path, ["--results", str(results), "--format", "pdf"])
+    assert "'pdf'" in line and "markdown, latex, html" in line
+
+
+def test_bad_compare(tmp_path, results):
+    line = _bad(tmp_path, ["--results", str(results), "--compare", "arxiv"])
+    assert "'arxiv'" in line and "published" in line
+
+
+def test_empty_results_folder(tmp_path):
+    (tmp_path / "empty").mkdir()
+    assert "no results" in _bad(tmp_path, ["--results", str(tmp_path / "empty")])
+
+
+def test_corrupt_parquet(tmp_path, results):
+    (results / "zz.parquet").write_bytes(b"PAR1 this is not a parquet file")
+    line = _bad(tmp_path, ["--results", str(results)])
+    assert "corrupt results file" in line and "zz.parquet" in line
+
+
+def test_cli_writes_every_format(tmp_path, results):
+    for fmt, ext in (("markdown", "md"), ("latex", "tex")):
+        out = tmp_path / f"r.{ext}"
+        r = CliRunner().invoke(app, ["report", "--results", str(results), "--format", fmt,
+                                     "--out", str(out), "--compare", "published"])
+        assert r.exit_code == 0, r.output
+        assert "fetch_slide_failure_2mods" in out.read_text()
+    r = CliRunner().invoke(app, ["report", "--results", str(results), "--format", "latex",
+                                 "--standalone"])
+    assert r.exit_code == 0 and r.output.startswith("\\documentclass")

@@ -1,0 +1,283 @@
+"""The paper's figures with matplotlib, each as PNG and PDF.
+
+* ``<label>.png`` — one severity curve per table: mean over seeds, a ± std band, one line
+  per model (the same colour for a model in every figure);
+* ``mujoco_grid`` — the paper's MuJoCo figure: rows = corruption families, one panel per
+  task (one modality corrupted at a time);
+* ``persistence_<task>_<family>_<mods>mods`` — persistent faults, one panel per K (3, 10);
+* ``pendulum_ablation_<family>`` — MetricMM against its two loss ablations;
+* ``pendulum_stochastic_<family>`` — one panel per dynamics-noise variant (sigma);
+* ``learning_<task>`` — clean validation return vs environment steps from each run's
+  ``log.csv``, mean and ± std band over seeds (needs the run folders: ``runs``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mmbench.report.load import Run, find_runs
+from mmbench.report.names import (
+    BASELINE_ORDER,
+    MUJOCO_ORDER,
+    OURS_ORDER,
+    display,
+    family_display,
+    order_models,
+    task_display,
+)
+from mmbench.report.tables import Table, build_tables
+
+_PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+            "#bcbd22", "#17becf", "#d62728"]
+
+
+def colour(model: str) -> str:
+    known = BASELINE_ORDER + OURS_ORDER
+    if model == "metricmm":
+        return "#d62728"  # ours: red in every figure
+    i = known.index(model) if model in known else len(known) + sum(map(ord, model))
+    return _PALETTE[i % (len(_PALETTE) - 1)]
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    plt.rcParams.update({"font.size": 8, "axes.titlesize": 8, "legend.fontsize": 7,
+                         "pdf.fonttype": 42, "svg.fonttype": "none"})
+    return plt
+
+
+def _curve(ax, t: Table, models: list[str] | None = None, style: str = "-",
+           label_suffix: str = "") -> None:
+    for m in models or t.models:
+        if m not in t.mean.index or t.mean.loc[m].isna().all():
+            continue
+        mu = t.mean.loc[m].to_numpy(float)
+        sd = np.nan_to_num(t.std.loc[m].to_numpy(float))
+        x = np.array(t.columns, float)
+        ok = ~np.isnan(mu)
+        ax.plot(x[ok], mu[ok], style, marker="o", ms=3, color=colour(m), lw=1.6 if
+                m == "metricmm" else 1.1, label=display(m) + label_suffix)
+        ax.fill_between(x[ok], (mu - sd)[ok], (mu + sd)[ok], color=colour(m), alpha=0.15,
+                        lw=0)
+    ax.grid(alpha=0.3)
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    fig.tight_layout()
+    paths = [out / f"{name}.png", out / f"{name}.pdf"]
+    fig.savefig(paths[0], dpi=130)
+    fig.savefig(paths[1])
+    return paths
+
+
+def _legend(fig, axes) -> None:
+    handles, labels = {}, []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    if labels:
+        fig.legend([handles[lab] for lab in labels], labels, loc="lower center",
+                   ncol=min(len(labels), 7), frameon=False, bbox_to_anchor=(0.5, 0.0))
+
+
+def severity_figures(tables: list[Table], out: Path) -> list[Path]:
+    plt = _plt()
+    paths = []
+    for t in tables:
+        if t.kind != "severity" or len(t.columns) < 2:
+            continue
+        fig, ax = plt.subplots(figsize=(4.8, 3.3))
+        _curve(ax, t)
+        ax.set_xlabel("corruption probability per step")
+        ax.set_ylabel("return")
+        k = t.key
+        ax.set_title(f"{task_display(str(k['task']), str(k['variant']))}: "
+                     f"{family_display(str(k['corruption']))}, {k['mods']} mod."
+                     + (f", K={k['persist']}" if k["persist"] != 1 else ""))
+        ax.legend(ncol=2)
+        paths += _save(fig, out, t.label)
+        plt.close(fig)
+    return paths
+
+
+def _pick(tables: list[Table], **key) -> Table | None:
+    for t in tables:
+        if t.kind == "severity" and all(t.key[k] == v for k, v in key.items()):
+            return t
+    return None
+
+
+def mujoco_grid(tables: list[Table], out: Path) -> list[Path]:
+    sev = [t for t in tables if t.kind == "severity" and str(t.key["task"]).startswith(
+        "mujoco/") and t.key["mods"] == 1 and t.key["persist"] == 1
+        and t.key["checkpoint"] == "best" and not t.key["variant"]]
+    if not sev:
+        return []
+    tasks = sorted({t.key["task"] for t in sev}, key=lambda x: (
+        MUJOCO_ORDER.index(x) if x in MUJOCO_ORDER else 99, x))
+    fams = sorted({t.key["corruption"] for t in sev})
+    plt = _plt()
+    fig, axes = plt.subplots(len(fams), len(tasks), squeeze=False,
+                             figsize=(2.6 * len(tasks), 2.1 * len(fams) + 0.6))
+    for i, f in enumerate(fams):
+        for j, task in enumerate(tasks):
+            ax = axes[i, j]
+            t = _pick(sev, task=task, corruption=f)
+            if t is None:
+                ax.set_axis_off()
+                continue
+            _curve(ax, t)
+            if i == 0:
+                ax.set_title(task_display(task))
+            if j == 0:
+                ax.set_ylabel(f"{family_display(f)}\nreturn")
+            if i == len(fams) - 1:
+                ax.set_xlabel("corruption probability")
+    _legend(fig, axes)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    paths = [out / "mujoco_grid.png", out / "mujoco_grid.pdf"]
+    fig.savefig(paths[0], dpi=110)
+    fig.savefig(paths[1])
+    plt.close(fig)
+    return paths
+
+
+def persistence(tables: list[Table], out: Path) -> list[Path]:
+    groups: dict[tuple, list[Table]] = {}
+    for t in tables:
+        if t.kind == "severity" and t.key["persist"] != 1 and t.key["checkpoint"] == "best":
+            k = (t.key["task"], t.key["variant"], t.key["corruption"], t.key["mods"])
+            groups.setdefault(k, []).append(t)
+    plt = _plt()
+    paths = []
+    for (task, variant, fam, mods), ts in sorted(groups.items(), key=str):
+        ts.sort(key=lambda t: t.key["persist"])
+        fig, axes = plt.subplots(1, len(ts), squeeze=False, sharey=True,
+                                 figsize=(3.4 * len(ts), 3.0))
+        for ax, t in zip(axes[0], ts, strict=True):
+            _curve(ax, t)
+            ax.set_title(f"{task_display(str(task), str(variant))}, "
+                         f"{family_display(str(fam))}: K = {t.key['persist']}")
+            ax.set_xlabel("corruption probability")
+        axes[0, 0].set_ylabel("return")
+        _legend(fig, axes)
+        fig.tight_layout(rect=(0, 0.1, 1, 1))
+        name = "_".join(["persistence", str(task).replace("/", "_"), str(variant), str(fam),
+                         f"{mods}mods"]).replace("__", "_").lower()
+        paths += [out / f"{name}.png", out / f"{name}.pdf"]
+        fig.savefig(paths[-2], dpi=130)
+        fig.savefig(paths[-1])
+        plt.close(fig)
+    return paths
+
+
+def pendulum_panels(tables: list[Table], out: Path) -> list[Path]:
+    plt = _plt()
+    paths = []
+    pend = [t for t in tables if t.kind == "severity" and t.key["task"] == "pendulum-av"
+            and t.key["persist"] == 1 and t.key["checkpoint"] == "best"]
+    ablations = {"metricmm-noinv", "metricmm-nometric"}
+    for t in pend:  # the loss ablation: MetricMM and its ablations only
+        ms = [m for m in OURS_ORDER if m in t.models]
+        if not ablations & set(ms) or "metricmm" not in ms:
+            continue
+        fig, ax = plt.subplots(figsize=(4.0, 3.0))
+        _curve(ax, t, ms)
+        ax.set_title(f"Pendulum loss ablation: {family_display(str(t.key['corruption']))}"
+                     + (f" ({t.key['variant']})" if t.key["variant"] else ""))
+        ax.set_xlabel("corruption probability")
+        ax.set_ylabel("return")
+        ax.legend()
+        name = "_".join(p for p in ("pendulum_ablation", str(t.key["variant"]),
+                                    str(t.key["corruption"]), f"{t.key['mods']}mods") if p)
+        paths += _save(fig, out, name.lower())
+        plt.close(fig)
+    by: dict[tuple, list[Table]] = {}
+    for t in pend:  # the stochastic pendulum: one panel per dynamics variant
+        by.setdefault((t.key["corruption"], t.key["mods"]), []).append(t)
+    for (fam, mods), ts in sorted(by.items(), key=str):
+        if len({t.key["variant"] for t in ts}) < 2:
+            continue
+        from mmbench.report.tables import _natural
+        ts.sort(key=lambda t: _natural((t.key["variant"],)))
+        fig, axes = plt.subplots(1, len(ts), squeeze=False, sharey=True,
+                                 figsize=(3.0 * len(ts), 3.0))
+        for ax, t in zip(axes[0], ts, strict=True):
+            _curve(ax, t)
+            ax.set_title(f"{t.key['variant'] or 'default'}: {family_display(str(fam))}")
+            ax.set_xlabel("corruption probability")
+        axes[0, 0].set_ylabel("return")
+        _legend(fig, axes)
+        fig.tight_layout(rect=(0, 0.1, 1, 1))
+        name = f"pendulum_stochastic_{fam}_{mods}mods".lower()
+        paths += [out / f"{name}.png", out / f"{name}.pdf"]
+        fig.savefig(paths[-2], dpi=130)
+        fig.savefig(paths[-1])
+        plt.close(fig)
+    return paths
+
+
+def learning_curves(runs: list[Run], out: Path) -> list[Path]:
+    """Clean validation return vs steps per (task, variant): mean and band over seeds."""
+    if not runs:
+        return []
+    plt = _plt()
+    paths = []
+    tasks = sorted({(r.task, r.variant) for r in runs})
+    for task, variant in tasks:
+        mine = [r for r in runs if (r.task, r.variant) == (task, variant)]
+        fig, ax = plt.subplots(figsize=(4.8, 3.2))
+        for m in order_models(list({r.model for r in mine})):
+            curves = []
+            for r in mine:
+                if r.model != m:
+                    continue
+                ev = r.log.dropna(subset=["eval_return"])
+                curves.append(ev.groupby("step")["eval_return"].mean().rename(r.seed))
+            if not curves:
+                continue
+            mat = pd.concat(curves, axis=1).sort_index()
+            mu = mat.mean(axis=1)
+            sd = mat.std(axis=1, ddof=1).fillna(0.0)
+            x = mat.index.to_numpy(float)
+            ax.plot(x, mu, color=colour(m), marker="o", ms=2.5,
+                    label=f"{display(m)} ({mat.shape[1]} seed{'s' if mat.shape[1] > 1 else ''})")
+            ax.fill_between(x, mu - sd, mu + sd, color=colour(m), alpha=0.15, lw=0)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("clean validation return")
+        ax.set_title(f"Learning curves: {task_display(task, variant)}")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        name = "_".join(p for p in ("learning", task.replace("/", "_"), variant) if p).lower()
+        paths += _save(fig, out, name)
+        plt.close(fig)
+    return paths
+
+
+def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = None,
+            tables: list[Table] | None = None) -> list[Path]:
+    """Every figure the results (and run folders) allow, PNG and PDF, into ``out_dir``.
+
+    ``runs``: a folder searched for run folders (their ``log.csv``), restricted to the runs
+    the results came from, or a list of already-found runs.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tables = build_tables(df) if tables is None else tables
+    paths = severity_figures(tables, out_dir)
+    paths += mujoco_grid(tables, out_dir)
+    paths += persistence(tables, out_dir)
+    paths += pendulum_panels(tables, out_dir)
+    if isinstance(runs, (str, Path)):
+        ids = set(df["run_id"].astype(str)) if "run_id" in df.columns else None
+        ids = ids if ids and ids != {""} else None
+        runs = find_runs(Path(runs), ids)
+    paths += learning_curves(list(runs or []), out_dir)
+    return paths

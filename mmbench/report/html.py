@@ -1,0 +1,132 @@
+"""One self-contained HTML page: a header saying what was run, every table with its
+statistics, the published comparison, the claims and every figure (PNG embedded as data
+URIs, inline CSS, no script, nothing fetched)."""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path
+
+import pandas as pd
+
+from mmbench.report.claims import METHOD, Claim
+from mmbench.report.names import OURS_ORDER, display
+from mmbench.report.published import HEAD, NOTE, _rows, summary_line
+from mmbench.report.tables import STATS_NOTE, ModelStats, Table, best_mask, cell_parts, stats_rows
+
+CSS = """
+body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;
+max-width:1200px;padding:0 1.5em 3em;color:#222}
+h1{margin-top:1em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:.6em 0 .3em;font-variant-numeric:tabular-nums}
+th,td{padding:.22em .6em;text-align:center;white-space:nowrap}
+th:first-child,td:first-child{text-align:left}
+thead th{border-top:2px solid #222;border-bottom:1px solid #222}
+tbody tr:last-child td{border-bottom:2px solid #222}
+tr.rule td{border-top:1px solid #222}
+caption{caption-side:top;text-align:left;font-size:.95em;max-width:1100px;white-space:normal;
+margin-bottom:.3em}
+.note{font-size:.85em;color:#555;max-width:1100px}
+.bad{background:#fde2e2;font-weight:bold}
+dl.meta{display:grid;grid-template-columns:max-content 1fr;gap:.15em 1em}
+dl.meta dt{font-weight:bold}dl.meta dd{margin:0}
+figure{display:inline-block;margin:.5em;vertical-align:top}
+figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:.85em;color:#555}
+nav a{margin-right:1em}
+"""
+
+
+def _e(s: object) -> str:
+    return html.escape(str(s))
+
+
+def _table(t: Table) -> str:
+    best = best_mask(t)
+    out = [f'<table id="tab-{_e(t.label)}"><caption><b>Table {_e(t.label)}.</b> '
+           f"{_e(t.caption)}</caption><thead><tr><th>Model</th>"]
+    out += [f"<th>{_e(c)}</th>" for c in t.column_labels]
+    out.append("</tr></thead><tbody>")
+    ours_started = False
+    for m in t.models:
+        rule = m in OURS_ORDER and not ours_started and any(x not in OURS_ORDER
+                                                            for x in t.models)
+        ours_started = ours_started or m in OURS_ORDER
+        out.append(f'<tr{" class=rule" if rule else ""}><td>{_e(display(m))}</td>')
+        for c in t.columns:
+            p = cell_parts(t, m, c)
+            s = "" if p is None else (f"{p[0]} ± {p[1]}" if p[1] else p[0])
+            out.append(f"<td>{'<b>' + _e(s) + '</b>' if best.loc[m, c] else _e(s)}</td>")
+        out.append("</tr>")
+    out.append(f'</tbody></table><p class="note">{_e(t.footer)}</p>')
+    return "".join(out)
+
+
+def _stats(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> str:
+    head, rows = stats_rows(t, st)
+    if not rows:
+        return ""
+    out = [f"<table><caption><i>Beyond the paper ({_e(t.label)}).</i></caption><thead><tr>"]
+    out += [f"<th>{_e(h)}</th>" for h in head] + ["</tr></thead><tbody>"]
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>")
+    out.append(f'</tbody></table><p class="note">{_e(STATS_NOTE.format(reps=reps, seed=seed))}'
+               "</p>")
+    return "".join(out)
+
+
+def _comparison(c: pd.DataFrame | None) -> str:
+    if c is None:
+        return ""
+    out = ['<h2 id="published">Compared with the published numbers</h2>',
+           f"<p>{_e(summary_line(c))}</p>"]
+    if not c.empty:
+        out.append("<table><thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in HEAD)
+                   + "</tr></thead><tbody>")
+        for r in _rows(c):
+            cls = ' class="bad"' if r[-1] == "DISAGREE" else ""
+            out.append("<tr>" + "".join(f"<td>{_e(x)}</td>" for x in r[:-1])
+                       + f"<td{cls}>{_e(r[-1])}</td></tr>")
+        out.append(f'</tbody></table><p class="note">{_e(NOTE)}</p>')
+    return "".join(out)
+
+
+def _claims(claims: list[Claim]) -> str:
+    items = "".join(f"<li><b>{_e(c.verdict)}</b>: {_e(c.sentence())}</li>" for c in claims)
+    return (f'<h2 id="claims">The paper\'s claims in these numbers</h2><ul>{items}</ul>'
+            f'<p class="note">{_e(METHOD)}</p>')
+
+
+def _figures(paths: list[Path]) -> str:
+    pngs = [p for p in paths if p.suffix == ".png"]
+    if not pngs:
+        return ('<h2 id="figures">Figures</h2><p>No figure: the results hold no severity '
+                "curve (fewer than two levels) and no run folder was given.</p>")
+    out = ['<h2 id="figures">Figures</h2>']
+    for p in pngs:
+        data = base64.b64encode(p.read_bytes()).decode("ascii")
+        out.append(f'<figure><img alt="{_e(p.stem)}" src="data:image/png;base64,{data}">'
+                   f"<figcaption>{_e(p.stem)}</figcaption></figure>")
+    return "".join(out)
+
+
+def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
+         comparison: pd.DataFrame | None, claims: list[Claim], figure_paths: list[Path],
+         header: dict[str, str], seed: int, reps: int) -> str:
+    meta = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in header.items())
+    body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
+            '<nav><a href="#tables">Tables</a><a href="#published">Published comparison</a>'
+            '<a href="#claims">Claims</a><a href="#figures">Figures</a></nav>',
+            '<h2 id="tables">Tables</h2>']
+    for t in tables:
+        body.append(_table(t))
+        body.append(_stats(t, stats.get(t.label, {}), seed, reps))
+    body.append(_comparison(comparison))
+    body.append(_claims(claims))
+    body.append(_figures(figure_paths))
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            f"<title>mmbench report</title><style>{CSS}</style></head><body>"
+            + "\n".join(body) + "</body></html>\n")
+

@@ -1,0 +1,103 @@
+"""Reading what a report is made from: the results store (Parquet) and run folders."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from mmbench.report.names import ANY
+
+#: a result row needs these to sit in a table; the rest of store.COLUMNS is optional
+REQUIRED = ["task", "model", "seed", "corruption", "mods", "level", "return"]
+
+
+def normalise(df: pd.DataFrame) -> pd.DataFrame:
+    """Fill what older or partial result rows lack: ``modality`` = ``any`` (results written
+    before the modality ablation), an empty variant, persistence 1, the best checkpoint."""
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise ValueError(f"result rows lack columns {missing}")
+    df = df.copy()
+    defaults = {"variant": "", "modality": ANY, "persist": 1, "checkpoint": "best",
+                "episode": 0, "eval_seed": 0, "corruption_params": "", "version": "",
+                "run_id": ""}
+    for col, val in defaults.items():
+        if col not in df.columns:
+            df[col] = val
+        df[col] = df[col].fillna(val)
+    for col in ("variant", "modality", "checkpoint", "task", "model", "corruption"):
+        df[col] = df[col].astype(str)
+    for col in ("seed", "mods", "persist", "episode", "eval_seed"):
+        df[col] = df[col].astype("int64")
+    df["level"] = df["level"].astype(float)
+    df["return"] = df["return"].astype(float)
+    return df
+
+
+def load_results(path: Path) -> pd.DataFrame:
+    """Every Parquet file of a results folder (or one file), each read on its own so that a
+    corrupt file is named; no file at all is an error, not an empty report."""
+    path = Path(path)
+    if path.is_file():
+        files = [path]
+    elif path.is_dir():
+        files = sorted(path.glob("*.parquet"))
+    else:
+        raise FileNotFoundError(f"results '{path}' not found (a folder of *.parquet files "
+                                "or one Parquet file)")
+    if not files:
+        raise FileNotFoundError(f"no results (*.parquet) under '{path}'")
+    frames = []
+    for f in files:
+        try:
+            frames.append(pd.read_parquet(f))
+        except Exception as e:  # pyarrow raises several types for a damaged file
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ValueError(f"corrupt results file '{f}': {first}") from None
+    df = pd.concat(frames, ignore_index=True)
+    if df.empty:
+        raise ValueError(f"results under '{path}' hold no rows")
+    return normalise(df)
+
+
+@dataclass
+class Run:
+    """One run folder: where its learning curve (``log.csv``) is."""
+    path: Path
+    run_id: str
+    task: str
+    variant: str
+    model: str
+    seed: int
+    log: pd.DataFrame
+
+
+def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
+    """Run folders under ``root`` (any depth: suites nest them as ``out/variant/run``),
+    recognised by ``config.json`` + ``log.csv``; only ``run_ids`` when given (those the
+    results came from)."""
+    runs = []
+    for cfg_path in sorted(Path(root).rglob("config.json")):
+        log = cfg_path.parent / "log.csv"
+        if not log.exists():
+            continue
+        try:
+            meta = json.loads(cfg_path.read_text())
+            cfg = meta["config"]
+            rid = meta.get("run_id", cfg_path.parent.name)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # not an mmbench run folder
+        if run_ids is not None and rid not in run_ids:
+            continue
+        try:
+            frame = pd.read_csv(log)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError):
+            continue
+        if not {"step", "eval_return"} <= set(frame.columns):
+            continue
+        runs.append(Run(cfg_path.parent, rid, cfg["task"]["name"], cfg.get("variant") or "",
+                        cfg["model"]["name"], int(cfg["seed"]), frame))
+    return runs

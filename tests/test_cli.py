@@ -94,8 +94,8 @@ def test_missing_run_folder(tmp_path):
 
 
 def test_bad_report_format(tmp_path):
-    _assert_error(["report", "--format", "html", "--results", str(tmp_path)],
-                  "format 'html'; valid choices: markdown, latex", tmp_path)
+    _assert_error(["report", "--format", "pdf", "--results", str(tmp_path)],
+                  "format 'pdf'; valid choices: markdown, latex, html", tmp_path)
 
 
 def test_bad_set_key(tmp_path):

@@ -49,12 +49,12 @@ def write(folder: Path, df: pd.DataFrame) -> None:
     schema may not carry yet, is written beside it with pandas)."""
     for (rid, c, m, k), g in df.groupby(["run_id", "corruption", "mods", "persist"]):
         name = cell_name(rid, c, m, k, "best", 0)
-        if "modality" in g.columns:
+        if "modality" in g.columns and g["modality"].notna().any():
             for mod, gg in g.groupby("modality"):
                 cols = list(COLUMNS) + ["modality"]
                 gg[cols].to_parquet(folder / name.replace(".parquet", f"__{mod}.parquet"))
         else:
-            write_cell(folder, name, g)
+            write_cell(folder, name, g.drop(columns="modality", errors="ignore"))
 
 
 # -- golden: a synthetic Parquet laid out as the paper's fetch_slide_failure_2mods table --

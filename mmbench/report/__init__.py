@@ -26,12 +26,14 @@ from mmbench.report.figures import figures
 from mmbench.report.load import Run, find_runs, load_results, normalise
 from mmbench.report.published import COMPARES, compare, comparison_latex, comparison_markdown
 from mmbench.report.tables import (
+    STATS_NOTE,
     ModelStats,
     Table,
     build_tables,
     stats_latex,
     stats_markdown,
     table_stats,
+    tex,
     to_latex,
     to_markdown,
 )
@@ -72,10 +74,10 @@ def build(df: pd.DataFrame, compare_with: str | None = None, seed: int = 0,
 
 
 def _markdown(r: Report) -> str:
-    parts = []
+    parts = [STATS_NOTE.format(reps=r.reps, seed=r.seed) + "\n"]
     for t in r.tables:
         parts.append(to_markdown(t))
-        s = stats_markdown(t, r.stats[t.label], r.seed, r.reps)
+        s = stats_markdown(t, r.stats[t.label])
         if s:
             parts.append(s)
     if r.comparison is not None:
@@ -98,10 +100,10 @@ PREAMBLE = r"""\documentclass[10pt]{article}
 
 
 def _latex(r: Report, standalone: bool) -> str:
-    parts = []
+    parts = [tex(STATS_NOTE.format(reps=r.reps, seed=r.seed)) + "\n"]
     for t in r.tables:
         parts.append(to_latex(t))
-        s = stats_latex(t, r.stats[t.label], r.seed, r.reps)
+        s = stats_latex(t, r.stats[t.label])
         if s:
             parts.append(s)
         if standalone:

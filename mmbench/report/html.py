@@ -71,8 +71,7 @@ def _stats(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> str:
     out += [f"<th>{_e(h)}</th>" for h in head] + ["</tr></thead><tbody>"]
     for r in rows:
         out.append("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>")
-    out.append(f'</tbody></table><p class="note">{_e(STATS_NOTE.format(reps=reps, seed=seed))}'
-               "</p>")
+    out.append("</tbody></table>")
     return "".join(out)
 
 
@@ -118,7 +117,8 @@ def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
     body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
             '<nav><a href="#tables">Tables</a><a href="#published">Published comparison</a>'
             '<a href="#claims">Claims</a><a href="#figures">Figures</a></nav>',
-            '<h2 id="tables">Tables</h2>']
+            '<h2 id="tables">Tables</h2>',
+            f'<p class="note">{_e(STATS_NOTE.format(reps=reps, seed=seed))}</p>']
     for t in tables:
         body.append(_table(t))
         body.append(_stats(t, stats.get(t.label, {}), seed, reps))

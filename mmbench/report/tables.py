@@ -348,8 +348,10 @@ def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[lis
     head = ["Model", "IQM [95% CI]"]
     if t.kind == "severity":
         head.append("norm. AUC [95% CI]")
-    head += ["Δ to MetricMM [95% CI]", f"Δ at {last} [95% CI]"]
-    if t.kind == "modality":
+    head.append("Δ to MetricMM [95% CI]")
+    if t.kind == "severity":
+        head.append(f"Δ at {last} [95% CI]")
+    else:
         head.append("spread over modalities")
     rows = []
     for m in t.models:
@@ -359,16 +361,18 @@ def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[lis
         r = [display(m), _ci(s.iqm)]
         if t.kind == "severity":
             r.append(_ci(s.auc, 3))
-        r += ["(reference)" if m == OURS else _ci(s.delta),
-              "(reference)" if m == OURS else _ci(s.delta_last)]
-        if t.kind == "modality":
+        r.append("(reference)" if m == OURS else _ci(s.delta))
+        if t.kind == "severity":
+            r.append("(reference)" if m == OURS else _ci(s.delta_last))
+        else:
             r.append("–" if np.isnan(s.spread) else f"{s.spread:.2f}")
         rows.append(r)
     return head, rows
 
 
 STATS_NOTE = (
-    "IQM: interquartile mean of the per-seed means over seeds x columns, percentile "
+    "Under each result table, statistics beyond the paper. IQM: interquartile mean of the "
+    "per-seed means over seeds x columns, percentile "
     "stratified-bootstrap 95% CI (seeds resampled within each column; Agarwal et al., 2021). "
     "norm. AUC: area under the return relative to the model's own clean return "
     "(1 + (R - R0)/|R0|), over the levels, divided by their span; 1 = flat, needs level 0. "
@@ -376,18 +380,17 @@ STATS_NOTE = (
     "mean over columns, bootstrap 95% CI over seeds. {reps} resamples, seed {seed}.")
 
 
-def stats_markdown(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> str:
+def stats_markdown(t: Table, st: dict[str, ModelStats]) -> str:
     head, rows = stats_rows(t, st)
     if not rows:
         return ""
     lines = [f"*Beyond the paper ({t.label}).*", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
-    lines += ["", STATS_NOTE.format(reps=reps, seed=seed)]
     return "\n".join(lines) + "\n"
 
 
-def stats_latex(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> str:
+def stats_latex(t: Table, st: dict[str, ModelStats]) -> str:
     head, rows = stats_rows(t, st)
     if not rows:
         return ""
@@ -397,7 +400,5 @@ def stats_latex(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> st
              f"\\begin{{tabular}}{{l{'c' * (len(head) - 1)}}}", "\\toprule",
              " & ".join(tex(h) for h in head) + " \\\\", "\\midrule"]
     lines += [" & ".join(tex(c) for c in r) + " \\\\" for r in rows]
-    lines += ["\\bottomrule", "\\end{tabular}",
-              f"\\par\\smallskip{{\\footnotesize {tex(STATS_NOTE.format(reps=reps, seed=seed))}"
-              "\\par}", "\\end{table}"]
+    lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
     return "\n".join(lines) + "\n"

@@ -50,7 +50,7 @@ def write(folder: Path, df: pd.DataFrame) -> None:
     for (rid, c, m, k), g in df.groupby(["run_id", "corruption", "mods", "persist"]):
         name = cell_name(rid, c, m, k, "best", 0)
         if "modality" in g.columns and g["modality"].notna().any():
-            for mod, gg in g.groupby("modality"):
+            for mod, gg in g.assign(modality=g["modality"].fillna("any")).groupby("modality"):
                 cols = list(COLUMNS) + ["modality"]
                 gg[cols].to_parquet(folder / name.replace(".parquet", f"__{mod}.parquet"))
         else:

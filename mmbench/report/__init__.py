@@ -65,9 +65,7 @@ def check_options(fmt: str, compare_with: str | None) -> None:
 def build(df: pd.DataFrame, compare_with: str | None = None, seed: int = 0,
           reps: int = S.REPS) -> Report:
     df = normalise(df)
-    tables = build_tables(df)
-    if not tables:
-        raise ValueError("the results hold no table")
+    tables = build_tables(df)  # no rows: no table (the CLI refuses an empty store first)
     stats = {t.label: table_stats(t, seed, reps) for t in tables}
     comp = compare(tables) if compare_with == "published" else None
     return Report(df, tables, stats, comp, evaluate_claims(tables, stats), seed, reps)

@@ -91,8 +91,8 @@ def severity_figures(tables: list[Table], out: Path) -> list[Path]:
     plt = _plt()
     paths = []
     for t in tables:
-        if t.kind != "severity" or len(t.columns) < 2:
-            continue
+        if t.kind != "severity" or int(t.mean.notna().any(axis=0).sum()) < 2:
+            continue  # a curve needs two levels with data
         fig, ax = plt.subplots(figsize=(4.8, 3.3))
         _curve(ax, t)
         ax.set_xlabel("corruption probability per step")

@@ -31,8 +31,9 @@ margin-bottom:.3em}
 .bad{background:#fde2e2;font-weight:bold}
 dl.meta{display:grid;grid-template-columns:max-content 1fr;gap:.15em 1em}
 dl.meta dt{font-weight:bold}dl.meta dd{margin:0}
-figure{display:inline-block;margin:.5em;vertical-align:top}
-figure img{max-width:100%;border:1px solid #eee}
+figure{display:inline-block;margin:.5em 1% .5em 0;vertical-align:top;width:48%}
+figure.wide{width:98%}
+figure img{width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.85em;color:#555}
 nav a{margin-right:1em}
 """
@@ -92,7 +93,8 @@ def _comparison(c: pd.DataFrame | None) -> str:
 
 
 def _claims(claims: list[Claim]) -> str:
-    items = "".join(f"<li><b>{_e(c.verdict)}</b>: {_e(c.sentence())}</li>" for c in claims)
+    items = "".join("<li>" + _e(c.sentence()).replace(
+        f": {_e(c.verdict)}", f": <b>{_e(c.verdict)}</b>", 1) + "</li>" for c in claims)
     return (f'<h2 id="claims">The paper\'s claims in these numbers</h2><ul>{items}</ul>'
             f'<p class="note">{_e(METHOD)}</p>')
 
@@ -105,7 +107,10 @@ def _figures(paths: list[Path]) -> str:
     out = ['<h2 id="figures">Figures</h2>']
     for p in pngs:
         data = base64.b64encode(p.read_bytes()).decode("ascii")
-        out.append(f'<figure><img alt="{_e(p.stem)}" src="data:image/png;base64,{data}">'
+        wide = p.stem == "mujoco_grid" or p.stem.startswith(("persistence_",
+                                                             "pendulum_stochastic_"))
+        out.append(f'<figure{" class=wide" if wide else ""}><img alt="{_e(p.stem)}" '
+                   f'src="data:image/png;base64,{data}">'
                    f"<figcaption>{_e(p.stem)}</figcaption></figure>")
     return "".join(out)
 

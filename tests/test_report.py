@@ -318,3 +318,33 @@ def test_cli_writes_every_format(tmp_path, results):
     r = CliRunner().invoke(app, ["report", "--results", str(results), "--format", "latex",
                                  "--standalone"])
     assert r.exit_code == 0 and r.output.startswith("\\documentclass")
+
+
+def test_the_papers_27_tables_regenerate_from_results_with_its_numbers():
+    """Results made to have, per cell, the published mean and std over 5 seeds give back the
+    paper's 27 tables: its labels, its numbers, its bold marks (the ablation table is typeset
+    without any bold in the paper: our best-per-column rule marks it anyway), and a
+    comparison where every cell agrees at zero distance."""
+    pub = published()
+    z = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) / np.std([-2, -1, 0, 1, 2], ddof=1)
+    frames = []
+    for r in pub.itertuples():
+        frames.append(pd.DataFrame({
+            "task": r.task, "variant": "", "model": r.model, "seed": range(5),
+            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
+            "level": r.level, "episode": 0, "return": r.mean + r.std * z,
+            "modality": r.modality}))
+    rep = build(pd.concat(frames, ignore_index=True), "published", reps=200)
+    labels = {t.label for t in rep.tables}
+    assert set(pub["table"]) <= labels and len(set(pub["table"])) == 27
+    for t in rep.tables:
+        best = t.mean.round(2).eq(t.mean.round(2).max(axis=0), axis=1)
+        for r in pub[pub["table"] == t.label].itertuples():
+            c = r.level if t.kind == "severity" else r.modality
+            assert round(t.mean.loc[r.model, c], 2) == pytest.approx(r.mean, abs=1e-9)
+            assert round(t.std.loc[r.model, c], 2) == pytest.approx(r.std, abs=1e-9)
+            if t.label != "ablation":
+                assert bool(best.loc[r.model, c]) == (str(r.bold) == "True"), r
+    c = rep.comparison
+    assert len(c) == len(pub) and set(c["verdict"]) == {"agree"}
+    assert np.nanmax(np.abs(c["z"])) < 1e-6

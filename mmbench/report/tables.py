@@ -287,22 +287,31 @@ def _nan3() -> tuple[float, float, float]:
     return (float("nan"),) * 3
 
 
-def paired_diff(t: Table, model: str, cols: list | None = None) -> pd.DataFrame:
+PAIR_KEYS = ["seed", "column", "episode", "eval_seed"]
+
+
+def paired_wide(t: Table) -> pd.DataFrame:
+    """Returns by evaluation stream (seed, column, episode, evaluation seed) x model."""
+    return t.rows.pivot_table(index=PAIR_KEYS, columns="model", values="return",
+                              aggfunc="mean")
+
+
+def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None) -> pd.DataFrame:
     """(seeds x columns) per-seed mean of ``model - MetricMM`` over the episodes both have
     on the same evaluation stream (seed, column, episode, evaluation seed)."""
-    cols = t.columns if cols is None else cols
-    k = ["seed", "column", "episode", "eval_seed"]
-    a = t.rows[t.rows["model"] == model]
-    b = t.rows[t.rows["model"] == OURS]
-    j = a.merge(b, on=k, suffixes=("_a", "_b"))
-    if j.empty:
-        return pd.DataFrame(columns=cols, dtype=float)
-    j["d"] = j["return_a"] - j["return_b"]
-    return j.groupby(["seed", "column"])["d"].mean().unstack("column").reindex(columns=cols)
+    wide = paired_wide(t) if wide is None else wide
+    if model not in wide.columns or OURS not in wide.columns:
+        return pd.DataFrame(columns=t.columns, dtype=float)
+    d = (wide[model] - wide[OURS]).dropna()
+    if d.empty:
+        return pd.DataFrame(columns=t.columns, dtype=float)
+    return d.groupby(level=["seed", "column"]).mean().unstack("column").reindex(
+        columns=t.columns)
 
 
 def table_stats(t: Table, seed: int = 0, reps: int = S.REPS) -> dict[str, ModelStats]:
     out = {}
+    wide = paired_wide(t)
     for m in t.models:
         if m not in t.per_seed.index.get_level_values("model"):
             continue
@@ -315,7 +324,7 @@ def table_stats(t: Table, seed: int = 0, reps: int = S.REPS) -> dict[str, ModelS
             auc = S.mean_ci(np.array(per), reps=reps, seed=_seed(seed, t.label, m, "auc"))
         delta = delta_last = _nan3()
         if m != OURS and OURS in t.models:
-            d = paired_diff(t, m)
+            d = paired_diff(t, m, wide)
             if not d.empty:
                 d = d.dropna(axis=1, how="all")
                 delta = S.paired_bootstrap(d.to_numpy(float), np.zeros(d.shape), reps=reps,

@@ -4,6 +4,7 @@ the figures, LaTeX that compiles, and bad input."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -84,18 +85,20 @@ GOLDEN_MD = Path(__file__).with_name("golden_report.md")
 GOLDEN_TEX = Path(__file__).with_name("golden_report.tex")
 
 
+def _golden(path: Path, got: str) -> None:
+    """Compare with the committed golden file; MMBENCH_REGOLDEN=1 rewrites it (review the
+    diff before committing)."""
+    if os.environ.get("MMBENCH_REGOLDEN") == "1":  # pragma: no cover
+        path.write_text(got)
+    assert got == path.read_text()
+
+
 def test_markdown_golden():
-    got = render(golden_df(), "markdown")
-    if not GOLDEN_MD.exists():  # pragma: no cover - first run writes it for review
-        GOLDEN_MD.write_text(got)
-    assert got == GOLDEN_MD.read_text()
+    _golden(GOLDEN_MD, render(golden_df(), "markdown"))
 
 
 def test_latex_golden():
-    got = render(golden_df(), "latex")
-    if not GOLDEN_TEX.exists():  # pragma: no cover
-        GOLDEN_TEX.write_text(got)
-    assert got == GOLDEN_TEX.read_text()
+    _golden(GOLDEN_TEX, render(golden_df(), "latex"))
 
 
 def test_paper_layout():

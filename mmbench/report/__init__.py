@@ -120,8 +120,10 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
     """What was run: for the HTML page's header."""
     df = r.df
     h = {}
-    if source:  # suites write results/<suite>/: the folder names the suite
-        h["results (suite)"] = f"{source} ({Path(source).name})"
+    if source:
+        h["results"] = source
+        if Path(source).parent.name == "results":  # suites write results/<suite>/
+            h["suite"] = Path(source).name
     ids = sorted(set(df["run_id"].astype(str)) - {""})
     h["runs"] = f"{len(ids)} run(s)" if ids else "run ids not recorded"
     h["tasks"] = ", ".join(sorted(df["task"].unique()))

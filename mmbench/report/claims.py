@@ -6,8 +6,8 @@ tables", with the tables where it fails named; a claim no table can test says so
 1. *Flattest severity curve*: MetricMM has the highest normalised AUC of the table
    (severity tables with level 0 and at least one other model).
 2. *Advantage grows with the level*: the paired gap MetricMM − best other model (by mean at
-   each level) rises with the level (Spearman rho > 0 over the levels), and is larger at the
-   highest level than at the lowest.
+   each level) rises with the level (Spearman rho > 0 over the levels), is larger at the
+   highest level than at the lowest, and is an advantage there (> 0).
 3. *Uniform sensitivity across modalities* (the ablation): MetricMM's spread (max − min of
    its mean over the single-modality columns) is the smallest of the table.
 4. *Most reliable under persistence K = 3 and 10*: MetricMM's mean over the corrupted
@@ -87,7 +87,7 @@ def evaluate_claims(tables: list[Table], stats: dict[str, dict[str, ModelStats]]
                 grow.tested += 1
                 x, y = np.array(gap).T
                 rho = S.spearman(x, y)
-                ok = not np.isnan(rho) and rho > 0 and y[-1] > y[0]
+                ok = not np.isnan(rho) and rho > 0 and y[-1] > y[0] and y[-1] > 0
                 (grow.held if ok else grow.failed).append(t.label)
             if t.key["persist"] in (3, 10):
                 corrupted = [c for c in t.columns if c > 0]
@@ -113,11 +113,12 @@ def evaluate_claims(tables: list[Table], stats: dict[str, dict[str, ModelStats]]
     return [flat, grow, unif, pers]
 
 
-METHOD = ("Tests: flattest = highest normalised AUC; grows = Spearman rho > 0 between level "
-          "and the gap MetricMM − best other model, and a larger gap at the highest level "
-          "than at the lowest; uniform = smallest spread of the mean over single-modality "
-          "columns; most reliable = highest mean over the corrupted levels (point estimates; "
-          "the CIs are in the statistics tables).")
+METHOD = ("Tests: flattest = highest normalised AUC (a model that fails even when clean is "
+          "flat too: read it with the returns); grows = Spearman rho > 0 between level "
+          "and the gap MetricMM − best other model, a larger gap at the highest level "
+          "than at the lowest, and a positive one there; uniform = smallest spread of the "
+          "mean over single-modality columns; most reliable = highest mean over the "
+          "corrupted levels (point estimates; the CIs are in the statistics tables).")
 
 
 def claims_markdown(claims: list[Claim]) -> str:

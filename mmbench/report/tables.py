@@ -386,7 +386,8 @@ STATS_NOTE = (
     "norm. AUC: area under the return relative to the model's own clean return "
     "(1 + (R - R0)/|R0|), over the levels, divided by their span; 1 = flat, needs level 0. "
     "Δ: paired difference to MetricMM (same seeds, episodes and corruption events), "
-    "mean over columns, bootstrap 95% CI over seeds. {reps} resamples, seed {seed}.")
+    "mean over columns, bootstrap 95% CI over seeds. {reps} resamples, seed {seed}; with "
+    "few seeds a bootstrap CI is rough (2 seeds give 3 distinct resamples).")
 
 
 def stats_markdown(t: Table, st: dict[str, ModelStats]) -> str:

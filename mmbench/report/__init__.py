@@ -176,6 +176,6 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
     found = find_runs(runs, ids or None) if runs is not None else []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
-        paths = figures(r.df, folder, found, tables=r.tables)
+        paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None)
         return page(r.tables, r.stats, r.comparison, r.claims, paths,
                     header(r, source, found), seed, reps)

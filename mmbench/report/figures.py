@@ -67,11 +67,14 @@ def _curve(ax, t: Table, models: list[str] | None = None, style: str = "-",
     ax.grid(alpha=0.3)
 
 
-def _save(fig, out: Path, name: str) -> list[Path]:
-    fig.tight_layout()
-    paths = [out / f"{name}.png", out / f"{name}.pdf"]
-    fig.savefig(paths[0], dpi=130)
-    fig.savefig(paths[1])
+def _save(fig, out: Path, name: str, pdf: bool, rect: tuple | None = None, dpi: int = 130
+          ) -> list[Path]:
+    """PNG, and PDF unless ``pdf`` is off (the HTML page embeds only the PNGs)."""
+    fig.tight_layout(rect=rect) if rect else fig.tight_layout()
+    paths = [out / f"{name}.png"] + ([out / f"{name}.pdf"] if pdf else [])
+    fig.savefig(paths[0], dpi=dpi)
+    if pdf:
+        fig.savefig(paths[1])
     return paths
 
 
@@ -87,7 +90,7 @@ def _legend(fig, axes) -> None:
                    ncol=min(len(labels), 7), frameon=False, bbox_to_anchor=(0.5, 0.0))
 
 
-def severity_figures(tables: list[Table], out: Path) -> list[Path]:
+def severity_figures(tables: list[Table], out: Path, pdf: bool = True) -> list[Path]:
     plt = _plt()
     paths = []
     for t in tables:
@@ -102,7 +105,7 @@ def severity_figures(tables: list[Table], out: Path) -> list[Path]:
                      f"{family_display(str(k['corruption']))}, {k['mods']} mod."
                      + (f", K={k['persist']}" if k["persist"] != 1 else ""))
         ax.legend(ncol=2)
-        paths += _save(fig, out, t.label)
+        paths += _save(fig, out, t.label, pdf)
         plt.close(fig)
     return paths
 
@@ -114,7 +117,7 @@ def _pick(tables: list[Table], **key) -> Table | None:
     return None
 
 
-def mujoco_grid(tables: list[Table], out: Path) -> list[Path]:
+def mujoco_grid(tables: list[Table], out: Path, pdf: bool = True) -> list[Path]:
     sev = [t for t in tables if t.kind == "severity" and str(t.key["task"]).startswith(
         "mujoco/") and t.key["mods"] == 1 and t.key["persist"] == 1
         and t.key["checkpoint"] == "best" and not t.key["variant"]]
@@ -141,15 +144,12 @@ def mujoco_grid(tables: list[Table], out: Path) -> list[Path]:
             if i == len(fams) - 1:
                 ax.set_xlabel("corruption probability")
     _legend(fig, axes)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
-    paths = [out / "mujoco_grid.png", out / "mujoco_grid.pdf"]
-    fig.savefig(paths[0], dpi=110)
-    fig.savefig(paths[1])
+    paths = _save(fig, out, "mujoco_grid", pdf, rect=(0, 0.06, 1, 1), dpi=110)
     plt.close(fig)
     return paths
 
 
-def persistence(tables: list[Table], out: Path) -> list[Path]:
+def persistence(tables: list[Table], out: Path, pdf: bool = True) -> list[Path]:
     groups: dict[tuple, list[Table]] = {}
     for t in tables:
         if t.kind == "severity" and t.key["persist"] != 1 and t.key["checkpoint"] == "best":
@@ -168,17 +168,14 @@ def persistence(tables: list[Table], out: Path) -> list[Path]:
             ax.set_xlabel("corruption probability")
         axes[0, 0].set_ylabel("return")
         _legend(fig, axes)
-        fig.tight_layout(rect=(0, 0.1, 1, 1))
         name = "_".join(["persistence", str(task).replace("/", "_"), str(variant), str(fam),
                          f"{mods}mods"]).replace("__", "_").lower()
-        paths += [out / f"{name}.png", out / f"{name}.pdf"]
-        fig.savefig(paths[-2], dpi=130)
-        fig.savefig(paths[-1])
+        paths += _save(fig, out, name, pdf, rect=(0, 0.1, 1, 1))
         plt.close(fig)
     return paths
 
 
-def pendulum_panels(tables: list[Table], out: Path) -> list[Path]:
+def pendulum_panels(tables: list[Table], out: Path, pdf: bool = True) -> list[Path]:
     plt = _plt()
     paths = []
     pend = [t for t in tables if t.kind == "severity" and t.key["task"] == "pendulum-av"
@@ -197,7 +194,7 @@ def pendulum_panels(tables: list[Table], out: Path) -> list[Path]:
         ax.legend()
         name = "_".join(p for p in ("pendulum_ablation", str(t.key["variant"]),
                                     str(t.key["corruption"]), f"{t.key['mods']}mods") if p)
-        paths += _save(fig, out, name.lower())
+        paths += _save(fig, out, name.lower(), pdf)
         plt.close(fig)
     by: dict[tuple, list[Table]] = {}
     for t in pend:  # the stochastic pendulum: one panel per dynamics variant
@@ -215,16 +212,13 @@ def pendulum_panels(tables: list[Table], out: Path) -> list[Path]:
             ax.set_xlabel("corruption probability")
         axes[0, 0].set_ylabel("return")
         _legend(fig, axes)
-        fig.tight_layout(rect=(0, 0.1, 1, 1))
         name = f"pendulum_stochastic_{fam}_{mods}mods".lower()
-        paths += [out / f"{name}.png", out / f"{name}.pdf"]
-        fig.savefig(paths[-2], dpi=130)
-        fig.savefig(paths[-1])
+        paths += _save(fig, out, name, pdf, rect=(0, 0.1, 1, 1))
         plt.close(fig)
     return paths
 
 
-def learning_curves(runs: list[Run], out: Path) -> list[Path]:
+def learning_curves(runs: list[Run], out: Path, pdf: bool = True) -> list[Path]:
     """Clean validation return vs steps per (task, variant): mean and band over seeds."""
     if not runs:
         return []
@@ -256,28 +250,28 @@ def learning_curves(runs: list[Run], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend()
         name = "_".join(p for p in ("learning", task.replace("/", "_"), variant) if p).lower()
-        paths += _save(fig, out, name)
+        paths += _save(fig, out, name, pdf)
         plt.close(fig)
     return paths
 
 
 def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = None,
-            tables: list[Table] | None = None) -> list[Path]:
+            tables: list[Table] | None = None, pdf: bool = True) -> list[Path]:
     """Every figure the results (and run folders) allow, PNG and PDF, into ``out_dir``.
 
     ``runs``: a folder searched for run folders (their ``log.csv``), restricted to the runs
-    the results came from, or a list of already-found runs.
+    the results came from, or a list of already-found runs. ``pdf=False``: PNG only.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tables = build_tables(df) if tables is None else tables
-    paths = severity_figures(tables, out_dir)
-    paths += mujoco_grid(tables, out_dir)
-    paths += persistence(tables, out_dir)
-    paths += pendulum_panels(tables, out_dir)
+    paths = severity_figures(tables, out_dir, pdf)
+    paths += mujoco_grid(tables, out_dir, pdf)
+    paths += persistence(tables, out_dir, pdf)
+    paths += pendulum_panels(tables, out_dir, pdf)
     if isinstance(runs, (str, Path)):
         ids = set(df["run_id"].astype(str)) if "run_id" in df.columns else None
         ids = ids if ids and ids != {""} else None
         runs = find_runs(Path(runs), ids)
-    paths += learning_curves(list(runs or []), out_dir)
+    paths += learning_curves(list(runs or []), out_dir, pdf)
     return paths

@@ -129,6 +129,8 @@ def test_one_table_per_key_and_modality_table():
     tabs = build_tables(pd.concat([df, df2, df3]))
     assert [t.label for t in tabs] == ["fetch_slide_failure_1mods", "fetch_slide_failure_2mods",
                                        "fetch_slide_failure_2mods_k3"]
+    (v,) = build_tables(df.assign(variant="fast"))  # not the paper's table: not its label
+    assert v.label == "fetch_slide_fast_failure_2mods"
     abl = pd.concat([rows("fetch/Slide-v4", m, s, "failure", [1.0], lambda lv, e, m=m: 1.0,
                           modality=mod) for m in ("concat", "metricmm") for s in (0, 1)
                      for mod in ("any", "rgb", "depth", "points")])

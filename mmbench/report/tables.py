@@ -72,18 +72,16 @@ class Table:
     @property
     def label(self) -> str:
         k = self.key
-        if k["task"] in PAPER_TASKS:
-            stem = PAPER_TASKS[k["task"]][1]
-        else:
-            stem = "_".join(p for p in (str(k["task"]).replace("/", "_"), str(k["variant"]))
-                            if p)
+        task = PAPER_TASKS[k["task"]][1] if k["task"] in PAPER_TASKS else str(
+            k["task"]).replace("/", "_")
+        stem = "_".join(p for p in (task, str(k["variant"])) if p)  # a variant: not the paper's
         parts = [stem, str(k["corruption"]), f"{k['mods']}mods"]
         if k["persist"] != 1:
             parts.append(f"k{k['persist']}")
         if k["checkpoint"] != "best":
             parts.append(str(k["checkpoint"]))
         if self.kind == "modality":
-            if (k["task"] == "fetch/Slide-v4" and k["corruption"] == "failure"
+            if (k["task"] == "fetch/Slide-v4" and not k["variant"] and k["corruption"] == "failure"
                     and k["mods"] == 1 and k["persist"] == 1 and k["checkpoint"] == "best"
                     and self.level == 1.0):
                 return "ablation"  # the paper's label

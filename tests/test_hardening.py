@@ -167,7 +167,7 @@ def test_corrupt_parquet_is_one_line(tmp_path):
 def test_bad_levels(run_dir, tmp_path, levels):
     res = runner.invoke(app, ["evaluate", str(run_dir), "--levels", levels,
                               "--results", str(tmp_path / "res")])
-    assert "--levels" in _one_error_line(res)
+    assert "--levels" in _one_error_line(res)  # names the bad text
     assert not (tmp_path / "res").exists()
 
 

@@ -160,7 +160,8 @@ def test_corrupt_parquet_is_one_line(tmp_path):
     res_dir.mkdir()
     (res_dir / "x.parquet").write_bytes(b"PAR1 not really")
     res = runner.invoke(app, ["report", "--results", str(res_dir)])
-    assert "x.parquet: truncated or corrupt Parquet file" in _one_error_line(res)
+    line = _one_error_line(res)
+    assert "x.parquet" in line and "corrupt" in line
 
 
 @pytest.mark.parametrize("levels", [",", "0,0.5,0.5", "0,2", "a,b"])

@@ -9,6 +9,19 @@ choice is exported (``MUJOCO_GL``, ``PYOPENGL_PLATFORM``) so later children skip
 ``mjr_render`` + one ``mjr_readPixels``: two renders (``mujoco.Renderer`` with depth
 enabled, Gymnasium's ``rgb_array`` then ``depth_array``) cost 1.6-1.9x (shared/MEASURED.md).
 The background segmentation is a second render and therefore optional.
+
+Depth is exact in both presets. With multisampling (the ``paper`` preset's 4x MSAA)
+``mjr_readPixels`` resolves the multisample depth buffer by a blit that keeps ONE
+sub-sample per pixel: floor depth then comes from a point shifted from the pixel centre
+(off by a median 3.3 cm on the MuJoCo tasks at 84x84) and silhouette pixels take the depth
+of whatever that sub-sample hit (up to 137 m off before clipping). So when the model
+multisamples, the renderer keeps a second ``MjrContext`` without MSAA (and without a
+shadow map) in the same GL context: RGB comes from the multisampled pass as shipped, depth
+from a plain pass of the same scene with shadows and reflections off (they change colour
+only); the segmentation colours are read from that context too (MSAA would blend the id
+colours at silhouettes). The extra pass costs about one ``fast`` render. Without MSAA (``fast``) RGB and depth come from
+one pass as before. ``camera_rays`` gives every pixel's ray in the world frame for the
+camera of the last render, so depth can be back-projected with the camera that made it.
 """
 
 from __future__ import annotations
@@ -140,6 +153,20 @@ def depth_to_uint8(depth: np.ndarray, dmin: float, dmax: float) -> np.ndarray:
     return np.rint(scaled).astype(np.uint8)
 
 
+def free_camera(lookat: tuple[float, float, float] | np.ndarray, distance: float,
+                azimuth: float, elevation: float) -> mujoco.MjvCamera:
+    """A free camera (``mjCAMERA_FREE``) looking at ``lookat`` from ``distance`` metres at
+    ``azimuth`` / ``elevation`` degrees, as Gymnasium's ``default_camera_config`` sets it."""
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.fixedcamid = -1
+    cam.lookat[:] = np.asarray(lookat, np.float64)
+    cam.distance = float(distance)
+    cam.azimuth = float(azimuth)
+    cam.elevation = float(elevation)
+    return cam
+
+
 class RGBDRenderer:
     """Offscreen renderer of one model: RGB and metric depth from a single render pass.
 
@@ -157,11 +184,18 @@ class RGBDRenderer:
         vis.offheight = max(vis.offheight, self.height)
         self._gl = gl_context(self.width, self.height)
         self._gl.make_current()
-        self._con: mujoco.MjrContext | None = mujoco.MjrContext(
-            model, mujoco.mjtFontScale.mjFONTSCALE_100)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
-        if self._con.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
-            raise BackendUnavailable("the OpenGL context has no offscreen framebuffer")
+        self._con: mujoco.MjrContext | None = self._context()
+        #: a context without MSAA for exact depth (and segmentation ids) when the model
+        #: multisamples; None when the main context is already single-sampled
+        self._exact: mujoco.MjrContext | None = None
+        if model.vis.quality.offsamples > 0:
+            q = model.vis.quality
+            saved = (q.offsamples, q.shadowsize)
+            q.offsamples, q.shadowsize = 0, 0  # read when the context is made
+            try:
+                self._exact = self._context()
+            finally:
+                q.offsamples, q.shadowsize = saved
         self.scene = mujoco.MjvScene(model, maxgeom=max_geom)
         self.opt = mujoco.MjvOption()
         self._pert = mujoco.MjvPerturb()
@@ -174,7 +208,20 @@ class RGBDRenderer:
         self._zbuf = np.empty((self.height, self.width), np.float32)
         self._seg = np.empty((self.height, self.width, 3), np.uint8)
         self._plane = model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+        self._rays: tuple[tuple[float, ...], np.ndarray, np.ndarray] | None = None
         _live.add(self)
+
+    def _context(self) -> mujoco.MjrContext:
+        con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+        if con.currentBuffer != mujoco.mjtFramebuffer.mjFB_OFFSCREEN:
+            raise BackendUnavailable("the OpenGL context has no offscreen framebuffer")
+        return con
+
+    @property
+    def exact_depth_pass(self) -> bool:
+        """Whether depth comes from a second, single-sampled pass (the model multisamples)."""
+        return self._exact is not None
 
     def _camera(self, camera: str | int | mujoco.MjvCamera) -> mujoco.MjvCamera:
         if isinstance(camera, mujoco.MjvCamera):
@@ -196,7 +243,8 @@ class RGBDRenderer:
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """``(rgb (H, W, 3) uint8, depth (H, W) float32 metres, background (H, W) bool | None)``.
 
-        Depth is the distance along the optical axis; background (only with
+        Depth is the distance along the optical axis, exact in both presets (from a
+        single-sampled pass, see the module docstring); background (only with
         ``segmentation``, one more render) is True where no geom or a plane is seen.
         """
         if self._con is None:
@@ -204,23 +252,77 @@ class RGBDRenderer:
         self._gl.make_current()
         mujoco.mjv_updateScene(self.model, data, self.opt, self._pert, self.cam,
                                mujoco.mjtCatBit.mjCAT_ALL, self.scene)
-        mujoco.mjr_render(self._rect, self.scene, self._con)
-        mujoco.mjr_readPixels(self._rgb, self._zbuf, self._rect, self._con)
+        self._draw(self._con)
+        if self._exact is None:  # single-sampled: RGB and depth from the same pass
+            mujoco.mjr_readPixels(self._rgb, self._zbuf, self._rect, self._con)
+            background = self._background(self._con) if segmentation else None
+        else:  # RGB as shipped (MSAA); depth and ids from the single-sampled context
+            mujoco.mjr_readPixels(self._rgb, None, self._rect, self._con)
+            self._depth_pass()
+            background = self._background(self._exact) if segmentation else None
         rgb = self._rgb[::-1].copy()
         z = self._zbuf[::-1].astype(np.float64)
         n, f = self.znear, self.zfar
         depth = (n / (1.0 - z * (1.0 - n / f))).astype(np.float32)
-        background = self._background() if segmentation else None
         return rgb, depth, background
 
-    def _background(self) -> np.ndarray:
-        """Second pass with each geom drawn in its id colour; planes and nothing = background."""
+    def _draw(self, con: mujoco.MjrContext) -> None:
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+        mujoco.mjr_render(self._rect, self.scene, con)
+
+    def _depth_pass(self) -> None:
+        """The scene again on the single-sampled context, shadows and reflections off
+        (colour-only effects), reading depth only."""
+        flags = self.scene.flags
+        keys = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
+        saved = [flags[k] for k in keys]
+        for k in keys:
+            flags[k] = 0
+        try:
+            self._draw(self._exact)
+            mujoco.mjr_readPixels(None, self._zbuf, self._rect, self._exact)
+        finally:
+            for k, v in zip(keys, saved, strict=True):
+                flags[k] = v
+
+    def camera_rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(origin (3,), rays (H, W, 3))`` of the camera of the last render, world frame,
+        top row first: the point seen at pixel (i, j) with metric depth d (along the
+        optical axis, as ``render`` returns it) is ``origin + d * rays[i, j]``; each ray
+        has a component of exactly 1 along the optical axis. Pixel centres, the frustum
+        MuJoCo rendered with (``mjvGLCamera``; both eyes averaged as mjr_render does)."""
+        cams = [self.scene.camera[0], self.scene.camera[1]]
+        pos = np.mean([c.pos for c in cams], axis=0)
+        fwd = np.mean([c.forward for c in cams], axis=0)
+        up = np.mean([c.up for c in cams], axis=0)
+        c0 = cams[0]
+        key = (*pos, *fwd, *up, c0.frustum_center, c0.frustum_bottom, c0.frustum_top,
+               c0.frustum_near)
+        if self._rays is None or self._rays[0] != key:
+            fwd = fwd / np.linalg.norm(fwd)
+            up = up / np.linalg.norm(up)
+            right = np.cross(fwd, up)
+            near = float(c0.frustum_near)
+            bottom, top = float(c0.frustum_bottom), float(c0.frustum_top)
+            half = 0.5 * (top - bottom) * self.width / self.height
+            left = float(c0.frustum_center) - half
+            u = (left + (np.arange(self.width) + 0.5) / self.width * 2 * half) / near
+            v = (top - (np.arange(self.height) + 0.5) / self.height * (top - bottom)) / near
+            rays = (fwd[None, None] + u[None, :, None] * right[None, None]
+                    + v[:, None, None] * up[None, None])
+            self._rays = (key, pos.copy(), rays.astype(np.float64))
+        return self._rays[1].copy(), self._rays[2]
+
+    def _background(self, con: mujoco.MjrContext) -> np.ndarray:
+        """A pass with each geom drawn in its id colour; planes and nothing = background.
+        (Its depth is not used: the segmentation pass draws no skybox, so the sky would be
+        at the far plane instead of the skybox's depth of the normal pass.)"""
         flags = self.scene.flags
         seg, idc = mujoco.mjtRndFlag.mjRND_SEGMENT, mujoco.mjtRndFlag.mjRND_IDCOLOR
         flags[seg], flags[idc] = 1, 1
         try:
-            mujoco.mjr_render(self._rect, self.scene, self._con)
-            mujoco.mjr_readPixels(self._seg, None, self._rect, self._con)
+            self._draw(con)
+            mujoco.mjr_readPixels(self._seg, None, self._rect, con)
         finally:
             flags[seg], flags[idc] = 0, 0
         ngeom = self.scene.ngeom
@@ -241,8 +343,11 @@ class RGBDRenderer:
             try:
                 self._gl.make_current()
                 self._con.free()
+                if self._exact is not None:
+                    self._exact.free()
             finally:
                 self._con = None
+                self._exact = None
                 self._gl.free()
 
     def __del__(self) -> None:

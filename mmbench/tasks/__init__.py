@@ -13,6 +13,7 @@ import gymnasium as gym
 
 from mmbench.registry import Registry
 from mmbench.tasks.base import MultiModalEnv
+from mmbench.tasks.fetch import register_fetch
 from mmbench.tasks.mujoco import register_mujoco
 from mmbench.tasks.pendulum import PendulumAV
 from mmbench.wrappers import FrameStack
@@ -39,10 +40,12 @@ def task_suite(name: str) -> str:
 
 
 register_mujoco(TASKS)
+register_fetch(TASKS)
 
 
 def gymnasium_id(name: str) -> str:
-    """``mujoco/Hopper-v5`` -> ``mmbench/mujoco-Hopper-v5`` (one namespace level only)."""
+    """``mujoco/Hopper-v5`` -> ``mmbench/mujoco-Hopper-v5``, ``fetch/Slide-v4`` ->
+    ``mmbench/fetch-Slide-v4`` (one namespace level only)."""
     return "mmbench/" + name.replace("/", "-")
 
 

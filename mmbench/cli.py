@@ -119,6 +119,8 @@ def evaluate(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
     device: str | None = None,
+    modality: Annotated[str, typer.Option(
+        help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
@@ -141,8 +143,11 @@ def evaluate(
             if not fams:
                 raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
                                  f"modalities of {r}")
+            if corruption == "all" and modality != "any":  # families that apply to it
+                kind = meta["modalities"].get(modality)
+                fams = [f for f in fams if kind is None or CORRUPTIONS.get(f).applies_to(kind)]
             for f in fams:
-                check_request(meta, f, mods, lv, persist, checkpoint)
+                check_request(meta, f, mods, lv, persist, checkpoint, modality)
                 if not (r / f"checkpoint_{checkpoint}.pt").exists():
                     raise FileNotFoundError(f"run '{r}' has no {checkpoint} checkpoint")
                 plan.append((r, f))
@@ -154,12 +159,14 @@ def evaluate(
             for r, f in plan:
                 bar.update(t, description=f"{r.name} {f}")
                 df = evaluate_run(r, f, mods, lv, episodes, persist, checkpoint, results,
-                                  eval_seed, over, device, on_episode=lambda: bar.advance(t))
+                                  eval_seed, over, device, on_episode=lambda: bar.advance(t),
+                                  modality=modality)
                 frames.append((r, f, df))
     for r, f, df in frames:
         s = summary(df)
         curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in s.itertuples())
-        console.print(f"{r.name} {f} (mods {mods}): {curve}", highlight=False)
+        on = "" if modality == "any" else f", on {modality} only"
+        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
     console.print(f"results in {results}/")
 
 

@@ -16,7 +16,7 @@ import torch
 
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.corruptions import CORRUPTIONS, params_for
-from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.corruptions.schedule import ANY, CorruptionWrapper, target_candidates
 from mmbench.store import cell_name, write_cell
 from mmbench.tasks import task_suite
 from mmbench.train import make_env
@@ -39,7 +39,7 @@ def corruption_candidates(env, corruption: str) -> list[str]:
 
 
 def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list[float],
-                  persist: int, checkpoint: str) -> None:
+                  persist: int, checkpoint: str, modality: str | None = None) -> None:
     """Refuse a bad request before any work or file: one line naming the valid choices."""
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint '{checkpoint}'; valid choices: {', '.join(CHECKPOINTS)}")
@@ -54,9 +54,17 @@ def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list
     if not cands:
         raise ValueError(f"corruption '{corruption}' applies to none of the modalities "
                          f"{', '.join(kinds)}")
-    if not 1 <= mods <= len(cands):
-        raise ValueError(f"--mods {mods}: '{corruption}' can corrupt 1 to {len(cands)} "
-                         f"modalities of this task ({', '.join(cands)})")
+    if mods > len(cands) >= 1:  # e.g. texture with --mods 2: it is RGB-only
+        use = "1" if len(cands) == 1 else f"1 to {len(cands)}"
+        if len(cands) == len(kinds):
+            raise ValueError(f"--mods {mods}: this task has only {len(cands)} modalities "
+                             f"({', '.join(cands)}); use --mods {use}")
+        raise ValueError(f"--mods {mods}: '{corruption}' applies only to "
+                         f"{'/'.join(sorted(family.kinds))} modalities, and this task has "
+                         f"{len(cands)} of them ({', '.join(cands)}); use --mods {use}")
+    if mods < 1:
+        raise ValueError(f"--mods {mods}: must be >= 1")
+    target_candidates(kinds, corruption, modality, mods)
 
 
 def families_for(meta: dict[str, Any], mods: int = 1) -> list[str]:
@@ -80,11 +88,15 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                  persist: int = 1, checkpoint: str = "best", results: Path = Path("results"),
                  eval_seed: int = 0, corruption_overrides: dict[str, Any] | None = None,
                  device: str | None = None, batch: int = 10,
-                 on_episode: Callable[[], None] | None = None) -> pd.DataFrame:
+                 on_episode: Callable[[], None] | None = None,
+                 modality: str | None = None) -> pd.DataFrame:
+    """Evaluate one cell and write it to the results store. ``modality``: corrupt only
+    that modality (the modality ablation); None or ``any``: ``mods`` drawn uniformly."""
     run_dir = Path(run_dir)
     meta = load_run(run_dir)
     levels = [float(x) for x in levels]
-    check_request(meta, corruption, mods, levels, persist, checkpoint)
+    modality = None if modality in (None, ANY) else str(modality)
+    check_request(meta, corruption, mods, levels, persist, checkpoint, modality)
     ckpt_path = run_dir / f"checkpoint_{checkpoint}.pt"
     if not ckpt_path.exists():
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
@@ -98,7 +110,7 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
 
     rows: list[dict[str, Any]] = []
     envs = [CorruptionWrapper(make_env(cfg, masks), corruption, levels[0], mods, persist,
-                              params, seed=eval_seed, bank=bank)
+                              params, seed=eval_seed, bank=bank, modality=modality)
             for _ in range(min(batch, episodes))]
     agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
     ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
@@ -131,13 +143,15 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     df["corruption"] = corruption
     df["mods"] = mods
     df["persist"] = persist
+    df["modality"] = modality or ANY
     df["eval_seed"] = eval_seed
     df["run_id"] = meta["run_id"]
     df["config_hash"] = meta["config_hash"]
     df["task_params"] = json.dumps(cfg["task"]["params"], sort_keys=True)
     df["corruption_params"] = json.dumps(params, sort_keys=True)
     df["version"] = meta["version"]
-    name = cell_name(meta["run_id"], corruption, mods, persist, checkpoint, eval_seed)
+    name = cell_name(meta["run_id"], corruption, mods, persist, checkpoint, eval_seed,
+                     modality)
     write_cell(Path(results), name, df)
     return df
 

@@ -5,6 +5,12 @@ Slot ``a % capacity`` holds absolute step ``a``: the newest frame of each modali
 true state, and (once the next step arrives) the action, reward and termination flag.
 A stack for step ``a`` is frames ``a-K+1 .. a`` clamped to the episode's first step,
 which is exactly what the frame-stack wrapper repeats at reset.
+
+Point clouds (float frames of two or more axes, e.g. ``(N, 6)`` xyz + rgb) are stored as
+float16, half the bytes of float32: at most 2^-10 m (~1 mm) rounding below 2 m from the
+origin, ~1/2000 on colours in [0, 1], and padding rows (all zeros) stay exactly zero.
+Images stay uint8 and vectors (one axis) float32. ``bytes_per_transition`` says what one
+transition costs.
 """
 
 from __future__ import annotations
@@ -15,6 +21,14 @@ import numpy as np
 from gymnasium import spaces
 
 
+def storage_dtype(space: spaces.Box) -> np.dtype:
+    """float16 for stacked float frames of 2+ axes (point clouds), else the space's dtype."""
+    dt = np.dtype(space.dtype)
+    if np.issubdtype(dt, np.floating) and len(space.shape) >= 3:  # (K, N, F)
+        return np.dtype(np.float16)
+    return dt
+
+
 class FrameReplay:
     def __init__(self, capacity: int, obs_space: spaces.Dict, action_dim: int, state_dim: int,
                  rng: np.random.Generator):
@@ -22,7 +36,7 @@ class FrameReplay:
         self.rng = rng
         self.keys = list(obs_space.spaces)
         self.k = {key: sp.shape[0] for key, sp in obs_space.spaces.items()}
-        self.frames = {key: np.zeros((capacity, *sp.shape[1:]), sp.dtype)
+        self.frames = {key: np.zeros((capacity, *sp.shape[1:]), storage_dtype(sp))
                        for key, sp in obs_space.spaces.items()}
         self.action = np.zeros((capacity, action_dim), np.float32)
         self.reward = np.zeros(capacity, np.float32)
@@ -32,6 +46,14 @@ class FrameReplay:
         self.valid = np.zeros(capacity, bool)
         self.t = 0  # absolute number of slots written
         self._ep = 0
+
+    @property
+    def bytes_per_transition(self) -> int:
+        """Bytes of one slot: one frame per modality, action, reward, flags, state."""
+        per = sum(v[0].nbytes for v in self.frames.values())
+        per += sum(getattr(self, f)[0].nbytes for f in
+                   ("action", "reward", "done", "state", "ep_start", "valid"))
+        return int(per)
 
     def __len__(self) -> int:
         return int(self.valid.sum())

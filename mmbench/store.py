@@ -1,7 +1,9 @@
 """The results store: a folder of Parquet files, one per evaluated cell.
 
-A cell is (run, corruption, mods, persist, checkpoint, evaluation seed) and holds one row
-per (level, episode). Each file is written to a temporary name and renamed into place, so
+A cell is (run, corruption, mods, persist, targeted modality, checkpoint, evaluation seed)
+and holds one row per (level, episode). ``modality`` is ``any`` (the default: the corrupted
+modalities are drawn uniformly) or the one modality a targeted evaluation corrupts; files
+written before the column existed read back as ``any``. Each file is written to a temporary name and renamed into place, so
 concurrent writers and interrupted runs never leave a half-written table; re-evaluating a
 cell replaces its file, evaluating a new cell adds one.
 """
@@ -17,7 +19,7 @@ import pandas as pd
 COLUMNS = {
     "task": "string", "variant": "string", "model": "string", "seed": "int64",
     "checkpoint": "string", "checkpoint_step": "int64", "corruption": "string",
-    "mods": "int64", "persist": "int64", "level": "float64", "episode": "int64",
+    "mods": "int64", "persist": "int64", "modality": "string", "level": "float64", "episode": "int64",
     "return": "float64", "length": "int64", "corrupted_steps": "string",
     "corrupted_rate": "float64", "eval_seed": "int64", "run_id": "string",
     "config_hash": "string", "task_params": "string", "corruption_params": "string",
@@ -26,8 +28,12 @@ COLUMNS = {
 
 
 def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint: str,
-              eval_seed: int) -> str:
-    return f"{run_id}__{corruption}__m{mods}__k{persist}__{checkpoint}__e{eval_seed}.parquet"
+              eval_seed: int, modality: str | None = None) -> str:
+    """The cell's file name; a targeted modality adds ``__on<name>`` (the default ``any``
+    keeps the names of earlier results, so suites still skip them)."""
+    target = "" if modality in (None, "any") else f"__on{modality}"
+    return (f"{run_id}__{corruption}__m{mods}__k{persist}{target}__{checkpoint}"
+            f"__e{eval_seed}.parquet")
 
 
 def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
@@ -43,11 +49,17 @@ def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     return path
 
 
+def _with_modality(df: pd.DataFrame) -> pd.DataFrame:
+    if "modality" not in df.columns:  # written before targeted corruption existed
+        df["modality"] = pd.Series(["any"] * len(df), dtype="string", index=df.index)
+    return df
+
+
 def read_results(results: Path) -> pd.DataFrame:
     results = Path(results)
     if results.is_file():
-        return pd.read_parquet(results)
+        return _with_modality(pd.read_parquet(results))
     files = sorted(results.glob("*.parquet")) if results.exists() else []
     if not files:
         raise FileNotFoundError(f"no results (*.parquet) under {results}")
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    return pd.concat([_with_modality(pd.read_parquet(f)) for f in files], ignore_index=True)

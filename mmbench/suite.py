@@ -8,7 +8,8 @@ Suite files are data (see ``suites/quickstart.toml``)::
     [task.params] [train] [sac] [model] [corruption]   overrides of mmbench/config.py
     [[variants]] name = "...", plus overrides (e.g. task.params.sigma = 0.5)
     [evaluate]   corruptions (list or "all"), mods, persist, levels, episodes, checkpoint,
-                 eval_seed
+                 eval_seed, modality (list of modality names or "any", default ["any"])
+    [[evaluate]] several blocks instead of one: the cells are their union
 """
 
 from __future__ import annotations
@@ -33,12 +34,13 @@ class Suite:
     name: str
     path: Path
     runs: list[dict[str, Any]]
-    evaluate: dict[str, Any]
+    evaluate: dict[str, Any]  # the first [evaluate] block
     out: Path
     results: Path
     report: Path
     jobs: int = 1
     cells: list[tuple[dict[str, Any], str, int, int]] = field(default_factory=list)
+    evaluations: list[dict[str, Any]] = field(default_factory=list)  # every block
 
 
 def load_suite(path: Path) -> Suite:
@@ -64,15 +66,22 @@ def load_suite(path: Path) -> Suite:
                     o = deep_update(o, {"task": {"name": task}, "model": {"name": model},
                                         "seed": int(seed), "variant": var.get("name", "")})
                     runs.append(resolve(o))
-    ev = {"corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
-          "levels": [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99], "checkpoint": "best",
-          "eval_seed": 0, **spec.get("evaluate", {})}
-    if ev["corruptions"] != "all":
-        for c in ev["corruptions"]:
-            CORRUPTIONS.entry(c)
-    return Suite(name, path, runs, ev, Path(s.get("out", f"runs/{name}")),
+    blocks = spec.get("evaluate", {})
+    evs = []
+    for block in (blocks if isinstance(blocks, list) else [blocks]):
+        ev = {"corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
+              "levels": [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99], "checkpoint": "best",
+              "eval_seed": 0, "modality": ["any"], **block}
+        if isinstance(ev["modality"], str):
+            ev["modality"] = [ev["modality"]]
+        if ev["corruptions"] != "all":
+            for c in ev["corruptions"]:
+                CORRUPTIONS.entry(c)
+        evs.append(ev)
+    return Suite(name, path, runs, evs[0], Path(s.get("out", f"runs/{name}")),
                  Path(s.get("results", f"results/{name}")),
-                 Path(s.get("report", f"reports/{name}.md")), int(s.get("jobs", 1)))
+                 Path(s.get("report", f"reports/{name}.md")), int(s.get("jobs", 1)),
+                 evaluations=evs)
 
 
 def _train_job(cfg: dict[str, Any], out: str) -> str:
@@ -81,14 +90,14 @@ def _train_job(cfg: dict[str, Any], out: str) -> str:
 
 
 def _eval_job(run_dir: str, corruption: str, mods: int, persist: int, ev: dict[str, Any],
-              results: str, threads: int = 0) -> str:
+              results: str, threads: int = 0, modality: str = "any") -> str:
     import torch
 
     from mmbench.evaluate import evaluate_run
     if threads:  # one thread per worker: two 2-thread workers on 2 cores run 3-5x slower
         torch.set_num_threads(threads)
     evaluate_run(Path(run_dir), corruption, mods, ev["levels"], int(ev["episodes"]), persist,
-                 ev["checkpoint"], Path(results), int(ev["eval_seed"]))
+                 ev["checkpoint"], Path(results), int(ev["eval_seed"]), modality=modality)
     return run_dir
 
 
@@ -111,6 +120,21 @@ def _pool_map(jobs: int, fn, arglist: list[tuple], label: str, console) -> list[
     return out
 
 
+def _cells(evaluations: list[dict[str, Any]], meta: dict[str, Any], families_for):
+    """(block, mods, family, persist, modality) of every cell of a run, each once."""
+    seen = set()
+    for ev in evaluations:
+        for m in ev["mods"]:
+            fams = families_for(meta, m) if ev["corruptions"] == "all" else ev["corruptions"]
+            for c in fams:
+                for k in ev["persist"]:
+                    for mod in ev["modality"]:
+                        key = (int(m), c, int(k), mod, ev["checkpoint"], int(ev["eval_seed"]))
+                        if key not in seen:
+                            seen.add(key)
+                            yield ev, int(m), c, int(k), mod
+
+
 def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
     from rich.console import Console
 
@@ -131,20 +155,16 @@ def run_suite(path: Path, jobs: int | None = None, console=None) -> Path:
                   f"({len(suite.runs) - len(todo)} already trained), {jobs} worker(s)")
     _pool_map(jobs, _train_job, todo, "train", console)
 
-    ev = suite.evaluate
     cells = []
     for cfg in suite.runs:
         run_dir = suite.out / (cfg["variant"] or "") / run_id(cfg)
         meta = load_run(run_dir)
-        for m in ev["mods"]:
-            fams = families_for(meta, m) if ev["corruptions"] == "all" else ev["corruptions"]
-            for c in fams:
-                for k in ev["persist"]:
-                    name = cell_name(meta["run_id"], c, m, k, ev["checkpoint"],
-                                     int(ev["eval_seed"]))
-                    if not (suite.results / name).exists():
-                        cells.append((str(run_dir), c, int(m), int(k), ev, str(suite.results),
-                                      1 if jobs > 1 else 0))
+        for ev, m, c, k, mod in _cells(suite.evaluations, meta, families_for):
+            name = cell_name(meta["run_id"], c, m, k, ev["checkpoint"], int(ev["eval_seed"]),
+                             mod)
+            if not (suite.results / name).exists():
+                cells.append((str(run_dir), c, int(m), int(k), ev, str(suite.results),
+                              1 if jobs > 1 else 0, mod))
     console.print(f"evaluating {len(cells)} cell(s)")
     _pool_map(jobs, _eval_job, cells, "evaluate", console)
 

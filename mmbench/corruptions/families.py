@@ -136,7 +136,9 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
              ctx: Context) -> np.ndarray:
     """Additive N(0, sigma^2), clipped to the valid range (the authors' cast wrapped).
 
-    Point clouds of width 6 are xyz + rgb: only the coordinates are perturbed."""
+    Point clouds of width 6 are xyz + rgb: only the coordinates are perturbed, and padding
+    rows (all zeros, ``mmbench/tasks/pointcloud.py``) stay padding: noise moves points, it
+    does not create them."""
     sigma = _sigma(params, ctx)
     if ctx.kind == "points" and x.ndim >= 1 and x.shape[-1] == 6:
         xyz = slice(0, 3)
@@ -144,8 +146,18 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
                       high=_slice_cols(ctx.high, xyz))
         out = x.copy()
         out[..., xyz] = _add_normal(np.ascontiguousarray(x[..., xyz]), sigma, rng, sub)
-        return out
-    return _add_normal(x, sigma, rng, ctx)
+        return _keep_padding(out, x)
+    out = _add_normal(x, sigma, rng, ctx)
+    return _keep_padding(out, x) if ctx.kind == "points" else out
+
+
+def _keep_padding(out: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Point clouds: rows that were all zeros (padding) set back to zeros."""
+    if x.ndim >= 2:
+        pad = ~np.any(x != 0, axis=-1)
+        if pad.any():
+            out[pad] = 0
+    return out
 
 
 # -- salt and pepper -------------------------------------------------------------------
@@ -167,7 +179,8 @@ def salt_pepper(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
 
     ``per="element"`` (default) decides every dimension independently, the paper's "each
     dimension of the observation" (an RGB pixel may get a coloured speck); ``per="pixel"``
-    decides once per pixel (all channels) or per point."""
+    decides once per pixel (all channels) or per point. Point-cloud padding rows (all
+    zeros) stay padding."""
     t = _threshold(float(params["ratio"]), "salt_pepper ratio")
     u = uniform16(rng, _decision_shape(x, str(params.get("per", "element")), ctx.kind))
     hit = _below(u, t)
@@ -182,7 +195,8 @@ def salt_pepper(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
             out += (hit & ~salt) * lo
         out += salt * hi
         return out.astype(x.dtype, copy=False)
-    return np.where(hit, np.where(salt, hi, lo), x).astype(x.dtype, copy=False)
+    out = np.where(hit, np.where(salt, hi, lo), x).astype(x.dtype, copy=False)
+    return _keep_padding(out, x) if ctx.kind == "points" else out
 
 
 # -- patches ---------------------------------------------------------------------------

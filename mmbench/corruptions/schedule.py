@@ -10,6 +10,10 @@ event starts with probability ``level`` on ``mods`` modalities drawn without rep
 it lasts K consecutive steps (the starting one included) on those same modalities, with
 fresh noise each step, and no other event starts meanwhile. With K = 1 the fraction of
 corrupted steps is ``level``; with K > 1 it is level K / (1 - level + level K).
+
+Targeted corruption (``modality``, the paper's modality ablation): the events hit that one
+modality only, instead of ``mods`` modalities drawn uniformly among those the family
+applies to (the default, ``modality=None``, written ``any`` in the results).
 """
 
 from __future__ import annotations
@@ -26,8 +30,33 @@ from mmbench.corruptions.params import complete
 STREAM_TAG = 0xC0DE  # separates the corruption stream from other seeded streams
 
 
+ANY = "any"  # the results' ``modality`` value of the default, uniformly drawn modalities
+
+
 def stream_rng(seed: int, episode: int, step: int) -> np.random.Generator:
     return np.random.default_rng([STREAM_TAG, int(seed), int(episode), int(step)])
+
+
+def target_candidates(kinds: dict[str, str], family_name: str, modality: str | None,
+                      mods: int) -> list[str]:
+    """The modalities an event may hit: every one the family applies to, or only
+    ``modality``. Refuses, with one line naming the valid choices, a modality the task
+    lacks, one the family does not apply to, or ``mods`` other than 1 with a target."""
+    family = CORRUPTIONS.get(family_name)
+    cands = [k for k, kind in kinds.items() if family.applies_to(kind)]
+    if modality is None or modality == ANY:
+        return cands
+    if modality not in kinds:
+        raise ValueError(f"--modality '{modality}': the task has no such modality; valid "
+                         f"choices: {', '.join([ANY, *kinds])}")
+    if modality not in cands:
+        raise ValueError(f"--modality '{modality}': '{family_name}' does not apply to "
+                         f"{kinds[modality]} modalities; valid choices for it: "
+                         f"{', '.join([ANY, *cands])}")
+    if mods != 1:
+        raise ValueError(f"--modality '{modality}' corrupts that one modality: --mods must "
+                         f"be 1, got {mods}")
+    return [modality]
 
 
 class CorruptionSchedule:
@@ -77,12 +106,13 @@ class CorruptionWrapper(gym.Wrapper):
     ``params`` should be ``params_for(task_suite(name), family, overrides)``; missing keys
     are filled from the MuJoCo table, unknown ones refused. ``bank`` (required for
     ``hallucination``) gets ``begin_episode(i)`` at reset and ``observe(i, obs)`` with the
-    CLEAN observation of every step, before that step is corrupted.
+    CLEAN observation of every step, before that step is corrupted. ``modality`` (a key of
+    the task) restricts every event to that modality (``mods`` must then be 1).
     """
 
     def __init__(self, env: gym.Env, family: str, level: float, mods: int = 1,
                  persist: int = 1, params: dict[str, Any] | None = None, seed: int = 0,
-                 bank: Any = None):
+                 bank: Any = None, modality: str | None = None):
         super().__init__(env)
         self.family = CORRUPTIONS.get(family)
         self.params = complete(family, params)  # missing keys: the MuJoCo table's
@@ -93,7 +123,8 @@ class CorruptionWrapper(gym.Wrapper):
         self.bank = bank
         kinds: dict[str, str] = env.get_wrapper_attr("modality_kinds")
         self.kinds = kinds
-        candidates = [k for k, kind in kinds.items() if self.family.applies_to(kind)]
+        self.modality = modality if modality not in (None, ANY) else None
+        candidates = target_candidates(kinds, family, self.modality, mods)
         if not candidates:
             raise ValueError(f"corruption '{family}' applies to none of this task's modalities "
                              f"({', '.join(f'{k}:{v}' for k, v in kinds.items())})")

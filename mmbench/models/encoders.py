@@ -1,12 +1,18 @@
 """The per-modality encoders every model shares, at the paper's capacity.
 
 Observations arrive frame-stacked with a leading stack axis: images (B, K, C, H, W) uint8,
-vectors (B, K, D) float32. Encoders fold the stack into channels / features.
+vectors (B, K, D) float32, point clouds (B, K, N, 6) float (float16 from the replay).
+Image and vector encoders fold the stack into channels / features; the point encoder
+pools each frame's set on its own and concatenates the K pooled vectors.
+
+``ENCODERS`` maps a modality kind to its encoder class; every model builds its encoders
+through ``make_encoder``, so a kind registered here reaches all models unchanged.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -63,13 +69,109 @@ class MLPEncoder(nn.Module):
         return self.net(x.float())
 
 
+class MultiheadAttention(nn.Module):
+    """Multi-head attention with a key mask (True = attend), on ``scaled_dot_product_attention``
+    (a fused, memory-efficient kernel where the device has one)."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        if width % heads:
+            raise ValueError(f"width {width} is not divisible by {heads} heads")
+        self.heads = heads
+        self.q = nn.Linear(width, width)
+        self.kv = nn.Linear(width, 2 * width)
+        self.out = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+        b, nq, w = x.shape
+        nk = y.shape[1]
+        h = self.heads
+        q = self.q(x).view(b, nq, h, w // h).transpose(1, 2)
+        k, v = self.kv(y).view(b, nk, 2, h, w // h).permute(2, 0, 3, 1, 4)
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask[:, None, None, :])
+        return self.out(o.transpose(1, 2).reshape(b, nq, w))
+
+
+class MAB(nn.Module):
+    """Set Transformer's multihead attention block: H = LN(X + MHA(X, Y)),
+    out = LN(H + FF(H)), FF of width ``ff_mult`` x (LayerNorm and residuals)."""
+
+    def __init__(self, width: int, heads: int, ff_mult: int = 2):
+        super().__init__()
+        self.att = MultiheadAttention(width, heads)
+        self.ln1 = nn.LayerNorm(width)
+        self.ff = nn.Sequential(nn.Linear(width, ff_mult * width), nn.ReLU(),
+                                nn.Linear(ff_mult * width, width))
+        self.ln2 = nn.LayerNorm(width)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+        h = self.ln1(x + self.att(x, y, key_mask))
+        return self.ln2(h + self.ff(h))
+
+
+class SetTransformerEncoder(nn.Module):
+    """The paper's compact SetTransformer for point clouds (appendix, "Experimental Details").
+
+    Each frame's 6-D points (xyz + rgb) are projected to ``width`` 64, go through two
+    self-attention blocks (4 heads, LayerNorm + residuals, feed-forward 2x) and are pooled
+    by multihead attention with one learned seed (PMA, k = 1). The K frames' pooled vectors
+    are concatenated, mapped by a linear layer to the latent, then refined by a small MLP
+    (latent -> 64 -> latent).
+
+    Padding: all-zero points (``mmbench/tasks/pointcloud.py``) are masked out as keys of
+    every attention, so they change nothing in the output; a frame with no real point at
+    all (e.g. the ``failure`` corruption) pools to the zero vector. The output does not
+    depend on the order of the points (self-attention is permutation equivariant, the
+    pooling invariant).
+    """
+
+    def __init__(self, shape: tuple[int, ...], latent_dim: int = 64, width: int = 64,
+                 heads: int = 4, blocks: int = 2, ff_mult: int = 2, hidden: int = 64):
+        super().__init__()
+        k, _, f = shape
+        self.frames = k
+        self.proj = nn.Linear(f, width)
+        self.blocks = nn.ModuleList(MAB(width, heads, ff_mult) for _ in range(blocks))
+        self.seed = nn.Parameter(torch.randn(1, 1, width) * width ** -0.5)
+        self.pool = MAB(width, heads, ff_mult)
+        self.fc = nn.Linear(k * width, latent_dim)
+        self.head = nn.Sequential(nn.Linear(latent_dim, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, latent_dim))
+
+    def pooled(self, x: torch.Tensor) -> torch.Tensor:
+        """(S, N, F) sets -> (S, width) pooled summaries."""
+        x = x.float()
+        valid = (x != 0).any(-1)  # (S, N); all-zero rows are padding
+        nonempty = valid.any(-1, keepdim=True)  # (S, 1)
+        mask = valid | ~nonempty  # an empty set attends to its (zero) rows: no NaN
+        h = self.proj(x)
+        for block in self.blocks:
+            h = block(h, h, mask)
+        out = self.pool(self.seed.expand(h.shape[0], -1, -1), h, mask)[:, 0]
+        return out * nonempty.to(out.dtype)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, k, n, f = x.shape
+        z = self.pooled(x.reshape(b * k, n, f)).reshape(b, -1)
+        return self.head(self.fc(z))
+
+
+#: modality kind -> encoder class (constructor: ``(shape, latent_dim, **options)``)
+ENCODERS: dict[str, type[nn.Module]] = {
+    "rgb": CNNEncoder, "depth": CNNEncoder, "vector": MLPEncoder,
+    "points": SetTransformerEncoder,
+}
+
+
 def make_encoder(kind: str, shape: tuple[int, ...], latent_dim: int,
                  channels_last: bool = False) -> nn.Module:
-    if kind in ("rgb", "depth"):
+    cls = ENCODERS.get(kind)
+    if cls is None:
+        raise ValueError(f"no encoder for modality kind '{kind}'; known kinds: "
+                         f"{', '.join(ENCODERS)}")
+    if cls is CNNEncoder:
         return CNNEncoder(shape, latent_dim, channels_last=channels_last)
-    if kind == "vector":
-        return MLPEncoder(shape, latent_dim)
-    raise ValueError(f"no encoder for modality kind '{kind}'; known kinds: rgb, depth, vector")
+    return cls(shape, latent_dim)
 
 
 def mlp(inp: int, out: int, hidden: int = 256, layers: int = 3) -> nn.Sequential:

@@ -113,6 +113,9 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                               params, seed=eval_seed, bank=bank, modality=modality)
             for _ in range(min(batch, episodes))]
     agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
+    # every parameter that defines the task (its defaults included, e.g. Fetch's point
+    # count and crop box), with the run's own settings on top
+    task_params = {**getattr(envs[0].unwrapped, "task_params", {}), **cfg["task"]["params"]}
     ckpt = torch.load(ckpt_path, map_location=dev, weights_only=False)
     agent.load_state_dict(ckpt["agent"])
     try:
@@ -147,7 +150,7 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     df["eval_seed"] = eval_seed
     df["run_id"] = meta["run_id"]
     df["config_hash"] = meta["config_hash"]
-    df["task_params"] = json.dumps(cfg["task"]["params"], sort_keys=True)
+    df["task_params"] = json.dumps(task_params, sort_keys=True, default=str)
     df["corruption_params"] = json.dumps(params, sort_keys=True)
     df["version"] = meta["version"]
     name = cell_name(meta["run_id"], corruption, mods, persist, checkpoint, eval_seed,

@@ -1,14 +1,25 @@
-"""Frames per second of the MuJoCo observation paths, measured in one run.
+"""Frames per second of the MuJoCo and Fetch observation paths, measured in one run.
 
-(a) Gymnasium's renderer: ``rgb_array`` then ``depth_array`` (two renders, two contexts);
-(b) mmbench's single pass (``RGBDRenderer``: RGB + depth from one render and one read, plus
-the uint8 conversion a task step does); (c) the same plus the background segmentation
-(a second render). Each with the ``paper`` (as shipped) and ``fast`` presets, on the same
-sequence of random-action states, with the task's camera. Ratios are vs (a) of the same
+MuJoCo tasks: (a) Gymnasium's renderer: ``rgb_array`` then ``depth_array`` (two renders,
+two contexts); (b) mmbench's ``RGBDRenderer`` (RGB + exact depth, plus the uint8
+conversion a task step does: one pass under ``fast``, the MSAA pass + a single-sampled
+depth pass under ``paper``); (b0) the pre-fix single ``paper`` pass whose depth came from
+one MSAA sub-sample (b/b0 is the cost of exact depth); (c) (b) plus the background
+segmentation (one more render). Each with the ``paper`` (as shipped) and ``fast`` presets,
+on the same random-action states, with the task's camera. Ratios are vs (a) of the same
 preset; timings on shared machines vary, so compare within one run.
 
-    python bench/render.py                     # all six tasks at 84, two at 128 (~2-3 min)
-    python bench/render.py --tasks Hopper-v5 --sizes 64 --frames-fast 200
+Fetch tasks (``--fetch-size``, 128 by default): (a) Gymnasium-Robotics' own ``rgb_array``
+render with the published camera (RGB only); (b) mmbench's RGB + depth; (p) RGB + depth +
+the point cloud (``--points``), i.e. a whole observation; and the point-cloud step alone
+(back-projection, crop, sampling) in ms, beside the render it comes from.
+
+Depth accuracy (``--depth-error``): the floor's rendered depth against its analytic depth
+(ray-plane intersection through each pixel centre), before (one MSAA sub-sample) and after
+the fix, plus the largest difference between the two anywhere (silhouettes).
+
+    python bench/render.py                     # all six tasks at 84, two at 128, Fetch
+    python bench/render.py --tasks Hopper-v5 --sizes 64 --frames-fast 200 --no-fetch
 """
 
 from __future__ import annotations
@@ -72,13 +83,14 @@ def gymnasium_two_pass(spec: TaskSpec, size: int, quality: str, states) -> float
     return fps
 
 
-def single_pass(spec: TaskSpec, size: int, quality: str, states, segmentation: bool) -> float:
+def single_pass(spec: TaskSpec, size: int, quality: str, states, segmentation: bool,
+                exact_depth: bool = True) -> float:
     with no_log_file():
         env = gym.make(spec.env_id).unwrapped
     apply_quality(env.model, quality)
     env.reset(seed=0)
     camera = spec.camera if spec.camera else gymnasium_free_camera(env)
-    renderer = RGBDRenderer(env.model, size, size, camera)
+    renderer = RGBDRenderer(env.model, size, size, camera, exact_depth=exact_depth)
     dmin, dmax = spec.depth_range
 
     def frame() -> None:
@@ -92,6 +104,132 @@ def single_pass(spec: TaskSpec, size: int, quality: str, states, segmentation: b
     return fps
 
 
+# -- Fetch ---------------------------------------------------------------------------------
+def _fetch_states(name: str, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    from mmbench.tasks import TASKS
+
+    env = TASKS.get(name)(image_size=16, quality="fast", points=8)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    out = []
+    while len(out) < n:
+        _, _, _, trunc, _ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        if trunc:
+            env.reset()
+        out.append((env._env.data.qpos.copy(), env._env.data.qvel.copy()))
+    env.close()
+    return out
+
+
+def _fetch_set(env, qpos, qvel) -> None:
+    import mujoco
+
+    env.data.qpos[:] = qpos
+    env.data.qvel[:] = qvel
+    mujoco.mj_forward(env.model, env.data)
+
+
+def _timed(env, states, frame: Callable[[], object]) -> float:
+    frame()
+    elapsed = 0.0
+    for qpos, qvel in states:
+        _fetch_set(env, qpos, qvel)
+        t0 = time.perf_counter()
+        frame()
+        elapsed += time.perf_counter() - t0
+    return elapsed / len(states)
+
+
+def fetch_rows(names: list[str], size: int, points: int, frames: int) -> None:
+    from mmbench.tasks import TASKS
+    from mmbench.tasks.fetch import CAMERA
+    from mmbench.tasks.pointcloud import sample_cloud
+
+    print(f"\nFetch at {size}x{size}, {points} points, published free camera "
+          f"(frames per second; 'cloud ms' = back-projection + crop + sampling alone)")
+    head = (f"{'task':<24} {'preset':<6} {'(a) gym rgb':>11} {'(b) rgb+d':>10} {'b/a':>5} "
+            f"{'(p) rgb+d+pts':>13} {'p/a':>5} {'render ms':>9} {'cloud ms':>8}")
+    print(head)
+    print("-" * len(head))
+    for name in names:
+        states = _fetch_states(name, frames)
+        for quality in ("paper", "fast"):
+            task = TASKS.get(name)(image_size=size, quality=quality, points=points,
+                                   segmentation=False)
+            task.reset(seed=0)
+            spec = task.spec_
+            cam = {**CAMERA, "lookat": np.array(CAMERA["lookat"])}
+            ref = type(task._env)(reward_type="dense", render_mode="rgb_array", width=size,
+                                  height=size, default_camera_config=cam)
+            apply_quality(ref.model, quality)
+            ref.reset(seed=0)
+            a = 1.0 / _timed(ref, states, ref.render)
+            r, inner = task._renderer, task._env
+
+            def rgbd(r=r, inner=inner, task=task) -> tuple:
+                rgb, depth, _ = r.render(inner.data, False)
+                np.ascontiguousarray(rgb.transpose(2, 0, 1))
+                depth_to_uint8(depth, *task.depth_range)
+                return rgb, depth
+
+            t_render = _timed(inner, states, rgbd)
+            t_obs = _timed(inner, states, task._observe)
+            rgb, depth = rgbd()
+            origin, rays = r.camera_rays()
+            rng = np.random.default_rng(0)
+            t0 = time.perf_counter()
+            reps = 50
+            for _ in range(reps):
+                sample_cloud(depth, rgb, origin, rays, task.crop, points, rng,
+                             0.99 * r.zfar)
+            t_cloud = (time.perf_counter() - t0) / reps
+            print(f"{spec.env_id:<24} {quality:<6} {a:>11.1f} {1 / t_render:>10.1f} "
+                  f"{1 / t_render / a:>5.2f} {1 / t_obs:>13.1f} {1 / t_obs / a:>5.2f} "
+                  f"{1e3 * t_render:>9.2f} {1e3 * t_cloud:>8.2f}", flush=True)
+            ref.close()
+            task.close()
+
+
+# -- depth accuracy ---------------------------------------------------------------------------
+def depth_error(tasks: list[str], size: int, frames: int) -> None:
+    print(f"\nDepth under the paper preset (MSAA) at {size}x{size}, floor pixels vs the "
+          "analytic floor depth (m): before = one MSAA sub-sample, after = exact pass")
+    head = (f"{'task':<20} {'floor px':>8} {'before med':>10} {'p99':>7} {'after med':>10} "
+            f"{'p99':>8} {'max |before-after|':>18}")
+    print(head)
+    print("-" * len(head))
+    from mmbench.tasks import TASKS
+
+    for task in tasks:
+        name = task if "/" in task else f"mujoco/{task}"
+        env = TASKS.get(name)(image_size=size, quality="paper", max_steps=10_000)
+        env.reset(seed=0)
+        before_r = RGBDRenderer(env._env.model, size, size, env._renderer.cam,
+                                exact_depth=False)
+        eb, ea, worst, n = [], [], 0.0, 0
+        rng = np.random.default_rng(0)
+        for _ in range(frames):
+            for _ in range(5):
+                env.step(rng.uniform(env.action_space.low, env.action_space.high)
+                         .astype(np.float32))
+            data = env._env.data
+            _, after, bg = env._renderer.render(data, segmentation=True)
+            _, before, _ = before_r.render(data, segmentation=False)
+            origin, rays = env._renderer.camera_rays()
+            analytic = -origin[2] / rays[..., 2]  # the floor plane z = 0
+            floor = bg & (analytic > 0) & (after < 0.5 * env._renderer.zfar)
+            eb.append(np.abs(before - analytic)[floor])
+            ea.append(np.abs(after - analytic)[floor])
+            worst = max(worst, float(np.abs(before - after).max()))
+            n += int(floor.sum())
+        eb, ea = np.concatenate(eb), np.concatenate(ea)
+        print(f"{name.split('/')[-1]:<20} {n:>8} {np.median(eb):>10.4f} "
+              f"{np.percentile(eb, 99):>7.3f} {np.median(ea):>10.5f} "
+              f"{np.percentile(ea, 99):>8.5f} {worst:>18.1f}", flush=True)
+        before_r.close()
+        env.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tasks", nargs="+", default=list(SPECS))
@@ -100,6 +238,16 @@ def main() -> None:
     ap.add_argument("--large-tasks", nargs="*", default=["Hopper-v5", "Humanoid-v5"])
     ap.add_argument("--frames-fast", type=int, default=60)
     ap.add_argument("--frames-paper", type=int, default=6)
+    ap.add_argument("--fetch", action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument("--fetch-tasks", nargs="+",
+                    default=["fetch/PickAndPlace-v4", "fetch/Slide-v4"])
+    ap.add_argument("--fetch-size", type=int, default=128)
+    ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--frames-fetch", type=int, default=40)
+    ap.add_argument("--depth-error", action=argparse.BooleanOptionalAction, default=True)
+    ap.add_argument("--depth-error-tasks", nargs="+",
+                    default=["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5",
+                             "fetch/PickAndPlace-v4"])
     args = ap.parse_args()
 
     backend = select_backend()
@@ -109,7 +257,8 @@ def main() -> None:
     cells += [(t, args.large) for t in args.large_tasks if t in args.tasks
               and args.large not in args.sizes]
     head = (f"{'task':<20} {'size':>4} {'preset':<6} {'(a) gym 2-pass':>14} "
-            f"{'(b) 1-pass':>10} {'b/a':>5} {'(c) 1-pass+seg':>14} {'c/a':>5}")
+            f"{'(b) mmbench':>11} {'b/a':>5} {'(b0) pre-fix':>12} {'b/b0':>5} "
+            f"{'(c) b+seg':>10} {'c/a':>5}")
     print(head)
     print("-" * len(head))
     start = time.perf_counter()
@@ -120,9 +269,15 @@ def main() -> None:
             states = _states(spec.env_id, n)
             a = gymnasium_two_pass(spec, size, quality, states)
             b = single_pass(spec, size, quality, states, segmentation=False)
+            b0 = (single_pass(spec, size, quality, states, segmentation=False,
+                              exact_depth=False) if quality == "paper" else b)
             c = single_pass(spec, size, quality, states, segmentation=True)
-            print(f"{task:<20} {size:>4} {quality:<6} {a:>14.1f} {b:>10.1f} {b / a:>5.2f} "
-                  f"{c:>14.1f} {c / a:>5.2f}", flush=True)
+            print(f"{task:<20} {size:>4} {quality:<6} {a:>14.1f} {b:>11.1f} {b / a:>5.2f} "
+                  f"{b0:>12.1f} {b / b0:>5.2f} {c:>10.1f} {c / a:>5.2f}", flush=True)
+    if args.fetch:
+        fetch_rows(args.fetch_tasks, args.fetch_size, args.points, args.frames_fetch)
+    if args.depth_error:
+        depth_error(args.depth_error_tasks, 84, 4)
     print(f"total {time.perf_counter() - start:.0f} s")
 
 

@@ -1,7 +1,11 @@
 """Time one SAC update (encoders + fusion + SAC) per configuration, as ratios in one run.
 
     python bench/update.py [--task pendulum-av] [--size 84] [--batch 256] [--model metricmm]
-        [--device cpu|cuda] [--repeats 5]
+        [--device cpu|cuda] [--repeats 5] [--points 1024] [--configs fp32 ...]
+
+With a point-cloud task (``--task fetch/Slide-v4``) it also times the SetTransformer alone,
+forward + backward on a batch of stacked clouds (``--points`` each, 3 frames), the part
+that dominates the Fetch update on a CPU (MEASURED.md: ~26 s at 1000 points, batch 256).
 
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s (MEASURED.md); compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
@@ -19,6 +23,26 @@ from mmbench.agent import batch_to_torch, build_agent
 from mmbench.config import resolve
 from mmbench.replay import FrameReplay
 from mmbench.train import make_env
+
+
+def encoder_time(shape: tuple[int, ...], batch: int, device: str, repeats: int) -> float:
+    """Median seconds of one SetTransformer forward + backward on (batch, *shape) clouds
+    whose points fill the crop (no padding: the worst case)."""
+    from mmbench.models.encoders import SetTransformerEncoder
+
+    enc = SetTransformerEncoder(shape, 64).to(device)
+    x = (torch.rand(batch, *shape, device=device) + 0.1)
+    times = []
+    for i in range(repeats + 1):
+        if device == "cuda":
+            torch.cuda.synchronize()
+        t = time.perf_counter()
+        enc(x).square().mean().backward()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        if i:  # the first call warms up
+            times.append(time.perf_counter() - t)
+    return float(np.median(times))
 
 
 def fill(cfg, n: int = 600) -> tuple:
@@ -45,12 +69,20 @@ def main() -> None:
     p.add_argument("--model", default="metricmm")
     p.add_argument("--device", default="cpu")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--points", type=int, default=1024, help="points per cloud (Fetch)")
+    p.add_argument("--configs", nargs="+", default=None,
+                   help="subset of: fp32, fp32_channels_last, bf16_channels_last")
     args = p.parse_args()
     configs = [("fp32", False, False), ("fp32 channels_last", True, False),
                ("bf16 channels_last", True, True)]
+    if args.configs:
+        configs = [c for c in configs if c[0].replace(" ", "_") in args.configs]
+    params = {"image_size": args.size}
+    if args.task.startswith("fetch/"):
+        params.update(points=args.points, quality="fast")  # the preset only changes filling
     rows = []
     for name, cl, bf16 in configs:
-        cfg = resolve({"task": {"name": args.task, "params": {"image_size": args.size}},
+        cfg = resolve({"task": {"name": args.task, "params": params},
                        "model": {"name": args.model}, "sac": {"batch_size": args.batch},
                        "train": {"device": args.device, "channels_last": cl, "bf16": bf16}})
         env, rb = fill(cfg)
@@ -73,6 +105,13 @@ def main() -> None:
     print(f"{'configuration':<22}{'s/update':>10}{'ratio vs fp32':>16}")
     for name, t in rows:
         print(f"{name:<22}{t:>10.3f}{base / t:>16.2f}x")
+    kinds = env.get_wrapper_attr("modality_kinds")
+    for key, kind in kinds.items():
+        if kind == "points":
+            shape = tuple(env.observation_space[key].shape)
+            t = encoder_time(shape, args.batch, args.device, max(1, args.repeats))
+            print(f"SetTransformer alone ({key}: {shape[0]} frames x {shape[1]} points, "
+                  f"batch {args.batch}, forward + backward): {t:.3f} s")
 
 
 if __name__ == "__main__":

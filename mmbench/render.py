@@ -19,9 +19,10 @@ multisamples, the renderer keeps a second ``MjrContext`` without MSAA (and witho
 shadow map) in the same GL context: RGB comes from the multisampled pass as shipped, depth
 from a plain pass of the same scene with shadows and reflections off (they change colour
 only); the segmentation colours are read from that context too (MSAA would blend the id
-colours at silhouettes). The extra pass costs about one ``fast`` render. Without MSAA (``fast``) RGB and depth come from
-one pass as before. ``camera_rays`` gives every pixel's ray in the world frame for the
-camera of the last render, so depth can be back-projected with the camera that made it.
+colours at silhouettes). The extra pass costs about one ``fast`` render. Without MSAA
+(``fast``) RGB and depth come from one pass as before. ``camera_rays`` gives every
+pixel's ray in the world frame for the camera of the last render, so depth can be
+back-projected with the camera that made it.
 """
 
 from __future__ import annotations
@@ -172,11 +173,14 @@ class RGBDRenderer:
 
     ``camera``: a model camera name or id (rendered as a fixed camera, which also covers the
     tracking modes), or a ready ``mujoco.MjvCamera`` (e.g. a free camera).
+    ``exact_depth=False`` keeps the single multisampled pass, depth read from one MSAA
+    sub-sample (the behaviour before the fix; for benchmarks and tests only).
     Images come back top row first (OpenGL's origin is bottom-left).
     """
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int,
-                 camera: str | int | mujoco.MjvCamera = -1, max_geom: int = 1000):
+                 camera: str | int | mujoco.MjvCamera = -1, max_geom: int = 1000,
+                 exact_depth: bool = True):
         self.model = model
         self.width, self.height = int(width), int(height)
         vis = model.vis.global_
@@ -188,7 +192,7 @@ class RGBDRenderer:
         #: a context without MSAA for exact depth (and segmentation ids) when the model
         #: multisamples; None when the main context is already single-sampled
         self._exact: mujoco.MjrContext | None = None
-        if model.vis.quality.offsamples > 0:
+        if model.vis.quality.offsamples > 0 and exact_depth:
             q = model.vis.quality
             saved = (q.offsamples, q.shadowsize)
             q.offsamples, q.shadowsize = 0, 0  # read when the context is made

@@ -3,9 +3,10 @@
 A cell is (run, corruption, mods, persist, targeted modality, checkpoint, evaluation seed)
 and holds one row per (level, episode). ``modality`` is ``any`` (the default: the corrupted
 modalities are drawn uniformly) or the one modality a targeted evaluation corrupts; files
-written before the column existed read back as ``any``. Each file is written to a temporary name and renamed into place, so
-concurrent writers and interrupted runs never leave a half-written table; re-evaluating a
-cell replaces its file, evaluating a new cell adds one.
+written before the column existed read back as ``any``. Each file is written to a
+temporary name and renamed into place, so concurrent writers and interrupted runs never
+leave a half-written table; re-evaluating a cell replaces its file, evaluating a new cell
+adds one.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import pandas as pd
 COLUMNS = {
     "task": "string", "variant": "string", "model": "string", "seed": "int64",
     "checkpoint": "string", "checkpoint_step": "int64", "corruption": "string",
-    "mods": "int64", "persist": "int64", "modality": "string", "level": "float64", "episode": "int64",
+    "mods": "int64", "persist": "int64", "modality": "string", "level": "float64",
+    "episode": "int64",
     "return": "float64", "length": "int64", "corrupted_steps": "string",
     "corrupted_rate": "float64", "eval_seed": "int64", "run_id": "string",
     "config_hash": "string", "task_params": "string", "corruption_params": "string",
@@ -38,6 +40,8 @@ def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint:
 
 def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     results.mkdir(parents=True, exist_ok=True)
+    if "modality" not in df.columns:  # writers from before targeted corruption: uniform
+        df = df.assign(modality="any")
     missing = set(COLUMNS) - set(df.columns)
     if missing:
         raise ValueError(f"result rows lack columns: {sorted(missing)}")

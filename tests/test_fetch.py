@@ -14,8 +14,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from mmbench.render import depth_to_uint8
-from mmbench.tasks import TASKS, make_task, task_suite
-from mmbench.tasks import fetch_compat
+from mmbench.tasks import TASKS, fetch_compat, make_task, task_suite
 from mmbench.tasks.fetch import CAMERA, SPECS, STATE_DIM
 from mmbench.tasks.pointcloud import back_project, project, valid_rows
 

@@ -45,20 +45,43 @@ def sample_cloud(depth: np.ndarray, rgb: np.ndarray, origin: np.ndarray, rays: n
     """``(cloud (n, 6) float32, pixel index (n,) int64, -1 on padding rows)``.
 
     ``depth`` (H, W) metres, ``rgb`` (H, W, 3) uint8 of the same render; ``origin`` and
-    ``rays`` from ``RGBDRenderer.camera_rays``."""
-    xyz = back_project(depth, origin, rays)
-    idx = valid_pixels(xyz, depth, box, far)
-    if idx.size > n:
-        idx = idx[rng.choice(idx.size, size=n, replace=False)]
+    ``rays`` from ``RGBDRenderer.camera_rays``. Same points as ``back_project`` +
+    ``valid_pixels``, computed only for the pixels whose depth the box allows."""
+    flat = depth.reshape(-1)
+    # only pixels whose depth can put them in the box: its corners' depths bound them
+    corners = np.array(np.meshgrid(*box.T, indexing="ij")).reshape(3, -1).T
+    cd = (corners - origin[None]) @ optical_axis(rays)
+    lo, hi = max(float(cd.min()), 0.0), min(float(cd.max()), far)
+    cand = np.flatnonzero((flat >= lo) & (flat <= hi))
+    xyz = origin[None, :] + flat[cand, None].astype(np.float64) * rays.reshape(-1, 3)[cand]
+    inside = np.ones(cand.size, bool)
+    for axis in range(3):
+        c = xyz[:, axis]
+        inside &= (c >= box[0, axis]) & (c <= box[1, axis])
+    keep = np.flatnonzero(inside)
+    if keep.size > n:
+        keep = keep[rng.choice(keep.size, size=n, replace=False)]
     else:  # fewer valid than asked: all of them, in a drawn order, then padding
-        idx = idx[rng.permutation(idx.size)]
+        keep = keep[rng.permutation(keep.size)]
+    idx = cand[keep]
     cloud = np.zeros((n, 6), np.float32)
     k = idx.size
-    cloud[:k, :3] = xyz.reshape(-1, 3)[idx]
-    cloud[:k, 3:] = rgb.reshape(-1, 3)[idx] / np.float32(255.0)
+    cloud[:k, :3] = xyz[keep]
+    cloud[:k, 3:] = rgb.reshape(-1, 3)[idx] * np.float32(1 / 255.0)
     pix = np.full(n, -1, np.int64)
     pix[:k] = idx
     return cloud, pix
+
+
+def optical_axis(rays: np.ndarray) -> np.ndarray:
+    """The unit optical axis of a ray grid (rays are linear in the pixel index, with unit
+    component along the axis)."""
+    h, w, _ = rays.shape
+    du = rays[0, -1] - rays[0, 0]
+    dv = rays[-1, 0] - rays[0, 0]
+    axis = np.cross(dv, du)
+    axis /= np.linalg.norm(axis)
+    return axis if np.dot(axis, rays[h // 2, w // 2]) > 0 else -axis
 
 
 def valid_rows(cloud: np.ndarray) -> np.ndarray:

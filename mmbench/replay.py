@@ -8,7 +8,8 @@ which is exactly what the frame-stack wrapper repeats at reset.
 
 Point clouds (float frames of two or more axes, e.g. ``(N, 6)`` xyz + rgb) are stored as
 float16, half the bytes of float32: at most 2^-10 m (~1 mm) rounding below 2 m from the
-origin, ~1/2000 on colours in [0, 1], and padding rows (all zeros) stay exactly zero.
+origin, ~1/2000 on colours in [0, 1], and padding rows (all zeros) stay exactly zero;
+sampled batches are float32 again.
 Images stay uint8 and vectors (one axis) float32. ``bytes_per_transition`` says what one
 transition costs.
 """
@@ -85,7 +86,9 @@ class FrameReplay:
         k = self.k[key]
         offs = np.arange(-(k - 1), 1)
         idx = np.maximum(a[:, None] + offs[None, :], start[:, None]) % self.capacity
-        return self.frames[key][idx]
+        out = self.frames[key][idx]
+        # float16 storage only: batches go out as float32 (bf16 autocast refuses half inputs)
+        return out.astype(np.float32) if out.dtype == np.float16 else out
 
     def sample(self, batch_size: int) -> dict[str, Any]:
         lo = max(0, self.t - self.capacity + max(self.k.values()))

@@ -95,7 +95,7 @@ def test_replay_stores_points_in_float16_and_bounded():
         obs, r, term, trunc, info = env.step(a)
         rb.add(a, r, term, obs, info["state"])
     b = rb.sample(4)
-    assert b["obs"]["points"].shape == (4, 3, 16, 6)
+    assert b["obs"]["points"].shape == (4, 3, 16, 6) and b["obs"]["points"].dtype == np.float32
     stored = rb.frames["points"][10].astype(np.float32)
     np.testing.assert_allclose(stored, obs["points"][-1], atol=2e-3)  # 1 mm at 2 m
     assert np.array_equal(valid_rows(stored), valid_rows(obs["points"][-1]))
@@ -236,3 +236,28 @@ def test_cli_modality_refuses_a_name_the_task_lacks(run_dir, tmp_path):
 def test_cli_texture_at_mods_2_is_refused_with_the_reason(run_dir, tmp_path):
     _refused(["evaluate", str(run_dir), "--corruption", "texture", "--mods", "2",
               "--results", str(tmp_path / "none")], tmp_path, "applies only to rgb")
+
+
+# -- the suites ---------------------------------------------------------------------------------
+def test_fetch_suite_has_the_paper_cells():
+    from pathlib import Path
+
+    from mmbench.evaluate import families_for
+    from mmbench.suite import _cells, load_suite
+
+    s = load_suite(Path("suites/fetch.toml"))
+    assert len(s.runs) == 2 * 7 * 5
+    assert {r["task"]["params"]["points"] for r in s.runs} == {1024}
+    meta = {"modalities": {"rgb": "rgb", "depth": "depth", "points": "points"}}
+    cells = {(c, m, k, mod) for _, m, c, k, mod in _cells(s.evaluations, meta, families_for)}
+    fams = ["gaussian", "salt_pepper", "patches", "puzzle", "hallucination", "failure"]
+    for f in fams:
+        assert (f, 1, 1, "any") in cells and (f, 2, 1, "any") in cells
+    assert ("texture", 1, 1, "any") in cells and ("texture", 2, 1, "any") not in cells
+    assert {("failure", 1, 3, "any"), ("failure", 1, 10, "any")} <= cells
+    assert {("failure", 1, 1, m) for m in ("rgb", "depth", "points")} <= cells
+    assert len(cells) == 6 * 2 + 1 + 2 + 3
+    smoke = load_suite(Path("suites/fetch-smoke.toml"))
+    assert smoke.runs[0]["task"]["params"] == {"image_size": 32, "quality": "fast",
+                                               "points": 64}
+    assert smoke.evaluate["mods"] == [1, 2]

@@ -75,6 +75,7 @@ SPECS: dict[str, FetchSpec] = {s.env_id: s for s in (
 def _inner_class(spec: FetchSpec) -> type:
     import importlib
 
+    fetch_compat.import_mujoco_utils()  # the package, without its stderr notice
     fetch_compat.patch()  # before the first Fetch env is built (mujoco >= 3.12)
     return getattr(importlib.import_module(spec.module), spec.cls)
 

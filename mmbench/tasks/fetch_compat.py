@@ -18,6 +18,9 @@ mujoco has the problem at all (on mujoco < 3.12 the originals are left alone).
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
 import threading
 
 import mujoco
@@ -83,6 +86,18 @@ def get_joint_qvel(model, data, name):
     return data.qvel[start:start + _QVEL_DIM[jtype]].copy()
 
 
+def import_mujoco_utils():
+    """``gymnasium_robotics.utils.mujoco_utils``, importing the package quietly: its
+    ``__init__`` prints a version notice about the Adroit envs to stderr (through
+    ``farama_notifications``), which would break mmbench's one-line error messages."""
+    if "gymnasium_robotics" not in sys.modules:
+        with contextlib.redirect_stderr(io.StringIO()):
+            import gymnasium_robotics  # noqa: F401
+    from gymnasium_robotics.utils import mujoco_utils
+
+    return mujoco_utils
+
+
 def patch() -> bool:
     """Install the fixed helpers into ``gymnasium_robotics.utils.mujoco_utils`` (once).
     Returns whether the installed mujoco needed it."""
@@ -92,8 +107,7 @@ def patch() -> bool:
             return False
         if _patched:
             return True
-        from gymnasium_robotics.utils import mujoco_utils
-
+        mujoco_utils = import_mujoco_utils()
         for fn in (set_joint_qpos, set_joint_qvel, get_joint_qpos, get_joint_qvel):
             setattr(mujoco_utils, fn.__name__, fn)
         _patched = True

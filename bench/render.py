@@ -223,6 +223,12 @@ def depth_error(tasks: list[str], size: int, frames: int) -> None:
             worst = max(worst, float(np.abs(before - after).max()))
             n += int(floor.sum())
         eb, ea = np.concatenate(eb), np.concatenate(ea)
+        if not n:
+            print(f"{name.split('/')[-1]:<20} no floor in view (max |before-after| "
+                  f"{worst:.1f} m)")
+            before_r.close()
+            env.close()
+            continue
         print(f"{name.split('/')[-1]:<20} {n:>8} {np.median(eb):>10.4f} "
               f"{np.percentile(eb, 99):>7.3f} {np.median(ea):>10.5f} "
               f"{np.percentile(ea, 99):>8.5f} {worst:>18.1f}", flush=True)

@@ -16,6 +16,7 @@ import gymnasium as gym
 from mmbench.protocol import FRAME_STACK
 from mmbench.registry import Registry
 from mmbench.tasks.base import MultiModalEnv, TaskContract, contract
+from mmbench.tasks.fetch import register_fetch
 from mmbench.tasks.mujoco import register_mujoco
 from mmbench.tasks.pendulum import PendulumAV
 from mmbench.wrappers import FrameStack
@@ -64,10 +65,12 @@ def task_suite(name: str) -> str:
 
 
 register_mujoco(TASKS)
+register_fetch(TASKS)
 
 
 def gymnasium_id(name: str) -> str:
-    """``mujoco/Hopper-v5`` -> ``mmbench/mujoco-Hopper-v5`` (one namespace level only)."""
+    """``mujoco/Hopper-v5`` -> ``mmbench/mujoco-Hopper-v5``, ``fetch/Slide-v4`` ->
+    ``mmbench/fetch-Slide-v4`` (one namespace level only)."""
     return "mmbench/" + name.replace("/", "-")
 
 

@@ -24,9 +24,9 @@ from mmbench.models import MODELS
 from mmbench.models.encoders import ENCODERS, SetTransformerEncoder, make_encoder
 from mmbench.replay import FrameReplay
 from mmbench.store import read_results
-from mmbench.tasks import make_task
+from mmbench.tasks import make_env, make_task
 from mmbench.tasks.pointcloud import valid_rows
-from mmbench.train import make_env, run_id, train
+from mmbench.train import run_id, train
 
 runner = CliRunner()
 PARAMS = {"image_size": 24, "quality": "fast", "points": 16, "max_steps": 12}
@@ -108,7 +108,7 @@ def test_replay_stores_points_in_float16_and_bounded():
 @pytest.fixture(scope="module")
 def filled():
     cfg = _cfg()
-    env = make_env(cfg)
+    env = make_env(cfg["task"])
     rb = FrameReplay(40, env.observation_space, 4, env.unwrapped.state_dim,
                      np.random.default_rng(0))
     obs, info = env.reset(seed=0)

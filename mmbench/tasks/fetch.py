@@ -86,6 +86,7 @@ class FetchRGBDP(MultiModalEnv):
     spec_: FetchSpec  # set by each registered subclass
     modality_kinds = {"rgb": "rgb", "depth": "depth", "points": "points"}
     state_dim = STATE_DIM
+    has_background = True
 
     def __init__(self, image_size: int = 128, quality: str = "paper", points: int = 1024,
                  crop: list | None = None, depth_range: list[float] | None = None,
@@ -175,6 +176,10 @@ class FetchRGBDP(MultiModalEnv):
         if self.reward_kind == "published":
             return (self._d0 - d_goal) - 0.1 * d_grip
         return -d_grip - 10.0 * d_goal / max(self._d0, 1e-6)
+
+    def set_background(self, on: bool) -> None:
+        """The mask costs a second render: only ``texture`` reads it."""
+        self.segmentation = bool(on)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self._last_obs is None:

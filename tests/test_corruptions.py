@@ -175,6 +175,25 @@ def test_gaussian_vector_uses_per_dimension_sigma():
     assert np.allclose(y.std(axis=0), sig, rtol=0.06)
 
 
+def test_authors_sound_preset_is_shifted_and_unclipped():
+    """The authors' code's noise on the sound, a named set beside the paper's zero mean."""
+    paper = params_for("pendulum", "gaussian")
+    authors = params_for("pendulum", "gaussian", {"gaussian": {"preset": "authors-sound"}})
+    assert paper["mean_vector"] == 0.0 and paper["clip"] is True
+    assert authors["mean_vector"] == [1.0, 1.0, 1.0, 0.11, 0.11, 0.11] and not authors["clip"]
+    x = np.full((4000, 6), 0.5, np.float32)
+    ctx = Context(kind="vector", low=0.0, high=1.0)
+    fam = CORRUPTIONS.get("gaussian")
+    y = fam(x, authors, np.random.default_rng(0), ctx)
+    assert np.allclose(y.mean(axis=0), 0.5 + np.array(authors["mean_vector"]), atol=0.02)
+    assert np.allclose(y.std(axis=0), authors["sigma_vector"], rtol=0.06)
+    assert y.max() > 1.0  # unclipped: past the clean range
+    z = fam(x, paper, np.random.default_rng(0), ctx)
+    assert z.min() >= 0.0 and z.max() <= 1.0 and abs(float(z.mean()) - 0.5) < 0.02
+    with pytest.raises(ValueError, match="preset: 'nope' is not one of paper, authors-sound"):
+        params_for("pendulum", "gaussian", {"gaussian": {"preset": "nope"}})
+
+
 def test_gaussian_points_perturbs_xyz_only():
     rng = np.random.default_rng(1)
     x = np.concatenate([rng.uniform(-1, 1, (3, 500, 3)), rng.uniform(0, 1, (3, 500, 3))],

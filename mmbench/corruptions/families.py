@@ -140,6 +140,9 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
     rows (all zeros, ``mmbench/tasks/pointcloud.py``) stay padding: noise moves points, it
     does not create them."""
     sigma = _sigma(params, ctx)
+    mean = params.get("mean_vector", 0.0)
+    if ctx.kind == "vector" and (np.any(mean) or not params.get("clip", True)):
+        return _shifted_normal(x, sigma, mean, rng, ctx, clip=bool(params.get("clip", True)))
     if ctx.kind == "points" and x.ndim >= 1 and x.shape[-1] == 6:
         xyz = slice(0, 3)
         sub = Context(kind="points", low=_slice_cols(ctx.low, xyz),
@@ -149,6 +152,16 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
         return _keep_padding(out, x)
     out = _add_normal(x, sigma, rng, ctx)
     return _keep_padding(out, x) if ctx.kind == "points" else out
+
+
+def _shifted_normal(x: np.ndarray, sigma: float | np.ndarray, mean: Any,
+                    rng: np.random.Generator, ctx: Context, clip: bool) -> np.ndarray:
+    """Vectors: N(mean, sigma^2), clipped or not (the authors' noise on the sound has a
+    mean of [1, 1, 1, .11, .11, .11] and no clipping: the ``authors-sound`` preset)."""
+    work = np.result_type(x.dtype, np.float32)
+    noise = standard_normal(rng, x.shape).astype(work, copy=False)
+    y = x.astype(work) + noise * np.asarray(sigma, work) + np.asarray(mean, work)
+    return clip_to(y, ctx, x.dtype) if clip else y.astype(x.dtype, copy=False)
 
 
 def _keep_padding(out: np.ndarray, x: np.ndarray) -> np.ndarray:

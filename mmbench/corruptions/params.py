@@ -19,7 +19,10 @@ DEFAULT_SUITE = "mujoco"
 _MUJOCO: dict[str, dict[str, Any]] = {
     # sigma on a 0-255 scale (images, depth), in coordinate units (points), per task
     # (vectors: no vector modality in the MuJoCo and Fetch suites; 0.1 as the code's state)
-    "gaussian": {"sigma": 25.0, "sigma_points": 0.03, "sigma_vector": 0.1},
+    # mean_vector / clip: vectors only; the paper's zero-mean noise clipped to the range
+    # (``preset = "authors-sound"`` gives the authors' code's noise on the sound instead)
+    "gaussian": {"sigma": 25.0, "sigma_points": 0.03, "sigma_vector": 0.1,
+                 "mean_vector": 0.0, "clip": True, "preset": "paper"},
     # per: "element" (each dimension, the paper) | "pixel" (all channels of a pixel)
     "salt_pepper": {"ratio": 0.3, "per": "element"},
     # rule: "area" (the paper: area fraction) | "side" (authors: square of side fraction)
@@ -56,6 +59,18 @@ PARAMS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+#: named parameter sets beside the paper's, chosen with ``corruption.<family>.preset``
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "gaussian": {
+        "paper": {},
+        # the authors' code on the pendulum's sound: per-dimension std as the pendulum
+        # table, a mean of [1, 1, 1, .11, .11, .11] and no clipping
+        "authors-sound": {"sigma_vector": [0.18, 0.18, 0.18, 0.05, 0.05, 0.05],
+                          "mean_vector": [1.0, 1.0, 1.0, 0.11, 0.11, 0.11], "clip": False},
+    },
+}
+
+
 def params_for(suite: str, family: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The suite's parameters of ``family`` with ``overrides[family]`` on top.
 
@@ -70,6 +85,13 @@ def params_for(suite: str, family: str, overrides: dict[str, Any] | None = None)
     if unknown:
         raise ValueError(f"unknown parameter(s) {', '.join(unknown)} for corruption "
                          f"'{family}'; valid: {', '.join(sorted(out)) or 'none'}")
+    preset = extra.get("preset", out.get("preset"))
+    if preset is not None:
+        sets = PRESETS.get(family, {})
+        if preset not in sets:
+            raise ValueError(f"corruption.{family}.preset: {preset!r} is not one of "
+                             f"{', '.join(sets) or 'none'}")
+        out.update(copy.deepcopy(sets[preset]))
     out.update(copy.deepcopy(extra))
     return out
 

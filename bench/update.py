@@ -2,6 +2,14 @@
 
     python bench/update.py [--task pendulum-av] [--size 84] [--batch 256] [--model metricmm]
         [--device cpu|cuda] [--repeats 5]
+    python bench/update.py --levers [--size 32 --batch 64 --model concat --critic latent]
+        [--threads 2] [--levers-only fused,compile]
+
+``--levers`` times each throughput lever of the update alone and together, one agent per
+row, the rows interleaved update by update (same batches, same machine load); the
+first row is the default config. ``next-no-grad`` is a bench-only variant (not in
+mmbench): obs and next_obs encoded in two passes, next_obs without autograd, which only
+models without a representation loss on t+1 could use.
 
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s (MEASURED.md); compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
@@ -16,7 +24,8 @@ import numpy as np
 import torch
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import resolve
+from mmbench.config import parse_sets, resolve
+from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.replay import FrameReplay
 from mmbench.tasks import make_env
 
@@ -37,6 +46,74 @@ def fill(cfg, n: int = 600) -> tuple:
     return env, rb
 
 
+#: the levers of ``--levers``: name -> --set overrides on top of the row's base config
+LEVERS: dict[str, list[str]] = {
+    "default": [],
+    "channels_last off": ["train.channels_last=false"],
+    "adam fused": ["train.adam=fused"],
+    "compile": ["train.compile=true"],
+    "bf16": ["train.bf16=true"],
+    "next-no-grad": [],
+    "fused+compile": ["train.adam=fused", "train.compile=true"],
+    "fused+compile+bf16": ["train.adam=fused", "train.compile=true", "train.bf16=true"],
+}
+
+
+def _two_pass_representation(model: FusionModel, batch: Batch) -> RepOut:
+    """obs with autograd, next_obs without (the lever ``next-no-grad``)."""
+    z = model.encode(batch.obs)
+    with torch.no_grad():
+        z_next = model.encode(batch.next_obs)
+    loss, logs = model.loss(z, z_next, batch)
+    return RepOut(model.fuse(z), model.fuse(z_next), loss, logs)
+
+
+def lever_table(args: argparse.Namespace) -> None:
+    """Each lever alone and the kept ones together, interleaved update by update."""
+    names = list(LEVERS) if not args.levers_only else ["default", *args.levers_only.split(",")]
+    unknown = [n for n in names if n not in LEVERS]
+    if unknown:
+        raise SystemExit(f"error: lever {unknown[0]!r}; valid choices: {', '.join(LEVERS)}")
+    base = {"task": {"name": args.task, "params": {"image_size": args.size}},
+            "model": {"name": args.model},
+            "sac": {"batch_size": args.batch, "critic_input": args.critic},
+            "train": {"device": args.device}}
+    env, rb = fill(resolve(base), 300)
+    agents = {}
+    for name in names:
+        cfg = resolve(base, parse_sets(LEVERS[name]))
+        torch.manual_seed(0)
+        agent = build_agent(cfg, env, torch.device(args.device))
+        if name == "next-no-grad":
+            agent.model.representation = (  # type: ignore[method-assign]
+                lambda b, m=agent.model: _two_pass_representation(m, b))
+        agents[name] = agent
+    batches = [batch_to_torch(rb.sample(args.batch), torch.device(args.device))
+               for _ in range(4)]
+    first: dict[str, float] = {}
+    times: dict[str, list[float]] = {n: [] for n in names}
+    cuda = args.device == "cuda"
+    for i in range(args.repeats + 2):
+        for name, agent in agents.items():
+            if cuda:
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            float(agent.update(batches[i % len(batches)])["critic_loss"])
+            dt = time.perf_counter() - t
+            if i == 0:
+                first[name] = dt  # compilation lands here
+            elif i >= 2:
+                times[name].append(dt)
+    med = {n: float(np.median(times[n])) for n in names}
+    print(f"SAC update levers, {args.model} (critic_input={args.critic}) on {args.task} "
+          f"{args.size}x{args.size}, batch {args.batch}, {args.device}, torch "
+          f"{torch.__version__}, {torch.get_num_threads()} threads, median of {args.repeats}")
+    print(f"{'lever':<22}{'ms/update':>11}{'speed-up':>10}{'first update s':>16}")
+    for n in names:
+        print(f"{n:<22}{1e3 * med[n]:>11.1f}{med['default'] / med[n]:>9.2f}x"
+              f"{first[n]:>16.1f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="pendulum-av")
@@ -45,7 +122,16 @@ def main() -> None:
     p.add_argument("--model", default="metricmm")
     p.add_argument("--device", default="cpu")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--levers", action="store_true", help="the lever table (see above)")
+    p.add_argument("--levers-only", default="", help="comma-separated levers to time")
+    p.add_argument("--critic", default="latent", choices=("state", "latent"))
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.levers:
+        lever_table(args)
+        return
     configs = [("fp32", False, False), ("fp32 channels_last", True, False),
                ("bf16 channels_last", True, True)]
     rows = []

@@ -41,7 +41,7 @@ def build_agent(cfg: dict[str, Any] | Config, env: gym.Env, device: torch.device
     model = build_model(c, env.observation_space, spec.modalities,
                         int(env.action_space.shape[0]), spec.state_dim)
     return SAC(model, env.action_space, c.sac, c.model.lr, device, bf16=c.train.bf16,
-               train=train)
+               adam=c.train.adam, compile=c.train.compile, train=train)
 
 
 def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:

@@ -86,6 +86,10 @@ class TrainConfig:
     device: str = opt("auto", "where networks run", choices=("auto", "cpu", "cuda"))
     channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
+    adam: str = opt("foreach", "Adam's kernels: foreach (pinned numbers) or fused (~2x faster "
+                    "optimiser steps, equal to rounding)", choices=("foreach", "fused"))
+    compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
+                        "10-60 s at the first update; equal to rounding)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
 
 
@@ -319,7 +323,7 @@ def describe() -> list[tuple[str, Any, str]]:
 NOT_HASHED = ("threads",)
 #: keys added after runs were made: hashed only when set away from this value, so the run
 #: folders made before them keep their hash (and are resumed, not refused)
-HASHED_IF_NOT = {"envs": 1}
+HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False}
 
 
 def config_hash(cfg: dict[str, Any] | Config) -> str:

@@ -30,6 +30,13 @@ from mmbench.models.encoders import mlp
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
+#: ``train.adam``: how Adam's arithmetic runs. ``foreach`` (the pinned numbers) loops over
+#: the tensors on CPU (torch has no multi-tensor CPU kernels); ``fused`` is one vectorised
+#: kernel per tensor on CPU and one per step on CUDA, ~2x faster Adam, equal to
+#: ``foreach`` to float rounding (not bit for bit).
+ADAM_IMPLS: dict[str, dict[str, bool]] = {"foreach": {"foreach": True},
+                                          "fused": {"foreach": False, "fused": True}}
+
 
 class Actor(nn.Module):
     """Tanh-Gaussian policy, rescaled to the action bounds."""
@@ -73,7 +80,8 @@ class TwinQ(nn.Module):
 
 class SAC(nn.Module):
     def __init__(self, model: FusionModel, action_space, cfg: SACConfig, model_lr: float,
-                 device: torch.device, *, bf16: bool = False, train: bool = True):
+                 device: torch.device, *, bf16: bool = False, adam: str = "foreach",
+                 compile: bool = False, train: bool = True):
         super().__init__()
         self.model = model
         self.cfg = cfg
@@ -94,7 +102,12 @@ class SAC(nn.Module):
                          else nullcontext())
         if not train:  # evaluation: no optimisers (their first use imports torch._dynamo, ~6 s)
             return
-        adam = partial(torch.optim.Adam, foreach=True)  # one kernel per step, not per tensor
+        if compile:  # in place: the state_dict keys (checkpoints) stay as they are
+            for m in (*model.encoders.values(), self.actor, self.critic, self.critic_target):
+                m.compile()
+        if adam not in ADAM_IMPLS:
+            raise ValueError(f"train.adam '{adam}'; valid choices: {', '.join(ADAM_IMPLS)}")
+        adam = partial(torch.optim.Adam, **ADAM_IMPLS[adam])
         self.opt_actor = adam(self.actor.parameters(), lr=cfg.lr_actor)
         self.opt_critic = adam(self.critic.parameters(), lr=cfg.lr_critic)
         self.opt_model = adam(model.parameters(), lr=model_lr)

@@ -4,6 +4,7 @@ as ratios measured side by side in one process (shared machines vary by 2x acros
     pip install -e ".[bench]"      # stable-baselines3, bench only (never a dependency)
     python bench/sb3.py [--shapes 32x64,32x256,84x256] [--threads 2] [--device cpu|cuda]
         [--repeats 15] [--sb3-share] [--sb3-channels-last] [--set train.bf16=true ...]
+        [--also "train.adam=fused train.bf16=true" ...]
 
 Both sides: the pendulum seen and heard (``pendulum-av``), the paper's CNN on the image
 stack and the 3x256 MLP on the sound stack, concatenated and projected to 64 features
@@ -13,13 +14,15 @@ encoder (mmbench: ``sac.critic_input = "latent"``; SB3: its default
 loss and the actor's from the policy loss). One "update" is what each library does per
 gradient step, replay sampling and host-to-device copy included: SB3's ``SAC.train(1)``
 and mmbench's ``sample`` -> ``batch_to_torch`` -> ``SAC.update``. Rows alternate (SB3,
-mmbench, SB3, ...) so drifting machine load hits both sides alike.
+mmbench, SB3, ...) so drifting machine load hits both sides alike; each ``--also`` adds
+an mmbench column with those overrides, timed in the same rotation.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -65,10 +68,11 @@ def mmbench_config(size: int, batch: int, device: str, sets: list[str]) -> dict[
     return resolve(base, parse_sets(sets))
 
 
-def build_pair(size: int, batch: int, device: str, sets: list[str], share: bool,
+def build_pair(size: int, batch: int, device: str, variants: list[list[str]], share: bool,
                sb3_channels_last: bool, n: int = 600):
-    """Both agents and both replays, filled with the same ``n`` random transitions."""
-    cfg = mmbench_config(size, batch, device, sets)
+    """SB3's agent, one mmbench agent per variant (``--set`` lists) and both replays,
+    filled with the same ``n`` random transitions."""
+    cfg = mmbench_config(size, batch, device, variants[0])
     env = make_env(cfg["task"])
     spec = contract(env)
     rb = FrameReplay(n + 10, env.observation_space, env.action_space.shape[0],
@@ -99,25 +103,31 @@ def build_pair(size: int, batch: int, device: str, sets: list[str], share: bool,
         if term or trunc:
             obs, info = env.reset()
             rb.start_episode(obs, info["state"])
-    agent = build_agent(cfg, env, torch.device(device))
+    agents = []
+    for sets in variants:
+        torch.manual_seed(0)
+        agents.append(build_agent(mmbench_config(size, batch, device, sets), env,
+                                  torch.device(device)))
     env.close()
-    return sb3, agent, rb
+    return sb3, agents, rb
 
 
-def time_pair(sb3, agent, rb, batch: int, repeats: int) -> tuple[float, float]:
-    """Median seconds per update of SB3 and of mmbench, alternating, after a warm-up."""
-    cuda = agent.device.type == "cuda"
+def time_pair(sb3, agents, rb, batch: int, repeats: int) -> list[float]:
+    """Median seconds per update of SB3 and of each mmbench agent, in rotation, after two
+    warm-up rounds."""
+    cuda = agents[0].device.type == "cuda"
 
     def sb3_step() -> None:
         sb3.train(gradient_steps=1, batch_size=batch)
 
-    def mm_step() -> None:
+    def mm_step(agent) -> None:
         logs = agent.update(batch_to_torch(rb.sample(batch), agent.device))
         float(logs["critic_loss"])  # SB3 reads its losses back every update too
 
-    times: dict[str, list[float]] = {"sb3": [], "mm": []}
+    steps = [sb3_step] + [partial(mm_step, a) for a in agents]
+    times: list[list[float]] = [[] for _ in steps]
     for i in range(repeats + 2):
-        for name, step in (("sb3", sb3_step), ("mm", mm_step)):
+        for j, step in enumerate(steps):
             if cuda:
                 torch.cuda.synchronize()
             t = time.perf_counter()
@@ -125,8 +135,8 @@ def time_pair(sb3, agent, rb, batch: int, repeats: int) -> tuple[float, float]:
             if cuda:
                 torch.cuda.synchronize()
             if i >= 2:  # two warm-up rounds (allocator, lazy init, autotuning)
-                times[name].append(time.perf_counter() - t)
-    return float(np.median(times["sb3"])), float(np.median(times["mm"]))
+                times[j].append(time.perf_counter() - t)
+    return [float(np.median(t)) for t in times]
 
 
 def main() -> None:
@@ -142,7 +152,10 @@ def main() -> None:
                    help="give SB3's CNN mmbench's NHWC layout too")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override of mmbench's config (e.g. train.bf16=true)")
+    p.add_argument("--also", action="append", default=[], metavar="'K=V K=V'",
+                   help="another mmbench column: these overrides on top of --set")
     args = p.parse_args()
+    variants = [args.set] + [args.set + a.split() for a in args.also]
     torch.set_num_threads(args.threads)
     shapes = [tuple(int(x) for x in s.split("x")) for s in args.shapes.split(",")]
     print(f"SAC update, SB3 {__import__('stable_baselines3').__version__} MultiInputPolicy "
@@ -150,15 +163,19 @@ def main() -> None:
           f"{args.sb3_channels_last}) vs mmbench concat (critic_input=latent"
           f"{', ' + ', '.join(args.set) if args.set else ''}); {args.device}, "
           f"torch {torch.__version__}, {args.threads} threads, median of {args.repeats}")
-    print(f"{'image':>6}{'batch':>7}{'SB3 ms':>10}{'mmbench ms':>12}{'ratio':>8}")
+    for j, a in enumerate(args.also, 1):
+        print(f"  mmbench[{j}]: {a}")
+    head = "".join(f"{'mmbench' + (f'[{j}]' if j else '') + ' ms':>16}{'ratio':>8}"
+                   for j in range(len(variants)))
+    print(f"{'image':>6}{'batch':>7}{'SB3 ms':>10}{head}")
     for size, batch in shapes:
         torch.manual_seed(0)
-        sb3, agent, rb = build_pair(size, batch, args.device, args.set, args.sb3_share,
-                                    args.sb3_channels_last)
-        t_sb3, t_mm = time_pair(sb3, agent, rb, batch, args.repeats)
-        print(f"{size:>6}{batch:>7}{1e3 * t_sb3:>10.1f}{1e3 * t_mm:>12.1f}"
-              f"{t_sb3 / t_mm:>7.2f}x", flush=True)
-        del sb3, agent, rb
+        sb3, agents, rb = build_pair(size, batch, args.device, variants, args.sb3_share,
+                                     args.sb3_channels_last)
+        t_sb3, *t_mm = time_pair(sb3, agents, rb, batch, args.repeats)
+        cols = "".join(f"{1e3 * t:>16.1f}{t_sb3 / t:>7.2f}x" for t in t_mm)
+        print(f"{size:>6}{batch:>7}{1e3 * t_sb3:>10.1f}{cols}", flush=True)
+        del sb3, agents, rb
 
 
 if __name__ == "__main__":

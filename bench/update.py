@@ -7,9 +7,7 @@
 
 ``--levers`` times each throughput lever of the update alone and together, one agent per
 row, the rows interleaved update by update (same batches, same machine load); the
-first row is the default config. ``next-no-grad`` is a bench-only variant (not in
-mmbench): obs and next_obs encoded in two passes, next_obs without autograd, which only
-models without a representation loss on t+1 could use.
+first row is the default config; the first update's time (compilation) is shown apart.
 
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s (MEASURED.md); compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
@@ -25,7 +23,6 @@ import torch
 
 from mmbench.agent import batch_to_torch, build_agent
 from mmbench.config import parse_sets, resolve
-from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.replay import FrameReplay
 from mmbench.tasks import make_env
 
@@ -53,19 +50,11 @@ LEVERS: dict[str, list[str]] = {
     "adam fused": ["train.adam=fused"],
     "compile": ["train.compile=true"],
     "bf16": ["train.bf16=true"],
-    "next-no-grad": [],
-    "fused+compile": ["train.adam=fused", "train.compile=true"],
-    "fused+compile+bf16": ["train.adam=fused", "train.compile=true", "train.bf16=true"],
+    "next_no_grad": ["train.next_no_grad=true"],
+    "fused+next_no_grad": ["train.adam=fused", "train.next_no_grad=true"],
+    "fused+next_no_grad+bf16": ["train.adam=fused", "train.next_no_grad=true",
+                                "train.bf16=true"],
 }
-
-
-def _two_pass_representation(model: FusionModel, batch: Batch) -> RepOut:
-    """obs with autograd, next_obs without (the lever ``next-no-grad``)."""
-    z = model.encode(batch.obs)
-    with torch.no_grad():
-        z_next = model.encode(batch.next_obs)
-    loss, logs = model.loss(z, z_next, batch)
-    return RepOut(model.fuse(z), model.fuse(z_next), loss, logs)
 
 
 def lever_table(args: argparse.Namespace) -> None:
@@ -84,9 +73,6 @@ def lever_table(args: argparse.Namespace) -> None:
         cfg = resolve(base, parse_sets(LEVERS[name]))
         torch.manual_seed(0)
         agent = build_agent(cfg, env, torch.device(args.device))
-        if name == "next-no-grad":
-            agent.model.representation = (  # type: ignore[method-assign]
-                lambda b, m=agent.model: _two_pass_representation(m, b))
         agents[name] = agent
     batches = [batch_to_torch(rb.sample(args.batch), torch.device(args.device))
                for _ in range(4)]

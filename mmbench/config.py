@@ -88,6 +88,8 @@ class TrainConfig:
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
     adam: str = opt("foreach", "Adam's kernels: foreach (pinned numbers) or fused (~2x faster "
                     "optimiser steps, equal to rounding)", choices=("foreach", "fused"))
+    next_no_grad: bool = opt(False, "models without a representation loss encode next_obs "
+                             "without autograd (half the encoder backward; equal to rounding)")
     compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
                         "10-60 s at the first update; equal to rounding)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
@@ -323,7 +325,7 @@ def describe() -> list[tuple[str, Any, str]]:
 NOT_HASHED = ("threads",)
 #: keys added after runs were made: hashed only when set away from this value, so the run
 #: folders made before them keep their hash (and are resumed, not refused)
-HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False}
+HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False, "next_no_grad": False}
 
 
 def config_hash(cfg: dict[str, Any] | Config) -> str:

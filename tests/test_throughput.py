@@ -100,3 +100,21 @@ def test_sb3_bench_extractor_is_mmbench_concat():
     env.close()
     with torch.no_grad():
         torch.testing.assert_close(ext(obs), agent.model.features(obs))
+
+
+def test_next_no_grad_gives_the_one_pass_update_to_rounding():
+    env = make_env(_cfg()["task"])
+    rb = _replay(env)
+    batches = [batch_to_torch(rb.sample(8), torch.device("cpu")) for _ in range(3)]
+    ref, ref_logs = _trained(_cfg(), env, batches)
+    two, logs = _trained(_cfg(next_no_grad=True), env, batches)
+    assert two.model.next_no_grad and not ref.model.next_no_grad
+    for k, p in ref.state_dict().items():
+        torch.testing.assert_close(two.state_dict()[k], p, rtol=1e-4, atol=1e-5, msg=k)
+    for a, b in zip(ref_logs, logs, strict=True):
+        torch.testing.assert_close(b["critic_loss"], a["critic_loss"], rtol=1e-4, atol=1e-5)
+    # a model whose loss learns from the t+1 latents keeps its one pass with autograd
+    metricmm = resolve({**_cfg(next_no_grad=True), "model": {"name": "metricmm",
+                                                             "latent_dim": 16}})
+    assert not build_agent(metricmm, env, torch.device("cpu")).model.next_no_grad
+    env.close()

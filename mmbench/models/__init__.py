@@ -50,7 +50,7 @@ def model_config(cfg: dict[str, Any] | Config) -> dict[str, Any]:
     c = as_config(cfg)
     entry = MODELS.entry(c.model.name)
     shared = {"latent_dim": c.model.latent_dim, "lr": c.model.lr,
-              "channels_last": c.train.channels_last}
+              "channels_last": c.train.channels_last, "next_no_grad": c.train.next_no_grad}
     return {**shared, **entry.meta.get("defaults", {}), **c.model_options}
 
 

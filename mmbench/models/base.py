@@ -65,6 +65,10 @@ class FusionModel(nn.Module):
             for k in self.keys
         })
         self.feature_dim = self.latent_dim
+        #: ``train.next_no_grad``: with no representation loss nothing learns from the
+        #: t+1 latents (SAC detaches them), so next_obs is encoded without autograd
+        self.next_no_grad = (bool(cfg.get("next_no_grad", False))
+                             and type(self).loss is FusionModel.loss)
 
     def options(self, defaults: dict[str, Any] | None = None) -> dict[str, Any]:
         """The model's own settings: its defaults, overridden by ``model.<name>.<key>``."""
@@ -89,6 +93,11 @@ class FusionModel(nn.Module):
         return torch.zeros((), device=batch.action.device), {}
 
     def representation(self, batch: Batch) -> RepOut:
+        if self.next_no_grad:  # two passes, the second without a graph to go back through
+            z = self.encode(batch.obs)
+            with torch.no_grad():
+                z_next = self.encode(batch.next_obs)
+            return RepOut(self.fuse(z), self.fuse(z_next), *self.loss(z, z_next, batch))
         both = {k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys}
         z_both = self.encode(both)
         b = batch.action.shape[0]

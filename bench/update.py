@@ -8,6 +8,9 @@
 ``--levers`` times each throughput lever of the update alone and together, one agent per
 row, the rows interleaved update by update (same batches, same machine load); the
 first row is the default config; the first update's time (compilation) is shown apart.
+``--input-prep`` times the CNN's input preparation as written in ``encoders.py`` (uint8 ->
+float, then NCHW -> NHWC) against the same values with the layout changed on the uint8
+tensor first (4x fewer bytes moved by the transpose), a change measured here only.
 
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s (MEASURED.md); compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
@@ -100,6 +103,40 @@ def lever_table(args: argparse.Namespace) -> None:
               f"{first[n]:>16.1f}")
 
 
+def _prep_float_first(x: torch.Tensor) -> torch.Tensor:
+    b, k, c, h, w = x.shape  # as CNNEncoder.forward does it today
+    y = x.reshape(b, k * c, h, w).float().div_(255.0)
+    return y.contiguous(memory_format=torch.channels_last)
+
+
+def _prep_layout_first(x: torch.Tensor) -> torch.Tensor:
+    b, k, c, h, w = x.shape  # .float() keeps the channels_last strides
+    y = x.reshape(b, k * c, h, w).contiguous(memory_format=torch.channels_last)
+    return y.float().div_(255.0)
+
+
+def input_prep_table(args: argparse.Namespace) -> None:
+    """Milliseconds of the CNN's input preparation for obs + next_obs (2 x batch)."""
+    x = torch.randint(0, 256, (2 * args.batch, 3, 3, args.size, args.size), dtype=torch.uint8,
+                      generator=torch.Generator().manual_seed(0)).to(args.device)
+    assert torch.equal(_prep_float_first(x), _prep_layout_first(x))  # the same values
+    times: dict[str, list[float]] = {"float first": [], "layout first": []}
+    for i in range(args.repeats + 2):
+        for name, f in (("float first", _prep_float_first),
+                        ("layout first", _prep_layout_first)):
+            t = time.perf_counter()
+            f(x)
+            if args.device == "cuda":
+                torch.cuda.synchronize()
+            if i >= 2:
+                times[name].append(time.perf_counter() - t)
+    med = {n: float(np.median(v)) for n, v in times.items()}
+    print(f"CNN input preparation, 9x{args.size}x{args.size} uint8, {2 * args.batch} images, "
+          f"{args.device}, {torch.get_num_threads()} threads, median of {args.repeats}")
+    for n, t in med.items():
+        print(f"{n:<14}{1e3 * t:>9.2f} ms{med['float first'] / t:>8.2f}x")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="pendulum-av")
@@ -109,6 +146,7 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--levers", action="store_true", help="the lever table (see above)")
+    p.add_argument("--input-prep", action="store_true", help="the CNN input preparation")
     p.add_argument("--levers-only", default="", help="comma-separated levers to time")
     p.add_argument("--critic", default="latent", choices=("state", "latent"))
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -117,6 +155,9 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     if args.levers:
         lever_table(args)
+        return
+    if args.input_prep:
+        input_prep_table(args)
         return
     configs = [("fp32", False, False), ("fp32 channels_last", True, False),
                ("bf16 channels_last", True, True)]

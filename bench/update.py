@@ -5,9 +5,19 @@
 
 With a point-cloud task (``--task fetch/Slide-v4``) it also times the SetTransformer alone,
 forward + backward on a batch of stacked clouds (``--points`` each, 3 frames), the part
-that dominates the Fetch update on a CPU (MEASURED.md: ~26 s at 1000 points, batch 256).
+that dominates the Fetch update on a CPU (~26 s at 1000 points, batch 256, idle 2 cores).
 
-The paper's pixel update on 2 CPU cores costs 0.3-1.3 s (MEASURED.md); compare the rows
+    python bench/update.py --levers [--size 32 --batch 64 --model concat --critic latent]
+        [--threads 2] [--levers-only fused,compile]
+
+``--levers`` times each throughput lever of the update alone and together, one agent per
+row, the rows interleaved update by update (same batches, same machine load); the
+first row is the default config; the first update's time (compilation) is shown apart.
+``--input-prep`` times the CNN's input preparation as written in ``encoders.py`` (uint8 ->
+float, then NCHW -> NHWC) against the same values with the layout changed on the uint8
+tensor first (4x fewer bytes moved by the transpose), a change measured here only.
+
+The paper's pixel update on 2 CPU cores costs 0.3-1.3 s; compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
 """
 
@@ -20,7 +30,7 @@ import numpy as np
 import torch
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import resolve
+from mmbench.config import parse_sets, resolve
 from mmbench.replay import FrameReplay
 from mmbench.tasks import make_env
 
@@ -61,6 +71,97 @@ def fill(cfg, n: int = 600) -> tuple:
     return env, rb
 
 
+#: the levers of ``--levers``: name -> --set overrides on top of the row's base config
+LEVERS: dict[str, list[str]] = {
+    "default": [],
+    "channels_last off": ["train.channels_last=false"],
+    "adam fused": ["train.adam=fused"],
+    "compile": ["train.compile=true"],
+    "bf16": ["train.bf16=true"],
+    "next_no_grad": ["train.next_no_grad=true"],
+    "fused+next_no_grad": ["train.adam=fused", "train.next_no_grad=true"],
+    "fused+next_no_grad+bf16": ["train.adam=fused", "train.next_no_grad=true",
+                                "train.bf16=true"],
+}
+
+
+def lever_table(args: argparse.Namespace) -> None:
+    """Each lever alone and the kept ones together, interleaved update by update."""
+    names = list(LEVERS) if not args.levers_only else ["default", *args.levers_only.split(",")]
+    unknown = [n for n in names if n not in LEVERS]
+    if unknown:
+        raise SystemExit(f"error: lever {unknown[0]!r}; valid choices: {', '.join(LEVERS)}")
+    base = {"task": {"name": args.task, "params": {"image_size": args.size}},
+            "model": {"name": args.model},
+            "sac": {"batch_size": args.batch, "critic_input": args.critic},
+            "train": {"device": args.device}}
+    env, rb = fill(resolve(base), 300)
+    agents = {}
+    for name in names:
+        cfg = resolve(base, parse_sets(LEVERS[name]))
+        torch.manual_seed(0)
+        agent = build_agent(cfg, env, torch.device(args.device))
+        agents[name] = agent
+    batches = [batch_to_torch(rb.sample(args.batch), torch.device(args.device))
+               for _ in range(4)]
+    first: dict[str, float] = {}
+    times: dict[str, list[float]] = {n: [] for n in names}
+    cuda = args.device == "cuda"
+    for i in range(args.repeats + 2):
+        for name, agent in agents.items():
+            if cuda:
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            float(agent.update(batches[i % len(batches)])["critic_loss"])
+            dt = time.perf_counter() - t
+            if i == 0:
+                first[name] = dt  # compilation lands here
+            elif i >= 2:
+                times[name].append(dt)
+    med = {n: float(np.median(times[n])) for n in names}
+    print(f"SAC update levers, {args.model} (critic_input={args.critic}) on {args.task} "
+          f"{args.size}x{args.size}, batch {args.batch}, {args.device}, torch "
+          f"{torch.__version__}, {torch.get_num_threads()} threads, median of {args.repeats}")
+    print(f"{'lever':<22}{'ms/update':>11}{'speed-up':>10}{'first update s':>16}")
+    for n in names:
+        print(f"{n:<22}{1e3 * med[n]:>11.1f}{med['default'] / med[n]:>9.2f}x"
+              f"{first[n]:>16.1f}")
+
+
+def _prep_float_first(x: torch.Tensor) -> torch.Tensor:
+    b, k, c, h, w = x.shape  # as CNNEncoder.forward does it today
+    y = x.reshape(b, k * c, h, w).float().div_(255.0)
+    return y.contiguous(memory_format=torch.channels_last)
+
+
+def _prep_layout_first(x: torch.Tensor) -> torch.Tensor:
+    b, k, c, h, w = x.shape  # .float() keeps the channels_last strides
+    y = x.reshape(b, k * c, h, w).contiguous(memory_format=torch.channels_last)
+    return y.float().div_(255.0)
+
+
+def input_prep_table(args: argparse.Namespace) -> None:
+    """Milliseconds of the CNN's input preparation for obs + next_obs (2 x batch)."""
+    x = torch.randint(0, 256, (2 * args.batch, 3, 3, args.size, args.size), dtype=torch.uint8,
+                      generator=torch.Generator().manual_seed(0)).to(args.device)
+    assert torch.equal(_prep_float_first(x), _prep_layout_first(x))  # the same values
+    times: dict[str, list[float]] = {"float first": [], "layout first": []}
+    for i in range(args.repeats + 2):
+        for name, f in (("float first", _prep_float_first),
+                        ("layout first", _prep_layout_first)):
+            t = time.perf_counter()
+            f(x)
+            if args.device == "cuda":
+                torch.cuda.synchronize()
+            if i >= 2:
+                times[name].append(time.perf_counter() - t)
+    med = {n: float(np.median(v)) for n, v in times.items()}
+    print(f"CNN input preparation, 9x{args.size}x{args.size} uint8, {2 * args.batch} images, "
+          f"{args.device}, {torch.get_num_threads()} threads, median of {args.repeats}")
+    for n, t in med.items():
+        print(f"{n:<14}{1e3 * t:>9.2f} ms{med['float first'] / t:>8.2f}x")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--task", default="pendulum-av")
@@ -72,7 +173,20 @@ def main() -> None:
     p.add_argument("--points", type=int, default=1024, help="points per cloud (Fetch)")
     p.add_argument("--configs", nargs="+", default=None,
                    help="subset of: fp32, fp32_channels_last, bf16_channels_last")
+    p.add_argument("--levers", action="store_true", help="the lever table (see above)")
+    p.add_argument("--input-prep", action="store_true", help="the CNN input preparation")
+    p.add_argument("--levers-only", default="", help="comma-separated levers to time")
+    p.add_argument("--critic", default="latent", choices=("state", "latent"))
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.levers:
+        lever_table(args)
+        return
+    if args.input_prep:
+        input_prep_table(args)
+        return
     configs = [("fp32", False, False), ("fp32 channels_last", True, False),
                ("bf16 channels_last", True, True)]
     if args.configs:

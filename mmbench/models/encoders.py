@@ -43,10 +43,12 @@ class CNNEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, k, c, h, w = x.shape
-        x = x.reshape(b, k * c, h, w).float().div_(self.scale)
+        x = x.reshape(b, k * c, h, w)
         if self.channels_last:  # 1.5-2x faster convolutions on CPU (bench/update.py)
+            # on the uint8 input, before the cast: a quarter of the bytes to move, the same
+            # values (``bench/update.py --input-prep``: 1.1-1.5x the input step)
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.fc(self.convs(x))
+        return self.fc(self.convs(x.float().div_(self.scale)))
 
 
 class MLPEncoder(nn.Module):

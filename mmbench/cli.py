@@ -195,16 +195,43 @@ def report(
 @app.command()
 def run(
     suite: Annotated[Path, typer.Argument(help="suite TOML file")],
-    jobs: Annotated[int | None, typer.Option(help="parallel worker processes")] = None,
+    jobs: Annotated[int | None, typer.Option(help="parallel worker processes (local)")] = None,
+    dry_run: Annotated[bool, typer.Option(
+        "--dry-run", help="print the grid, what is done and left, and its estimated cost; "
+                          "run nothing")] = False,
+    backend: Annotated[str, typer.Option(help="local | ray")] = "local",
+    address: Annotated[str | None, typer.Option(
+        help="Ray cluster address (--backend ray; default: RAY_ADDRESS or a local "
+             "instance)")] = None,
 ) -> None:
-    """Run a whole suite: train, evaluate, report (skipping what exists)."""
-    from mmbench.suite import run_suite
+    """Run a whole suite: train, evaluate, report (skipping what is done, resuming what
+    was interrupted; two runners of one suite share the work)."""
+    from mmbench.suite import SuiteFailed, dry_run_text, run_suite
 
     with _Guard():
-        report_path = run_suite(suite, jobs, console)
+        if jobs is not None and jobs < 1:
+            raise ValueError(f"--jobs {jobs}: must be >= 1")
+        if dry_run:
+            sys.stdout.write(dry_run_text(suite))
+            return
+        try:
+            report_path = run_suite(suite, jobs, console, backend, address)
+        except SuiteFailed as e:
+            typer.echo(f"error: {e}", err=True)
+            raise typer.Exit(1) from None
     sys.stdout.write(report_path.read_text())  # unwrapped: tables stay tables
     console.print(f"[bold]report:[/] {report_path} (LaTeX: {report_path.with_suffix('.tex')}, "
                   f"figures: {report_path.with_suffix('')}/)")
+
+
+@app.command()
+def status(suite: Annotated[Path, typer.Argument(help="suite TOML file")]) -> None:
+    """What of a suite is done, running (who, since when), failed (the error's last
+    lines) and left; starts nothing."""
+    from mmbench.suite import status_text
+
+    with _Guard():
+        sys.stdout.write(status_text(suite))
 
 
 @corruptions_app.command("preview")

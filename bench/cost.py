@@ -1,0 +1,75 @@
+"""Measure the per-step costs that ``mmbench run SUITE --dry-run`` multiplies out.
+
+    python bench/cost.py suites/mujoco.toml suites/quickstart.toml ... \
+        [--device cpu|cuda] [--machine cpu|cuda] [--label "..."] [--threads 1]
+
+For each distinct (task, image size, quality), (model, task family, image size, batch,
+critic input) and (model, task family, image size) of the suites' runs, times one env
+step, one SAC update and one batched acting pass (``mmbench.suite.cost.measure``) and
+merges them into ``mmbench/suite/costs.json`` under ``--machine``. Workers run one torch
+thread each, so the CPU figures are measured on one thread (``--threads``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+import torch
+
+from mmbench.suite import load_suite
+from mmbench.suite.cost import (
+    COSTS,
+    act_key,
+    env_key,
+    load_costs,
+    measure_agent,
+    measure_env,
+    update_key,
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("suites", nargs="+", type=Path)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--machine", default=None, help="key in costs.json (default: device)")
+    ap.add_argument("--label", default=None)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--updates", type=int, default=3)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    machine = a.machine or a.device
+    label = a.label or (torch.cuda.get_device_name() if a.device == "cuda" else
+                        f"{platform.processor() or platform.machine()} CPU, "
+                        f"{a.threads} torch thread(s)")
+    costs = load_costs()
+    m = costs["machines"].setdefault(machine, {"label": label})
+    m["label"] = label
+    m["torch"] = torch.__version__
+    for table in ("env", "update", "act"):
+        m.setdefault(table, {})
+    seen: set[str] = set()
+    for path in a.suites:
+        for cfg in load_suite(path).runs:
+            cfg = json.loads(json.dumps(cfg))
+            cfg["train"]["device"] = a.device
+            ek, uk, ak = env_key(cfg), update_key(cfg), act_key(cfg)
+            if ek not in seen:
+                m["env"][ek] = round(measure_env(cfg), 6)
+                seen.add(ek)
+                print(f"env    {ek:<44} {m['env'][ek] * 1e3:9.2f} ms", flush=True)
+            if uk not in seen or ak not in seen:
+                r = measure_agent(cfg, a.device, updates=a.updates)
+                m["update"][uk], m["act"][ak] = round(r["update"], 6), round(r["act"], 6)
+                seen |= {uk, ak}
+                print(f"update {uk:<44} {r['update'] * 1e3:9.1f} ms   act(x10) "
+                      f"{r['act'] * 1e3:7.2f} ms", flush=True)
+            COSTS.write_text(json.dumps(costs, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {COSTS} [{machine}: {label}]")
+
+
+if __name__ == "__main__":
+    main()

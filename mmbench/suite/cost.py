@@ -1,0 +1,233 @@
+"""What a suite costs: per-step times measured on a machine, times the plan's step counts.
+
+``costs.json`` (beside this file) holds, per measured machine (``cpu``: this project's
+2-vCPU machine, one torch thread per worker; ``cuda``: a GPU, when one was measured), the
+seconds of one environment step (physics + render) per (task, image size, render quality),
+of one SAC update per (model, task family, image size, batch, critic input), and of one
+batched acting forward pass (10 envs) per (model, task family, image size). ``python
+bench/cost.py SUITE...`` measures the keys a suite needs on the machine it runs on and
+merges them in. A key not measured is scaled from the nearest measured one of the same
+model/task (by pixels x batch) and marked ``~``; with none, the estimate says unknown.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+COSTS = Path(__file__).with_name("costs.json")
+ACT_BATCH = 10  # the episode runner's envs per forward pass
+EP_LEN_DEFAULT = {"pendulum": 200, "mujoco": 1000}
+
+
+def _family(task: str) -> str:
+    from mmbench.tasks import task_suite
+    return task_suite(task)
+
+
+def _size(cfg: dict[str, Any]) -> int:
+    return int(cfg["task"]["params"].get("image_size", 84))
+
+
+def env_key(cfg: dict[str, Any]) -> str:
+    p = cfg["task"]["params"]
+    return f"{cfg['task']['name']}|{_size(cfg)}|{p.get('quality', '')}"
+
+
+def update_key(cfg: dict[str, Any]) -> str:
+    return (f"{cfg['model']['name']}|{_family(cfg['task']['name'])}|{_size(cfg)}|"
+            f"{int(cfg['sac']['batch_size'])}|{cfg['sac']['critic_input']}")
+
+
+def act_key(cfg: dict[str, Any]) -> str:
+    return f"{cfg['model']['name']}|{_family(cfg['task']['name'])}|{_size(cfg)}"
+
+
+def load_costs(path: Path = COSTS) -> dict[str, Any]:
+    return json.loads(path.read_text()) if path.exists() else {"machines": {}}
+
+
+def _lookup(table: dict[str, float], key: str, scale_fields: tuple[int, ...], sq: int
+            ) -> tuple[float | None, bool]:
+    """(seconds, exact): the key, or the nearest key equal outside ``scale_fields`` scaled
+    by the ratio of the product of those fields (field ``sq``, the image size, squared)."""
+    if key in table:
+        return table[key], True
+    parts = key.split("|")
+
+    def work(p: list[str]) -> float:
+        w = 1.0
+        for i in scale_fields:
+            v = float(p[i]) if p[i] else 1.0
+            w *= v * v if i == sq else v
+        return w
+
+    best = None
+    for k, sec in table.items():
+        q = k.split("|")
+        if len(q) != len(parts) or any(q[i] != parts[i] for i in range(len(parts))
+                                       if i not in scale_fields):
+            continue
+        ratio = work(parts) / work(q)
+        d = abs(ratio - 1)
+        if best is None or d < best[0]:
+            best = (d, sec * ratio)
+    return (best[1], False) if best else (None, False)
+
+
+def _ep_len(cfg: dict[str, Any]) -> int:
+    return int(cfg["task"]["params"].get("max_steps", EP_LEN_DEFAULT.get(
+        _family(cfg["task"]["name"]), 1000)))
+
+
+def unit_seconds(unit, machine: dict[str, Any]) -> tuple[float | None, bool]:
+    """Estimated seconds of one unit on one measured machine, and whether every term was
+    measured for exactly this configuration."""
+    cfg = unit.cfg if unit.kind == "train" else unit.run.cfg
+    env, e1 = _lookup(machine.get("env", {}), env_key(cfg), (1,), 1)
+    act, e2 = _lookup(machine.get("act", {}), act_key(cfg), (2,), 2)
+    if env is None or act is None:
+        return None, False
+    ep = _ep_len(cfg)
+    if unit.kind == "eval":
+        steps = len(unit.levels) * unit.episodes * ep
+        return steps * (env + act / ACT_BATCH), e1 and e2
+    t = cfg["train"]
+    upd, e3 = _lookup(machine.get("update", {}), update_key(cfg), (2, 3), 2)
+    if upd is None:
+        return None, False
+    steps = int(t["steps"])
+    n_upd = max(0, steps - int(t["learning_starts"])) // int(t["update_every"]) * int(
+        t["updates_per_round"])
+    n_val = max(1, steps // int(t["eval_every"])) * int(t["eval_episodes"]) * ep
+    collect = steps * (env + act)  # one forward pass per collected step
+    return collect + n_upd * upd + n_val * (env + act / ACT_BATCH), e1 and e2 and e3
+
+
+@dataclass
+class Estimate:
+    hours: dict[str, float | None] = field(default_factory=dict)
+    exact: dict[str, bool] = field(default_factory=dict)
+    labels: dict[str, str] = field(default_factory=dict)
+    units: int = 0
+
+    def lines(self) -> list[str]:
+        out = []
+        for m, title in (("cpu", "CPU"), ("cuda", "GPU")):
+            h = self.hours.get(m)
+            if m not in self.labels:
+                out.append(f"estimated {title}-hours: not measured (no per-step cost for a "
+                           f"{title} in {COSTS.name}; `python bench/cost.py SUITE` on one "
+                           "adds it)")
+            elif h is None:
+                out.append(f"estimated {title}-hours: unknown (a task or model of this suite "
+                           f"was never measured on {self.labels[m]})")
+            else:
+                mark = "" if self.exact.get(m) else " (~: some terms scaled from the nearest "\
+                    "measured configuration)"
+                out.append(f"estimated {title}-hours of what is left: {h:,.1f} on "
+                           f"{self.labels[m]}{mark}")
+        return out
+
+
+def estimate_plan(units: list, costs: dict[str, Any] | None = None) -> Estimate:
+    costs = costs or load_costs()
+    est = Estimate(units=len(units))
+    for m, machine in costs.get("machines", {}).items():
+        est.labels[m] = machine.get("label", m)
+        total, exact = 0.0, True
+        for u in units:
+            sec, ex = unit_seconds(u, machine)
+            if sec is None:
+                total = None
+                break
+            total += sec
+            exact = exact and ex
+        est.hours[m] = None if total is None else total / 3600
+        est.exact[m] = exact
+    return est
+
+
+# -- measuring (bench/cost.py) -------------------------------------------------------------
+
+def measure_env(cfg: dict[str, Any], steps: int = 30) -> float:
+    """Seconds of one env step (physics + render, random actions) after the reset."""
+    import numpy as np
+
+    from mmbench.train import make_env
+    env = make_env(cfg, masks=False)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    total, n = 0.0, 0
+    while n < steps:
+        a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(a)
+        total += time.perf_counter() - t0
+        n += 1
+        if term or trunc:
+            env.reset(seed=n)
+    env.close()
+    return total / steps
+
+
+def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
+                  acts: int = 10) -> dict[str, float]:
+    """Seconds of one SAC update and of one batched acting pass for ``cfg``, after one
+    warm-up of each (paper-scale CPU updates cost 0.3-1.3 s: few repeats). The replay is
+    filled from the task's ``fast`` render preset where it has one: same shapes, and an
+    update does not depend on how its frames were rendered."""
+    import copy
+
+    import numpy as np
+    import torch
+
+    from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device
+    from mmbench.replay import FrameReplay
+    from mmbench.train import make_env
+    cfg = copy.deepcopy(cfg)
+    if "quality" in cfg["task"]["params"]:
+        cfg["task"]["params"]["quality"] = "fast"
+    dev = pick_device(device)
+    env = make_env(cfg, masks=False)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=0)
+    bs = int(cfg["sac"]["batch_size"])
+    replay = FrameReplay(2 * bs + 16, env.observation_space, int(env.action_space.shape[0]),
+                         int(env.unwrapped.state_dim), rng)
+    replay.start_episode(obs, info["state"])
+    for n in range(bs + 16):
+        a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        replay.add(a, r, term, obs, info["state"])
+        if term or trunc:
+            obs, info = env.reset(seed=n + 1)
+            replay.start_episode(obs, info["state"])
+    agent = build_agent(cfg, env, dev)
+
+    def sync() -> None:
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    agent.update(batch_to_torch(replay.sample(bs), dev))
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        agent.update(batch_to_torch(replay.sample(bs), dev))
+    sync()
+    t_upd = (time.perf_counter() - t0) / updates
+    o = {k: np.repeat(v[None], ACT_BATCH, 0) for k, v in obs.items()}
+    with torch.no_grad():
+        state = agent.model.initial_state()
+        agent.model.act(obs_to_torch(o, dev), None, state, True)
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(acts):
+            feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, True)
+            agent.actor.deterministic(feats).cpu()
+        t_act = (time.perf_counter() - t0) / acts
+    env.close()
+    return {"update": t_upd, "act": t_act}

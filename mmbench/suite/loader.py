@@ -1,0 +1,307 @@
+"""Suite files: TOML that describes one experiment, checked whole before any work starts.
+
+A suite names a grid (tasks x models x seeds, times each ``[[variants]]`` table), the config
+overrides of every run, and one or more evaluation grids::
+
+    include = "mujoco.toml"      # optional: start from another suite (path relative to
+                                 # this file; a list is applied in order), then override
+    [suite]      name, tasks, models, seeds, jobs, out, results, report,
+                 gpus_per_run, gpus_per_cell
+    [task.params] [train] [sac] [model] [corruption]   overrides of mmbench/config.py
+    [[variants]] name = "...", plus overrides (e.g. task.params.sigma = 0.5)
+    [evaluate]   corruptions (list or "all"), mods, persist, levels, episodes, checkpoint,
+                 eval_seed, modality        (or [[evaluate]]: several grids)
+
+An included file's tables are merged key by key under this file's (lists and values are
+replaced, tables merged); ``suite.name`` is never inherited (it defaults to this file's
+stem), so a CPU sibling is the paper suite plus a few lines. Every mistake (syntax, an
+unknown key, task, model or family, an impossible combination, an empty list, a missing
+include) is a ``SuiteError``: one line naming the file, the key and the valid choices.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mmbench.config import deep_update, resolve
+from mmbench.registry import Registry, UnknownName
+
+OVERRIDE_SECTIONS = ("task", "train", "sac", "model", "corruption")
+TOP_KEYS = ("include", "suite", "variants", "evaluate", *OVERRIDE_SECTIONS)
+SUITE_KEYS = {
+    "name": "the suite's name (default: the file's stem); never inherited",
+    "description": "one line shown by dry-run and status",
+    "tasks": "registered task names",
+    "models": "registered model names",
+    "seeds": "training seeds",
+    "jobs": "parallel workers of the local backend",
+    "out": "folder of the run folders (default runs/<name>)",
+    "results": "folder of the result cells (default results/<name>)",
+    "report": "report path (default reports/<name>.md)",
+    "gpus_per_run": "GPUs a CUDA training unit asks of Ray (fractions share a device)",
+    "gpus_per_cell": "GPUs a CUDA evaluation unit asks of Ray",
+}
+EVAL_DEFAULTS: dict[str, Any] = {
+    "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
+    "levels": [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99], "checkpoint": "best", "eval_seed": 0,
+    "modality": ["any"],
+}
+
+
+class SuiteError(ValueError):
+    """A bad suite file: ``file: key: what is wrong; valid choices: ...`` on one line."""
+
+    def __init__(self, path: Path | str, key: str, msg: str):
+        self.path, self.key = str(path), key
+        super().__init__(f"{path}: {key}: {msg}" if key else f"{path}: {msg}")
+
+
+@dataclass
+class EvalGrid:
+    """One evaluation grid: every (corruption, mods, persist, modality) cell of every run."""
+
+    corruptions: list[str] | str
+    mods: list[int]
+    persist: list[int]
+    levels: list[float]
+    episodes: int
+    checkpoint: str
+    eval_seed: int
+    modality: list[str]
+
+
+@dataclass
+class Suite:
+    name: str
+    path: Path
+    runs: list[dict[str, Any]]
+    grids: list[EvalGrid]
+    out: Path
+    results: Path
+    report: Path
+    jobs: int = 1
+    description: str = ""
+    gpus_per_run: float = 1.0
+    gpus_per_cell: float = 0.25
+    files: list[Path] = field(default_factory=list)  # this file and what it includes
+
+
+# -- reading and merging -------------------------------------------------------------------
+
+def _read(path: Path, key: str, origin: Path | None) -> dict[str, Any]:
+    if not path.is_file():
+        where = origin or path
+        raise SuiteError(where, key, f"no such file '{path}'" if origin else "no such file")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise SuiteError(path, "", f"TOML syntax error: {e}") from None
+
+
+def read_spec(path: Path, _stack: tuple[Path, ...] = (), _origin: Path | None = None
+              ) -> tuple[dict[str, Any], list[Path]]:
+    """The merged spec of ``path`` with its includes applied, and every file read."""
+    path = Path(path)
+    spec = _read(path, "include", _origin)
+    for k in spec:
+        if k not in TOP_KEYS:
+            raise SuiteError(path, k, f"unknown section; valid choices: {', '.join(TOP_KEYS)}")
+    inc = spec.pop("include", [])
+    inc = [inc] if isinstance(inc, str) else inc
+    if not isinstance(inc, list) or not all(isinstance(i, str) for i in inc):
+        raise SuiteError(path, "include", "must be a file name or a list of file names")
+    merged: dict[str, Any] = {}
+    files = [path]
+    for name in inc:
+        child = (path.parent / name).resolve()
+        if child in _stack or child == path.resolve():
+            raise SuiteError(path, "include", f"'{name}' includes itself (a cycle)")
+        sub, sub_files = read_spec(child, (*_stack, path.resolve()), path)
+        sub.get("suite", {}).pop("name", None)  # never inherited
+        sub.get("suite", {}).pop("description", None)
+        merged = _merge(merged, sub)
+        files += sub_files
+    return _merge(merged, spec), files
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = deep_update(base, {k: v for k, v in over.items() if k != "evaluate"})
+    if "evaluate" in over:  # a table merges over one table; a list of grids replaces
+        ev = over["evaluate"]
+        if isinstance(ev, dict) and isinstance(base.get("evaluate"), dict):
+            out["evaluate"] = deep_update(base["evaluate"], ev)
+        else:
+            out["evaluate"] = ev
+    return out
+
+
+# -- checking ------------------------------------------------------------------------------
+
+def _names(path: Path, key: str, value: Any, registry: Registry) -> list[str]:
+    vals = _list(path, key, value, str)
+    for v in vals:
+        try:
+            registry.entry(v)
+        except UnknownName as e:
+            raise SuiteError(path, key, str(e)) from None
+    return vals
+
+
+def _list(path: Path, key: str, value: Any, typ: type) -> list[Any]:
+    if not isinstance(value, list):
+        raise SuiteError(path, key, f"must be a list, got {value!r}")
+    if not value:
+        raise SuiteError(path, key, "empty list; give at least one value")
+    for v in value:
+        ok = isinstance(v, typ) and not isinstance(v, bool) if typ is not float else (
+            isinstance(v, int | float) and not isinstance(v, bool))
+        if not ok:
+            raise SuiteError(path, key, f"{v!r} is not a {typ.__name__}")
+    return [typ(v) for v in value]
+
+
+def _positive_int(path: Path, key: str, value: Any, minimum: int = 1) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise SuiteError(path, key, f"{value!r}: must be an integer >= {minimum}")
+    return value
+
+
+def task_modalities(task: str) -> dict[str, str]:
+    """A task's modality kinds, from its class when it declares them (no env built)."""
+    from mmbench.tasks import TASKS, make_task
+    kinds = getattr(TASKS.get(task), "modality_kinds", None)
+    if isinstance(kinds, dict):
+        return dict(kinds)
+    env = make_task(task)
+    try:
+        return dict(env.get_wrapper_attr("modality_kinds"))
+    finally:
+        env.close()
+
+
+def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
+    from mmbench.corruptions import CORRUPTIONS
+    from mmbench.evaluate import CHECKPOINTS
+    if not isinstance(raw, dict):
+        raise SuiteError(path, key, "must be a table")
+    for k in raw:
+        if k not in EVAL_DEFAULTS:
+            raise SuiteError(path, f"{key}.{k}", f"unknown key; valid choices: "
+                             f"{', '.join(EVAL_DEFAULTS)}")
+    ev = {**EVAL_DEFAULTS, **raw}
+    fams = ev["corruptions"]
+    if fams != "all":
+        fams = _names(path, f"{key}.corruptions", fams, CORRUPTIONS)
+    mods = _list(path, f"{key}.mods", ev["mods"], int)
+    persist = _list(path, f"{key}.persist", ev["persist"], int)
+    for m in mods:
+        _positive_int(path, f"{key}.mods", m)
+    for k in persist:
+        _positive_int(path, f"{key}.persist", k)
+    levels = _list(path, f"{key}.levels", ev["levels"], float)
+    bad = [x for x in levels if not 0.0 <= x <= 1.0]
+    if bad:
+        raise SuiteError(path, f"{key}.levels", f"{bad[0]} outside [0, 1]")
+    episodes = _positive_int(path, f"{key}.episodes", ev["episodes"])
+    if ev["checkpoint"] not in CHECKPOINTS:
+        raise SuiteError(path, f"{key}.checkpoint", f"'{ev['checkpoint']}'; valid choices: "
+                         f"{', '.join(CHECKPOINTS)}")
+    seed = _positive_int(path, f"{key}.eval_seed", ev["eval_seed"], 0)
+    modality = _list(path, f"{key}.modality", ev["modality"], str)
+    for task in tasks:  # impossible combinations, before any work
+        kinds = task_modalities(task)
+        for mod in modality:
+            if mod != "any" and mod not in kinds:
+                raise SuiteError(path, f"{key}.modality", f"'{mod}' is not a modality of "
+                                 f"{task}; valid choices: any, {', '.join(kinds)}")
+        for m in mods:
+            if m > len(kinds):
+                raise SuiteError(path, f"{key}.mods", f"{m} is more than the {len(kinds)} "
+                                 f"modalities of {task} ({', '.join(kinds)}); valid choices: "
+                                 f"{', '.join(str(i) for i in range(1, len(kinds) + 1))}")
+            if fams == "all":
+                continue
+            for f in fams:
+                fam = CORRUPTIONS.get(f)
+                cands = [k for k, kind in kinds.items() if fam.applies_to(kind)]
+                if m > len(cands):
+                    ok = [c for c in CORRUPTIONS.names()
+                          if sum(CORRUPTIONS.get(c).applies_to(x) for x in kinds.values()) >= m]
+                    raise SuiteError(path, f"{key}.corruptions", f"'{f}' at mods {m}: it can "
+                                     f"corrupt only {len(cands)} modality of {task} "
+                                     f"({', '.join(cands) or 'none'}); valid choices at mods "
+                                     f"{m}: {', '.join(ok)}")
+    return EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality)
+
+
+def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> dict[str, Any]:
+    try:
+        return resolve(*overrides)
+    except ValueError as e:
+        raise SuiteError(path, key, str(e)) from None
+
+
+def load_suite(path: Path | str) -> Suite:
+    """Read, merge and check a suite; nothing is written and no run is started."""
+    from mmbench.models import MODELS
+    from mmbench.tasks import TASKS
+    path = Path(path)
+    spec, files = read_spec(path)
+    s = spec.get("suite", {})
+    if not isinstance(s, dict):
+        raise SuiteError(path, "suite", "must be a table")
+    for k in s:
+        if k not in SUITE_KEYS:
+            raise SuiteError(path, f"suite.{k}", f"unknown key; valid choices: "
+                             f"{', '.join(SUITE_KEYS)}")
+    for k in ("tasks", "models"):
+        if k not in s:
+            raise SuiteError(path, f"suite.{k}", "missing; give a list of names")
+    name = str(s.get("name", path.stem))
+    tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
+    models = _names(path, "suite.models", s["models"], MODELS)
+    seeds = _list(path, "suite.seeds", s.get("seeds", [0]), int)
+    jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
+    base = {k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}
+    _resolved(path, "", base)  # unknown keys in the override sections
+    variants = spec.get("variants", [{"name": ""}])
+    if not isinstance(variants, list) or not variants:
+        raise SuiteError(path, "variants", "empty list; give at least one [[variants]] table")
+    runs, seen = [], set()
+    for i, var in enumerate(variants):
+        vname = var.get("name", "") if isinstance(var, dict) else None
+        if not isinstance(vname, str):
+            raise SuiteError(path, f"variants[{i}].name", "each [[variants]] needs a name")
+        if vname in seen:
+            raise SuiteError(path, f"variants[{i}].name", f"'{vname}' appears twice")
+        seen.add(vname)
+        over = {k: v for k, v in var.items() if k != "name"}
+        for k in over:
+            if k not in OVERRIDE_SECTIONS:
+                raise SuiteError(path, f"variants[{i}].{k}", f"unknown key; valid choices: "
+                                 f"name, {', '.join(OVERRIDE_SECTIONS)}")
+        for task in tasks:
+            for model in models:
+                for seed in seeds:
+                    runs.append(_resolved(path, f"variants[{i}]", base, over, {
+                        "task": {"name": task}, "model": {"name": model}, "seed": seed,
+                        "variant": vname}))
+    raw = spec.get("evaluate", {})
+    if isinstance(raw, list):
+        if not raw:
+            raise SuiteError(path, "evaluate", "empty list; give at least one [[evaluate]]")
+        grids = [_grid(path, f"evaluate[{i}]", g, tasks) for i, g in enumerate(raw)]
+    else:
+        grids = [_grid(path, "evaluate", raw, tasks)]
+    gpr = s.get("gpus_per_run", 1.0)
+    gpc = s.get("gpus_per_cell", 0.25)
+    for k, v in (("gpus_per_run", gpr), ("gpus_per_cell", gpc)):
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v:
+            raise SuiteError(path, f"suite.{k}", f"{v!r}: must be a number > 0 (e.g. 0.25)")
+    return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
+                 Path(s.get("results", f"results/{name}")),
+                 Path(s.get("report", f"reports/{name}.md")), jobs,
+                 str(s.get("description", "")), float(gpr), float(gpc), files)

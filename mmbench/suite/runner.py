@@ -1,0 +1,272 @@
+"""``mmbench run`` / ``mmbench status``: a suite's units planned, run, and accounted for.
+
+The plan is every training run and every evaluation cell of the suite (a cell needs its
+run's checkpoint; nothing else orders the units). ``run`` does what is not done, on a
+backend, in two stages (train, then evaluate), then writes the report; ``--dry-run`` and
+``status`` read the same plan and the artefacts on disk and start nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mmbench.suite.loader import Suite, SuiteError, load_suite, task_modalities
+from mmbench.suite.units import (
+    Claim,
+    EvalUnit,
+    TrainUnit,
+    describe_holder,
+    is_held,
+    read_failure,
+    run_dir_for,
+)
+
+POLL_S = 1.0
+
+
+@dataclass
+class Plan:
+    suite: Suite
+    train: list[TrainUnit]
+    cells: list[EvalUnit]
+
+
+def plan_suite(suite: Suite) -> Plan:
+    """Every unit of the suite, in a stable order; paths absolute (workers anywhere)."""
+    from mmbench.evaluate import families_for
+    out, results = suite.out.absolute(), suite.results.absolute()
+    train = [TrainUnit(cfg, run_dir_for(out, cfg)) for cfg in suite.runs]
+    cells: dict[str, EvalUnit] = {}
+    for i, g in enumerate(suite.grids):
+        for t in train:
+            kinds = task_modalities(t.cfg["task"]["name"])
+            for m in g.mods:
+                fams = (families_for({"modalities": kinds}, m) if g.corruptions == "all"
+                        else g.corruptions)
+                for c in fams:
+                    for k in g.persist:
+                        for mod in g.modality:
+                            u = EvalUnit(t, c, int(m), int(k), mod, list(g.levels),
+                                         int(g.episodes), g.checkpoint, int(g.eval_seed),
+                                         results)
+                            old = cells.get(u.name)
+                            if old is not None and (old.levels, old.episodes) != (
+                                    u.levels, u.episodes):
+                                raise SuiteError(suite.path, f"evaluate[{i}]", f"cell {u.name} "
+                                                 "is planned twice with different levels or "
+                                                 "episodes; give each cell once")
+                            cells.setdefault(u.name, u)
+    return Plan(suite, train, list(cells.values()))
+
+
+# -- accounting ----------------------------------------------------------------------------
+
+def unit_state(u: TrainUnit | EvalUnit) -> dict[str, Any]:
+    """done | running | failed | left (new, partial or stale), with what status shows."""
+    st = u.state()
+    if st == "done":
+        return {"state": "done"}
+    holder = is_held(u.lock)
+    if holder is not None:
+        return {"state": "running", "holder": holder, "progress": u.progress()}
+    fail = read_failure(u)
+    if fail is not None:
+        return {"state": "failed", "failure": fail}
+    return {"state": "left", "detail": st, "progress": u.progress()}
+
+
+def account(plan: Plan) -> dict[str, list[tuple[TrainUnit | EvalUnit, dict[str, Any]]]]:
+    out: dict[str, list] = {"train": [], "eval": []}
+    for u in plan.train:
+        out["train"].append((u, unit_state(u)))
+    for u in plan.cells:
+        out["eval"].append((u, unit_state(u)))
+    return out
+
+
+def _counts(rows: list[tuple[Any, dict[str, Any]]]) -> dict[str, int]:
+    c = {"done": 0, "running": 0, "failed": 0, "left": 0}
+    for _, s in rows:
+        c[s["state"]] += 1
+    return c
+
+
+def status_text(path: Path) -> str:
+    """``mmbench status SUITE``: done, running (who, since when, how far), failed (the
+    error's last lines) and left, per stage."""
+    plan = plan_suite(load_suite(path))
+    acc = account(plan)
+    lines = [f"suite {plan.suite.name} ({plan.suite.path})"]
+    for stage, title in (("train", "training runs"), ("eval", "evaluation cells")):
+        rows = acc[stage]
+        c = _counts(rows)
+        lines.append(f"{title}: {len(rows)} — done {c['done']}, running {c['running']}, "
+                     f"failed {c['failed']}, left {c['left']}")
+        for u, s in rows:
+            if s["state"] == "running":
+                prog = f"; {s['progress']}" if s.get("progress") else ""
+                lines.append(f"  running  {u.name} ({describe_holder(s['holder'])}{prog})")
+            elif s["state"] == "failed":
+                f = s["failure"]
+                lines.append(f"  failed   {u.name}: {f['error']}")
+                lines += [f"           | {x}" for x in f["tail"][-5:]]
+            elif s["state"] == "left" and s["detail"] in ("partial", "stale"):
+                prog = f", {s['progress']}" if s.get("progress") else ""
+                what = "resumes" if s["detail"] == "partial" else "another code version: redone"
+                lines.append(f"  left     {u.name} ({what}{prog})")
+    return "\n".join(lines) + "\n"
+
+
+def dry_run_text(path: Path) -> str:
+    """``mmbench run SUITE --dry-run``: the grid, what is done and left, and its cost."""
+    from mmbench.suite.cost import estimate_plan
+    plan = plan_suite(load_suite(path))
+    acc = account(plan)
+    s = plan.suite
+    lines = [f"suite {s.name} ({s.path}): {len(s.runs)} training runs "
+             f"({len({r['task']['name'] for r in s.runs})} task(s) x "
+             f"{len({r['model']['name'] for r in s.runs})} model(s) x "
+             f"{len({r['seed'] for r in s.runs})} seed(s) x "
+             f"{len({r['variant'] for r in s.runs})} variant(s)), "
+             f"{len(plan.cells)} evaluation cells"]
+    if s.description:
+        lines.append(f"  {s.description}")
+    episodes = sum(len(u.levels) * u.episodes for u in plan.cells)
+    for stage, title in (("train", "training runs"), ("eval", "evaluation cells")):
+        c = _counts(acc[stage])
+        todo = c["left"] + c["failed"]
+        lines.append(f"{title}: {todo} to do, {c['done']} done, {c['running']} running")
+    lines.append(f"evaluation episodes: {episodes}")
+    todo_units = [u for st in ("train", "eval") for u, x in acc[st] if x["state"] != "done"]
+    est = estimate_plan(todo_units)
+    for line in est.lines():
+        lines.append(line)
+    lines.append(f"runs under {s.out}/, results under {s.results}/, report {s.report}")
+    return "\n".join(lines) + "\n"
+
+
+# -- running -------------------------------------------------------------------------------
+
+def _wait_free(units: list[TrainUnit | EvalUnit]) -> None:
+    while any(is_held(u.lock) is not None for u in units):
+        time.sleep(POLL_S)
+
+
+def _stage(units: list[TrainUnit | EvalUnit], backend, label: str, console
+           ) -> list[dict[str, Any]]:
+    """Run the units not done; units another runner holds are waited for and taken over
+    if that runner dies before finishing them. Returns the failures."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    failures: list[dict[str, Any]] = []
+    pending = [u for u in units if not u.done()]
+    others = [(u, h) for u in pending if (h := is_held(u.lock)) is not None]
+    if others:
+        who = sorted({describe_holder(h) for _, h in others})
+        console.print(f"{label}: another runner ({'; '.join(who)}) is working on "
+                      f"{len(others)} of the {len(pending)} unit(s) left; this one takes the "
+                      f"others and then waits for those", highlight=False)
+    while pending:
+        with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console) as bar:
+            t = bar.add_task(label, total=len(pending))
+            outcomes = backend.run([u.spec() for u in pending],
+                                   lambda _, t=t: bar.advance(t))
+        busy = [u for u, o in zip(pending, outcomes, strict=True) if o["outcome"] == "busy"]
+        failures += [o for o in outcomes if o["outcome"] == "failed"]
+        if not busy:
+            break
+        who = sorted({describe_holder(o["holder"]) for o in outcomes
+                      if o["outcome"] == "busy" and o.get("holder")})
+        console.print(f"{label}: waiting for {len(busy)} unit(s) held by another runner "
+                      f"({'; '.join(who) or 'unknown'}): {', '.join(u.name for u in busy[:4])}"
+                      f"{' ...' if len(busy) > 4 else ''}", highlight=False)
+        _wait_free(busy)
+        pending = [u for u in busy if not u.done()]  # its holder died: this runner takes it
+    return failures
+
+
+def _replace_into(src_dir: Path, dst_dir: Path) -> None:
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    for p in src_dir.iterdir():
+        os.replace(p, dst_dir / p.name)
+
+
+def write_report(plan: Plan, console) -> Path:
+    """The report of the suite's own done cells, each file written atomically, under a
+    claim so two runners never interleave their figures."""
+    import pandas as pd
+
+    from mmbench.report import figures, render
+    from mmbench.store import read_results
+    report = plan.suite.report.absolute()
+    report.parent.mkdir(parents=True, exist_ok=True)
+    lock = report.parent / ".locks" / f"{report.name}.lock"
+    while True:
+        with Claim(lock) as claim:
+            if claim.acquired:
+                console.print(f"report: writing {plan.suite.report}")
+                files = [u.path for u in plan.cells if u.path.exists()]
+                if not files:
+                    raise FileNotFoundError("no evaluated cells to report")
+                df = pd.concat([read_results(f) for f in files], ignore_index=True)
+                tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=report.parent))
+                try:
+                    (tmp / "r.md").write_text(render(df, "markdown"))
+                    (tmp / "r.tex").write_text(render(df, "latex"))
+                    figures(df, tmp / "fig")
+                    _replace_into(tmp / "fig", report.with_suffix(""))
+                    os.replace(tmp / "r.tex", report.with_suffix(".tex"))
+                    os.replace(tmp / "r.md", report)
+                finally:
+                    shutil.rmtree(tmp, ignore_errors=True)
+                return report
+        console.print(f"report: another runner ({describe_holder(claim.holder)}) is writing "
+                      "it; waiting", highlight=False)
+        _wait_free_lock(lock)
+
+
+def _wait_free_lock(lock: Path) -> None:
+    while is_held(lock) is not None:
+        time.sleep(POLL_S)
+
+
+class SuiteFailed(RuntimeError):
+    """Some units failed; the rest ran and the report covers what is done."""
+
+
+def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = "local",
+              address: str | None = None) -> Path:
+    """Train, evaluate and report everything not done yet; return the report path."""
+    from rich.console import Console
+
+    from mmbench.suite.backends import make_backend
+    console = console or Console()
+    suite = load_suite(path)
+    plan = plan_suite(suite)
+    for u in plan.train:  # a folder holding another config: refused before any work
+        u.state()
+    be = make_backend(backend, int(jobs or suite.jobs), address, suite.gpus_per_run,
+                      suite.gpus_per_cell)
+    done = sum(u.done() for u in plan.train)
+    console.print(f"suite [bold]{suite.name}[/]: {len(plan.train)} runs ({done} already "
+                  f"trained), {len(plan.cells)} cells; {be.describe()}", highlight=False)
+    failures = _stage(plan.train, be, "train", console)
+    ready = {u.run_dir for u in plan.train if u.done()}
+    cells = [c for c in plan.cells if c.run.run_dir in ready]
+    console.print(f"evaluating {sum(not c.done() for c in cells)} cell(s)"
+                  + (f" ({len(plan.cells) - len(cells)} wait for failed runs)"
+                     if len(cells) < len(plan.cells) else ""))
+    failures += _stage(cells, be, "evaluate", console)
+    report = write_report(plan, console)
+    if failures:
+        names = ", ".join(f["name"] for f in failures[:3]) + (" ..." if len(failures) > 3 else "")
+        raise SuiteFailed(f"{len(failures)} unit(s) failed ({names}); "
+                          f"`mmbench status {path}` shows their errors; the report covers "
+                          f"what is done")
+    return report

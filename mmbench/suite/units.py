@@ -1,0 +1,341 @@
+"""Units of work (a training run, an evaluation cell), their keys, claims and records.
+
+Each unit is keyed by what it computes: a training run by its resolved config hash and the
+code version; a cell by its run's key plus (corruption, mods, persist, modality, checkpoint,
+evaluation seed, levels, episodes, corruption parameters). A unit is *done* when its
+artefact exists and carries that key (a run folder's ``config.json`` and final checkpoint;
+a cell's Parquet rows), so nothing else must be kept in step with the results.
+
+A unit is *claimed* by an exclusive ``flock`` on ``.locks/<name>.lock`` beside its artefact,
+held by the process doing the work: a second runner (another ``mmbench run``, another Ray
+worker) sees it held and leaves it alone, and a process that dies (SIGKILL, a lost node)
+releases it with no clean-up. A unit that raised leaves ``.locks/<name>.failed`` with the
+error's last lines until it succeeds.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import inspect
+import json
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mmbench import __version__
+from mmbench.config import config_hash
+
+LOCKS = ".locks"
+FAILED_TAIL = 12  # lines of a failure kept for ``mmbench status``
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def checkpoint_path(run_dir: Path, which: str) -> Path:
+    """The one place that names a run's checkpoint file (``final`` or ``best``)."""
+    return Path(run_dir) / f"checkpoint_{which}.pt"
+
+
+def run_dir_for(out: Path, cfg: dict[str, Any]) -> Path:
+    """The one place that places a suite's run folder: ``out/<variant>/<run id>``."""
+    from mmbench.train import run_id
+    return Path(out) / (cfg.get("variant") or "") / run_id(cfg)
+
+
+@dataclass
+class TrainUnit:
+    cfg: dict[str, Any]
+    run_dir: Path
+    kind: str = "train"
+
+    @property
+    def name(self) -> str:
+        return self.run_dir.name
+
+    @property
+    def key(self) -> str:
+        return _digest({"config": config_hash(self.cfg), "version": __version__})
+
+    @property
+    def lock(self) -> Path:
+        return self.run_dir.parent / LOCKS / f"{self.run_dir.name}.lock"
+
+    def recorded(self) -> dict[str, Any] | None:
+        path = self.run_dir / "config.json"
+        if not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError:  # written non-atomically by train(): being written
+            return {}
+
+    def state(self) -> str:
+        """``new``, ``partial`` (resumable), ``stale`` (finished by another code version),
+        ``done``; a folder that holds another config raises (a suite edited under the same
+        ``out``: use another ``out``)."""
+        meta = self.recorded()
+        if meta is None:
+            return "new"
+        if meta and meta.get("config_hash") != config_hash(self.cfg):
+            raise ValueError(f"run folder {self.run_dir} holds a run with another config "
+                             f"(hash {meta.get('config_hash')} != {config_hash(self.cfg)}); "
+                             f"set another suite.out")
+        finished = checkpoint_path(self.run_dir, "final").exists()
+        if finished and meta.get("version") != __version__:
+            return "stale"
+        return "done" if finished else "partial"
+
+    def done(self) -> bool:
+        return self.state() == "done"
+
+    def progress(self) -> str:
+        """``step N/M`` from the run's log, for ``mmbench status``."""
+        log = self.run_dir / "log.csv"
+        if not log.exists():
+            return ""
+        try:
+            last = log.read_text().strip().splitlines()[-1].split(",")[0]
+            return f"step {int(last)}/{int(self.cfg['train']['steps'])}"
+        except (IndexError, ValueError):
+            return ""
+
+    def run(self) -> None:
+        from mmbench.train import train
+        if self.recorded() == {}:  # killed while train() wrote it: it rewrites it
+            (self.run_dir / "config.json").unlink()
+        if self.state() == "stale":  # keep the old run beside, train this version afresh
+            meta = self.recorded() or {}
+            aside = self.run_dir.with_name(f"{self.run_dir.name}.v{meta.get('version')}")
+            os.replace(self.run_dir, aside)
+        train(self.cfg, self.run_dir.parent, progress=False)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "train", "cfg": self.cfg, "run_dir": str(self.run_dir)}
+
+
+def cell_file_name(run_id: str, corruption: str, mods: int, persist: int, modality: str,
+                   checkpoint: str, eval_seed: int) -> str:
+    """The store's cell name; the modality joins it where the store knows modalities."""
+    from mmbench.store import cell_name
+    if "modality" in inspect.signature(cell_name).parameters:
+        return cell_name(run_id, corruption, mods, persist, checkpoint, eval_seed,
+                         modality=modality)
+    if modality != "any":
+        raise ValueError(f"evaluate.modality '{modality}': this mmbench's results store has "
+                         f"no modality key; valid choices: any")
+    return cell_name(run_id, corruption, mods, persist, checkpoint, eval_seed)
+
+
+@dataclass
+class EvalUnit:
+    run: TrainUnit
+    corruption: str
+    mods: int
+    persist: int
+    modality: str
+    levels: list[float]
+    episodes: int
+    checkpoint: str
+    eval_seed: int
+    results: Path
+    kind: str = "eval"
+    _params: dict[str, Any] | None = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        from mmbench.train import run_id
+        return cell_file_name(run_id(self.run.cfg), self.corruption, self.mods, self.persist,
+                              self.modality, self.checkpoint, self.eval_seed)
+
+    @property
+    def path(self) -> Path:
+        return self.results / self.name
+
+    @property
+    def lock(self) -> Path:
+        return self.results / LOCKS / f"{self.name}.lock"
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The family's parameters as evaluation will resolve them (part of the key)."""
+        if self._params is None:
+            from mmbench.corruptions import params_for
+            from mmbench.tasks import task_suite
+            cfg = self.run.cfg
+            self._params = params_for(task_suite(cfg["task"]["name"]), self.corruption,
+                                      cfg.get("corruption", {}))
+        return self._params
+
+    @property
+    def key(self) -> str:
+        return _digest({"run": self.run.key, "cell": self.name, "levels": self.levels,
+                        "episodes": self.episodes, "params": self.params})
+
+    def state(self) -> str:
+        """``new``, ``stale`` (the cell holds rows of another config, version, level list,
+        episode count or corruption parameters: redone and replaced atomically) or
+        ``done``."""
+        if not self.path.exists():
+            return "new"
+        import pyarrow.parquet as pq
+        try:
+            t = pq.read_table(self.path, columns=["config_hash", "version", "level",
+                                                  "episode", "corruption_params"])
+        except Exception:  # noqa: BLE001 - unreadable: redo it
+            return "stale"
+        d = t.to_pydict()
+        want = {(lv, e) for lv in self.levels for e in range(self.episodes)}
+        got = list(zip(d["level"], d["episode"], strict=True))
+        same = (set(d["config_hash"]) == {config_hash(self.run.cfg)}
+                and set(d["version"]) == {__version__}
+                and len(got) == len(want) and set(got) == want
+                and {json.loads(p) == self.params for p in set(d["corruption_params"])}
+                == {True})
+        return "done" if same else "stale"
+
+    def done(self) -> bool:
+        return self.state() == "done"
+
+    def progress(self) -> str:
+        return ""
+
+    def run_eval(self) -> None:
+        from mmbench.evaluate import evaluate_run
+        kw = {}
+        if self.modality != "any":
+            kw["modality"] = self.modality
+        evaluate_run(self.run.run_dir, self.corruption, self.mods, self.levels, self.episodes,
+                     self.persist, self.checkpoint, self.results, self.eval_seed, **kw)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "eval", "run": self.run.spec(), "corruption": self.corruption,
+                "mods": self.mods, "persist": self.persist, "modality": self.modality,
+                "levels": self.levels, "episodes": self.episodes,
+                "checkpoint": self.checkpoint, "eval_seed": self.eval_seed,
+                "results": str(self.results)}
+
+
+def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit:
+    """Units travel to workers as plain dicts (picklable, readable in Ray's dashboard)."""
+    if spec["kind"] == "train":
+        return TrainUnit(spec["cfg"], Path(spec["run_dir"]))
+    s = dict(spec)
+    run = unit_from_spec(s.pop("run"))
+    s.pop("kind")
+    return EvalUnit(run=run, **{**s, "results": Path(s["results"])})
+
+
+# -- claims and records --------------------------------------------------------------------
+
+def holder_info() -> dict[str, Any]:
+    return {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
+
+
+class Claim:
+    """An exclusive, non-blocking ``flock`` on a unit's lock file, released at exit or
+    when the holding process dies."""
+
+    def __init__(self, lock: Path):
+        self.lock = Path(lock)
+        self.fd: int | None = None
+        self.holder: dict[str, Any] = {}
+
+    def __enter__(self) -> Claim:
+        self.lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.holder = read_holder(self.lock)
+            os.close(fd)
+            return self
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(holder_info()).encode(), 0)
+        self.fd = fd
+        return self
+
+    @property
+    def acquired(self) -> bool:
+        return self.fd is not None
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing releases the flock
+            self.fd = None
+
+
+def read_holder(lock: Path) -> dict[str, Any]:
+    try:
+        return json.loads(Path(lock).read_text() or "{}")
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def is_held(lock: Path) -> dict[str, Any] | None:
+    """The holder's record when another process holds ``lock``, else None."""
+    lock = Path(lock)
+    if not lock.exists():
+        return None
+    fd = os.open(lock, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return read_holder(lock) or {"pid": "?"}
+    finally:
+        os.close(fd)  # also drops the shared lock taken above
+    return None
+
+
+def failed_path(unit: TrainUnit | EvalUnit) -> Path:
+    return unit.lock.with_suffix(".failed")
+
+
+def read_failure(unit: TrainUnit | EvalUnit) -> dict[str, Any] | None:
+    p = failed_path(unit)
+    if not p.exists():
+        return None
+    try:
+        rec = json.loads(p.read_text())
+    except json.JSONDecodeError:
+        return None
+    return rec if rec.get("key") == unit.key else None
+
+
+def describe_holder(h: dict[str, Any]) -> str:
+    since = time.strftime("%H:%M:%S", time.localtime(h["since"])) if "since" in h else "?"
+    return f"pid {h.get('pid', '?')} on {h.get('host', '?')}, since {since}"
+
+
+def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
+    """Run one unit where this process is: claim it, skip it if done meanwhile, run it,
+    record a failure. Returns ``{"name", "outcome": ran|done|busy|failed, ...}``; never
+    raises for the unit's own errors, so one bad unit does not stop a pool."""
+    if threads:
+        import torch
+        torch.set_num_threads(threads)
+    unit = unit_from_spec(spec)
+    out: dict[str, Any] = {"name": unit.name, "kind": unit.kind}
+    with Claim(unit.lock) as claim:
+        if not claim.acquired:
+            return {**out, "outcome": "busy", "holder": claim.holder}
+        if unit.done():
+            return {**out, "outcome": "done"}
+        try:
+            unit.run() if unit.kind == "train" else unit.run_eval()
+        except Exception as e:  # noqa: BLE001 - recorded for `mmbench status`
+            tail = traceback.format_exc().strip().splitlines()[-FAILED_TAIL:]
+            rec = {"key": unit.key, "error": f"{type(e).__name__}: {e}", "tail": tail,
+                   **holder_info()}
+            tmp = failed_path(unit).with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(rec))
+            os.replace(tmp, failed_path(unit))
+            return {**out, "outcome": "failed", "error": rec["error"]}
+        failed_path(unit).unlink(missing_ok=True)
+        return {**out, "outcome": "ran"}

@@ -23,10 +23,11 @@ want=$(sha256sum pyproject.toml | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
-echo "setup: creating .venv (torch 2.13.0 CPU build, mmbench and its test tools)"
+echo "setup: creating .venv (torch 2.13.0 CPU build, mmbench, its test tools and Ray)"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 # torch first and pinned: an unpinned torch would pull a multi-GB CUDA build
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[dev]"
+# the [ray] extra too: the suite tests run the Ray backend against a local instance
+.venv/bin/python -m pip install -q -e ".[dev,ray]"
 echo "$want" > "$stamp"

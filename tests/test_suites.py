@@ -193,3 +193,21 @@ def test_a_run_folder_of_another_config_is_refused_before_work(tmp_path):
     res = CliRunner().invoke(app, ["run", str(p)])
     assert res.exit_code == 2 and "holds a run with another config" in res.output
     assert not (tmp_path / "results").exists()
+
+
+def test_status_shows_running_and_failed_units_with_their_last_lines(tmp_path):
+    from mmbench.suite.units import Claim
+    p = tiny_suite(tmp_path, '["gaussian"]')
+    p.write_text(p.read_text().replace('device = "cpu"', 'device = "cuda"'))
+    plan = plan_suite(load_suite(p))
+    with Claim(plan.train[1].lock):  # another runner's claim on the second run
+        status = CliRunner().invoke(app, ["status", str(p)]).output
+        assert "running  pendulum-av__concat__seed0 (pid " in status
+        res = CliRunner().invoke(app, ["run", str(p), "--dry-run"])
+        assert "training runs: 1 to do, 0 done, 1 running" in res.output
+    res = CliRunner().invoke(app, ["run", str(p)])  # no GPU here: both runs fail
+    assert res.exit_code == 1 and "2 unit(s) failed" in res.output
+    status = CliRunner().invoke(app, ["status", str(p)]).output
+    assert "failed 2" in status
+    assert "failed   pendulum-av__metricmm__seed0: ValueError: train.device 'cuda'" in status
+    assert "| " in status  # the traceback's last lines

@@ -197,9 +197,16 @@ def _replace_into(src_dir: Path, dst_dir: Path) -> None:
         os.replace(p, dst_dir / p.name)
 
 
+def report_key(plan: Plan) -> str:
+    """The report's own unit key: the keys of the done cells it is made of."""
+    from mmbench.suite.units import _digest
+    return _digest(sorted((u.name, u.key) for u in plan.cells if u.done()))
+
+
 def write_report(plan: Plan, console) -> Path:
     """The report of the suite's own done cells, each file written atomically, under a
-    claim so two runners never interleave their figures."""
+    claim so two runners never interleave their figures; skipped when it already shows
+    exactly these cells."""
     import pandas as pd
 
     from mmbench.report import figures, render
@@ -207,9 +214,14 @@ def write_report(plan: Plan, console) -> Path:
     report = plan.suite.report.absolute()
     report.parent.mkdir(parents=True, exist_ok=True)
     lock = report.parent / ".locks" / f"{report.name}.lock"
+    stamp = lock.with_suffix(".key")
     while True:
         with Claim(lock) as claim:
             if claim.acquired:
+                key = report_key(plan)
+                if report.exists() and stamp.exists() and stamp.read_text() == key:
+                    console.print(f"report: {plan.suite.report} is up to date")
+                    return report
                 console.print(f"report: writing {plan.suite.report}")
                 files = [u.path for u in plan.cells if u.path.exists()]
                 if not files:
@@ -223,6 +235,8 @@ def write_report(plan: Plan, console) -> Path:
                     _replace_into(tmp / "fig", report.with_suffix(""))
                     os.replace(tmp / "r.tex", report.with_suffix(".tex"))
                     os.replace(tmp / "r.md", report)
+                    (tmp / "key").write_text(key)
+                    os.replace(tmp / "key", stamp)
                 finally:
                     shutil.rmtree(tmp, ignore_errors=True)
                 return report
@@ -263,10 +277,11 @@ def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = 
                   + (f" ({len(plan.cells) - len(cells)} wait for failed runs)"
                      if len(cells) < len(plan.cells) else ""))
     failures += _stage(cells, be, "evaluate", console)
-    report = write_report(plan, console)
+    report = write_report(plan, console) if any(u.done() for u in plan.cells) else None
     if failures:
         names = ", ".join(f["name"] for f in failures[:3]) + (" ..." if len(failures) > 3 else "")
         raise SuiteFailed(f"{len(failures)} unit(s) failed ({names}); "
-                          f"`mmbench status {path}` shows their errors; the report covers "
-                          f"what is done")
+                          f"`mmbench status {path}` shows their errors"
+                          + ("; the report covers what is done" if report else ""))
+    assert report is not None  # no failure: every cell is done
     return report

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 from pathlib import Path
 
@@ -38,7 +39,7 @@ def main() -> None:
     ap.add_argument("--machine", default=None, help="key in costs.json (default: device)")
     ap.add_argument("--label", default=None)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--updates", type=int, default=3)
+    ap.add_argument("--updates", type=int, default=5)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     machine = a.machine or a.device
@@ -51,6 +52,7 @@ def main() -> None:
     m["torch"] = torch.__version__
     for table in ("env", "update", "act"):
         m.setdefault(table, {})
+    load0 = os.getloadavg()[0]
     seen: set[str] = set()
     for path in a.suites:
         for cfg in load_suite(path).runs:
@@ -68,7 +70,10 @@ def main() -> None:
                 print(f"update {uk:<44} {r['update'] * 1e3:9.1f} ms   act(x10) "
                       f"{r['act'] * 1e3:7.2f} ms", flush=True)
             COSTS.write_text(json.dumps(costs, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {COSTS} [{machine}: {label}]")
+    m["load_average"] = round((load0 + os.getloadavg()[0]) / 2, 1)  # other jobs slow it
+    m["cores"] = os.cpu_count()
+    COSTS.write_text(json.dumps(costs, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {COSTS} [{machine}: {label}; load average {m['load_average']}]")
 
 
 if __name__ == "__main__":

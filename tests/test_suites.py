@@ -211,3 +211,31 @@ def test_status_shows_running_and_failed_units_with_their_last_lines(tmp_path):
     assert "failed 2" in status
     assert "failed   pendulum-av__metricmm__seed0: ValueError: train.device 'cuda'" in status
     assert "| " in status  # the traceback's last lines
+
+
+def test_ray_asks_gpus_for_cuda_units_fractions_allowed(tmp_path):
+    from mmbench.suite.backends import RayBackend
+    p = tiny_suite(tmp_path, '["gaussian"]')
+    plan = plan_suite(load_suite(p))
+    be = RayBackend(gpus_per_run=0.5, gpus_per_cell=0.25)
+    train, cell = plan.train[0].spec(), plan.cells[0].spec()
+    assert be.resources(train, 4) == {"num_cpus": 1, "num_gpus": 0.0}  # device = "cpu"
+    for dev, gpus, want in (("cuda", 0, 0.5), ("auto", 4, 0.5), ("auto", 0, 0.0)):
+        train["cfg"]["train"]["device"] = dev
+        assert be.resources(train, gpus)["num_gpus"] == want
+    cell["run"]["cfg"]["train"]["device"] = "cuda"
+    assert be.resources(cell, 1)["num_gpus"] == 0.25
+
+
+def test_a_run_finished_by_another_code_version_is_stale(tmp_path):
+    p = tiny_suite(tmp_path, '["gaussian"]')
+    u: TrainUnit = plan_suite(load_suite(p)).train[0]
+    u.run_dir.mkdir(parents=True)
+    (u.run_dir / "config.json").write_text(json.dumps(
+        {"config_hash": config_hash(u.cfg), "version": "0.0.0-old"}))
+    (u.run_dir / "checkpoint_final.pt").write_bytes(b"")
+    assert u.state() == "stale"
+    status = CliRunner().invoke(app, ["status", str(p)]).output
+    assert "another code version: redone" in status
+    assert "training runs: 2 to do, 0 done" in CliRunner().invoke(
+        app, ["run", str(p), "--dry-run"]).output

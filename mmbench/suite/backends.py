@@ -101,18 +101,21 @@ class RayBackend:
         return (f"ray backend ({self.address or 'local instance'}: "
                 f"{res.get('CPU', 0):g} CPUs, {res.get('GPU', 0):g} GPUs)")
 
+    def resources(self, spec: dict[str, Any], cluster_gpus: float) -> dict[str, float]:
+        """What a unit's task asks of the cluster: one CPU, and GPUs when it trains or
+        evaluates on CUDA."""
+        g = 0.0
+        if _wants_gpu(spec, cluster_gpus):
+            g = self.gpus_per_run if spec["kind"] == "train" else self.gpus_per_cell
+        return {"num_cpus": 1, "num_gpus": g}
+
     def run(self, specs: list[dict[str, Any]], on_done: Progress) -> list[Outcome]:
         self._connect()
         ray = self.ray
         gpus = ray.cluster_resources().get("GPU", 0)
         task = ray.remote(execute)
-        refs = []
-        for spec in specs:
-            g = 0.0
-            if _wants_gpu(spec, gpus):
-                g = self.gpus_per_run if spec["kind"] == "train" else self.gpus_per_cell
-            refs.append(task.options(num_cpus=1, num_gpus=g, max_retries=self.max_retries,
-                                     retry_exceptions=False).remote(spec, 1))
+        refs = [task.options(**self.resources(spec, gpus), max_retries=self.max_retries,
+                             retry_exceptions=False).remote(spec, 1) for spec in specs]
         index = {r.hex(): i for i, r in enumerate(refs)}
         out: list[Outcome | None] = [None] * len(specs)
         left = list(refs)

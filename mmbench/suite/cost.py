@@ -114,6 +114,8 @@ class Estimate:
     labels: dict[str, str] = field(default_factory=dict)
     units: int = 0
 
+    loads: dict[str, str] = field(default_factory=dict)
+
     def lines(self) -> list[str]:
         out = []
         for m, title in (("cpu", "CPU"), ("cuda", "GPU")):
@@ -129,7 +131,7 @@ class Estimate:
                 mark = "" if self.exact.get(m) else " (~: some terms scaled from the nearest "\
                     "measured configuration)"
                 out.append(f"estimated {title}-hours of what is left: {h:,.1f} on "
-                           f"{self.labels[m]}{mark}")
+                           f"{self.labels[m]}{self.loads.get(m, '')}{mark}")
         return out
 
 
@@ -138,6 +140,9 @@ def estimate_plan(units: list, costs: dict[str, Any] | None = None) -> Estimate:
     est = Estimate(units=len(units))
     for m, machine in costs.get("machines", {}).items():
         est.labels[m] = machine.get("label", m)
+        if machine.get("load_average"):
+            est.loads[m] = (f" (measured at load average {machine['load_average']:g} on "
+                            f"{machine.get('cores', '?')} cores: slower than a quiet one)")
         total, exact = 0.0, True
         for u in units:
             sec, ex = unit_seconds(u, machine)
@@ -154,30 +159,31 @@ def estimate_plan(units: list, costs: dict[str, Any] | None = None) -> Estimate:
 # -- measuring (bench/cost.py) -------------------------------------------------------------
 
 def measure_env(cfg: dict[str, Any], steps: int = 30) -> float:
-    """Seconds of one env step (physics + render, random actions) after the reset."""
+    """Seconds of one env step (physics + render, random actions), the median of
+    ``steps``."""
     import numpy as np
 
     from mmbench.train import make_env
     env = make_env(cfg, masks=False)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    total, n = 0.0, 0
-    while n < steps:
+    times = []
+    while len(times) < steps:
         a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
         t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(a)
-        total += time.perf_counter() - t0
-        n += 1
+        times.append(time.perf_counter() - t0)
         if term or trunc:
-            env.reset(seed=n)
+            env.reset(seed=len(times))
     env.close()
-    return total / steps
+    return float(np.median(times))  # the median: steps differ (contacts, resets)
 
 
 def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
                   acts: int = 10) -> dict[str, float]:
-    """Seconds of one SAC update and of one batched acting pass for ``cfg``, after one
-    warm-up of each (paper-scale CPU updates cost 0.3-1.3 s: few repeats). The replay is
+    """Seconds of one SAC update and of one batched acting pass for ``cfg``: the fastest
+    of a few after one warm-up (paper-scale CPU updates cost 0.3-1.3 s: few repeats; on a
+    shared machine the fastest is the one least slowed by the other jobs). The replay is
     filled from the task's ``fast`` render preset where it has one: same shapes, and an
     update does not depend on how its frames were rendered."""
     import copy
@@ -214,20 +220,24 @@ def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
 
     agent.update(batch_to_torch(replay.sample(bs), dev))
     sync()
-    t0 = time.perf_counter()
-    for _ in range(updates):
+    times = []
+    for _ in range(updates):  # the fastest: the cost without the other jobs of a shared box
+        t0 = time.perf_counter()
         agent.update(batch_to_torch(replay.sample(bs), dev))
-    sync()
-    t_upd = (time.perf_counter() - t0) / updates
+        sync()
+        times.append(time.perf_counter() - t0)
+    t_upd = min(times)
     o = {k: np.repeat(v[None], ACT_BATCH, 0) for k, v in obs.items()}
     with torch.no_grad():
         state = agent.model.initial_state()
         agent.model.act(obs_to_torch(o, dev), None, state, True)
         sync()
-        t0 = time.perf_counter()
+        times = []
         for _ in range(acts):
+            t0 = time.perf_counter()
             feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, True)
             agent.actor.deterministic(feats).cpu()
-        t_act = (time.perf_counter() - t0) / acts
+            times.append(time.perf_counter() - t0)
+        t_act = min(times)
     env.close()
     return {"update": t_upd, "act": t_act}

@@ -5,7 +5,8 @@
 
 For each distinct (task, image size, quality), (model, task family, image size, batch,
 critic input) and (model, task family, image size) of the suites' runs, times one env
-step, one SAC update and one batched acting pass (``mmbench.suite.cost.measure``) and
+step, one SAC update and one batched acting pass (``mmbench.suite.cost.measure_env`` and
+``measure_agent``) and
 merges them into ``mmbench/suite/costs.json`` under ``--machine``. Workers run one torch
 thread each, so the CPU figures are measured on one thread (``--threads``).
 """

@@ -210,13 +210,21 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
         raise SuiteError(path, f"{key}.checkpoint", f"'{ev['checkpoint']}'; valid choices: "
                          f"{', '.join(CHECKPOINTS)}")
     seed = _positive_int(path, f"{key}.eval_seed", ev["eval_seed"], 0)
-    modality = _list(path, f"{key}.modality", ev["modality"], str)
+    mraw = ev["modality"]
+    modality = _list(path, f"{key}.modality", [mraw] if isinstance(mraw, str) else mraw, str)
+    if any(mod != "any" for mod in modality) and mods != [1]:
+        raise SuiteError(path, f"{key}.mods", f"{mods}: a named evaluate.modality is the "
+                         "one modality corrupted; valid choices: [1]")
     for task in tasks:  # impossible combinations, before any work
         kinds = task_modalities(task)
         for mod in modality:
             if mod != "any" and mod not in kinds:
                 raise SuiteError(path, f"{key}.modality", f"'{mod}' is not a modality of "
                                  f"{task}; valid choices: any, {', '.join(kinds)}")
+            for f in ([] if mod == "any" or fams == "all" else fams):
+                if not CORRUPTIONS.get(f).applies_to(kinds[mod]):
+                    raise SuiteError(path, f"{key}.modality", f"'{f}' cannot corrupt '{mod}' "
+                                     f"({kinds[mod]}) of {task}")
         for m in mods:
             if m > len(kinds):
                 raise SuiteError(path, f"{key}.mods", f"{m} is more than the {len(kinds)} "

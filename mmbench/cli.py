@@ -10,6 +10,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from mmbench.progress import progress_bar
+from mmbench.protocol import PAPER_LEVELS
 from mmbench.registry import UnknownName
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
@@ -31,17 +33,28 @@ class _Guard:
         return self
 
     def __exit__(self, et, ev, tb):
-        if et is not None and issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
+        if et is None:
+            return False
+        if issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
             fail(str(ev))
+        if issubclass(et, OSError):  # a full or read-only disk, a path that is a file, ...
+            where = f"{ev.filename}: " if getattr(ev, "filename", None) else ""
+            fail(f"{where}{ev.strerror or ev}")
         return False
 
 
 def _levels(text: str) -> list[float]:
+    """``--levels``: distinct numbers in [0, 1], comma-separated, at least one."""
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        levels = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
+        levels = []
+    if not levels or any(not 0.0 <= x <= 1.0 for x in levels):
         fail(f"--levels '{text}' is not a comma-separated list of numbers in [0, 1]")
-        raise
+    if len(set(levels)) != len(levels):
+        twice = sorted({x for x in levels if levels.count(x) > 1})
+        fail(f"--levels '{text}' repeats {', '.join(f'{x:g}' for x in twice)}")
+    return levels
 
 
 @app.command("list")
@@ -63,6 +76,36 @@ def list_cmd() -> None:
                           soft_wrap=True)
 
 
+@app.command("config")
+def config_cmd(
+    task: Annotated[str | None, typer.Option(help="also list this task's parameters")] = None,
+    model: Annotated[str | None, typer.Option(help="also list this model's own keys")] = None,
+) -> None:
+    """Every config key with its default and meaning (what --set and suite files accept)."""
+    from mmbench.config import describe
+    from mmbench.models import MODELS
+    from mmbench.tasks import TASKS, task_parameters
+
+    def show(key: str, default: object, doc: str = "") -> None:
+        typer.echo(f"  {key:<32} {default!r:<14} {doc}".rstrip())
+
+    with _Guard():
+        tasks = [TASKS.entry(task).name] if task else TASKS.names()
+        models = [MODELS.entry(model).name] if model else MODELS.names()
+    typer.echo("run config (--set key=value, suite tables):")
+    for key, default, doc in describe():
+        show(key, default, doc)
+    typer.echo("model tables (model.<name>.<key>):")
+    for name in models:
+        entry = MODELS.entry(name)
+        for key, default in {**entry.obj.defaults, **entry.meta.get("defaults", {})}.items():
+            show(f"model.{name}.{key}", default)
+    typer.echo("task parameters (task.params.<key>, for the task named by task.name):")
+    for name in tasks:
+        for key, default in task_parameters(name).items():
+            show(f"{name}: {key}", default)
+
+
 @app.command()
 def train(
     task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
@@ -80,7 +123,7 @@ def train(
     from mmbench.config import parse_sets, resolve
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS
-    from mmbench.train import run_id
+    from mmbench.train import run_id, run_status
     from mmbench.train import train as do_train
 
     with _Guard():
@@ -92,13 +135,19 @@ def train(
         if config is not None:
             if not config.exists():
                 raise FileNotFoundError(f"config file '{config}' not found")
-            file_over = tomllib.loads(config.read_text())
+            try:
+                file_over = tomllib.loads(config.read_text())
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{config}: not valid TOML ({e})") from None
         cli = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
         if steps is not None:
             cli["train"] = {"steps": steps}
         cfg = resolve(file_over, parse_sets(set_ or []), cli)
         from mmbench.agent import pick_device
         pick_device(cfg["train"]["device"])
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out}: is a file, not a folder")
+        run_status(out / run_id(cfg), cfg)  # a damaged or foreign run folder: refuse now
         console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
         run_dir = do_train(cfg, out, progress=progress)
     console.print(f"run folder: {run_dir}")
@@ -110,7 +159,7 @@ def evaluate(
     corruption: Annotated[str, typer.Option(help="family name, or 'all'")] = "gaussian",
     mods: Annotated[int, typer.Option(help="modalities corrupted at once")] = 1,
     levels: Annotated[str, typer.Option(help="per-step corruption probabilities")] =
-        "0,0.1,0.25,0.5,0.75,0.9,0.99",
+        ",".join(f"{x:g}" for x in PAPER_LEVELS),
     episodes: int = 50,
     persist: Annotated[int, typer.Option(help="an event holds K consecutive steps")] = 1,
     checkpoint: Annotated[str, typer.Option(help="best | final")] = "best",
@@ -121,11 +170,16 @@ def evaluate(
     device: str | None = None,
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from mmbench.config import parse_sets
     from mmbench.corruptions import CORRUPTIONS
-    from mmbench.evaluate import check_request, evaluate_run, families_for, load_run, summary
+    from mmbench.evaluate import (
+        check_request,
+        checkpoint_path,
+        evaluate_run,
+        families_for,
+        load_run,
+        summary,
+    )
 
     lv = _levels(levels)
     with _Guard():
@@ -143,12 +197,10 @@ def evaluate(
                                  f"modalities of {r}")
             for f in fams:
                 check_request(meta, f, mods, lv, persist, checkpoint)
-                if not (r / f"checkpoint_{checkpoint}.pt").exists():
-                    raise FileNotFoundError(f"run '{r}' has no {checkpoint} checkpoint")
+                checkpoint_path(r, checkpoint)
                 plan.append((r, f))
         total = len(plan) * len(lv) * episodes
-        with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=console) as bar:
+        with progress_bar(console=console) as bar:
             t = bar.add_task("episodes", total=total)
             frames = []
             for r, f in plan:
@@ -255,3 +307,7 @@ def preview(
 
 def main() -> None:  # pragma: no cover
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

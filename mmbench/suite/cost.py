@@ -163,8 +163,8 @@ def measure_env(cfg: dict[str, Any], steps: int = 30) -> float:
     ``steps``."""
     import numpy as np
 
-    from mmbench.train import make_env
-    env = make_env(cfg, masks=False)
+    from mmbench.tasks import make_env
+    env = make_env(cfg["task"], background=False)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     times = []
@@ -193,17 +193,17 @@ def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
 
     from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device
     from mmbench.replay import FrameReplay
-    from mmbench.train import make_env
+    from mmbench.tasks import contract, make_env
     cfg = copy.deepcopy(cfg)
     if "quality" in cfg["task"]["params"]:
         cfg["task"]["params"]["quality"] = "fast"
     dev = pick_device(device)
-    env = make_env(cfg, masks=False)
+    env = make_env(cfg["task"], background=False)
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=0)
     bs = int(cfg["sac"]["batch_size"])
     replay = FrameReplay(2 * bs + 16, env.observation_space, int(env.action_space.shape[0]),
-                         int(env.unwrapped.state_dim), rng)
+                         contract(env).state_dim, rng)
     replay.start_episode(obs, info["state"])
     for n in range(bs + 16):
         a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)

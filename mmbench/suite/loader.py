@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from mmbench.config import deep_update, resolve
+from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
 from mmbench.registry import Registry, UnknownName
 
 OVERRIDE_SECTIONS = ("task", "train", "sac", "model", "corruption")
@@ -46,7 +47,7 @@ SUITE_KEYS = {
 }
 EVAL_DEFAULTS: dict[str, Any] = {
     "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
-    "levels": [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 0.99], "checkpoint": "best", "eval_seed": 0,
+    "levels": list(PAPER_LEVELS), "checkpoint": "best", "eval_seed": 0,
     "modality": ["any"],
 }
 
@@ -184,7 +185,6 @@ def task_modalities(task: str) -> dict[str, str]:
 
 def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     from mmbench.corruptions import CORRUPTIONS
-    from mmbench.evaluate import CHECKPOINTS
     if not isinstance(raw, dict):
         raise SuiteError(path, key, "must be a table")
     for k in raw:
@@ -274,7 +274,6 @@ def load_suite(path: Path | str) -> Suite:
     seeds = _list(path, "suite.seeds", s.get("seeds", [0]), int)
     jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
     base = {k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}
-    _resolved(path, "", base)  # unknown keys in the override sections
     variants = spec.get("variants", [{"name": ""}])
     if not isinstance(variants, list) or not variants:
         raise SuiteError(path, "variants", "empty list; give at least one [[variants]] table")
@@ -294,7 +293,8 @@ def load_suite(path: Path | str) -> Suite:
         for task in tasks:
             for model in models:
                 for seed in seeds:
-                    runs.append(_resolved(path, f"variants[{i}]", base, over, {
+                    where = f"variants[{i}]" if "variants" in spec else ""
+                    runs.append(_resolved(path, where, base, over, {
                         "task": {"name": task}, "model": {"name": model}, "seed": seed,
                         "variant": vname}))
     raw = spec.get("evaluate", {})

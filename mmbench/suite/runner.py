@@ -162,7 +162,7 @@ def _stage(units: list[TrainUnit | EvalUnit], backend, label: str, console
            ) -> list[dict[str, Any]]:
     """Run the units not done; units another runner holds are waited for and taken over
     if that runner dies before finishing them. Returns the failures."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from mmbench.progress import progress_bar
     failures: list[dict[str, Any]] = []
     pending = [u for u in units if not u.done()]
     others = [(u, h) for u in pending if (h := is_held(u.lock)) is not None]
@@ -172,8 +172,7 @@ def _stage(units: list[TrainUnit | EvalUnit], backend, label: str, console
                       f"{len(others)} of the {len(pending)} unit(s) left; this one takes the "
                       f"others and then waits for those", highlight=False)
     while pending:
-        with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=console) as bar:
+        with progress_bar(console=console) as bar:
             t = bar.add_task(label, total=len(pending))
             outcomes = backend.run([u.spec() for u in pending],
                                    lambda _, t=t: bar.advance(t))

@@ -38,11 +38,6 @@ def _digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def checkpoint_path(run_dir: Path, which: str) -> Path:
-    """The one place that names a run's checkpoint file (``final`` or ``best``)."""
-    return Path(run_dir) / f"checkpoint_{which}.pt"
-
-
 def run_dir_for(out: Path, cfg: dict[str, Any]) -> Path:
     """The one place that places a suite's run folder: ``out/<variant>/<run id>``."""
     from mmbench.train import run_id
@@ -87,7 +82,8 @@ class TrainUnit:
             raise ValueError(f"run folder {self.run_dir} holds a run with another config "
                              f"(hash {meta.get('config_hash')} != {config_hash(self.cfg)}); "
                              f"set another suite.out")
-        finished = checkpoint_path(self.run_dir, "final").exists()
+        from mmbench.train import is_finished
+        finished = is_finished(self.run_dir)
         if finished and meta.get("version") != __version__:
             return "stale"
         return "done" if finished else "partial"

@@ -86,6 +86,8 @@ class TrainConfig:
     channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
+    corruption: dict = opt({}, "corruption while collecting: family, level, mods, persist, "
+                           "replay (clean|corrupted); off when no family (not hashed then)")
 
 
 @dataclass(frozen=True)
@@ -246,6 +248,8 @@ def check_names(cfg: dict[str, Any]) -> None:
                 raise _unknown(f"model.{name}", [f.name for f in _public_fields(ModelConfig)]
                                + MODELS.names(), "config key")
             _check_params(f"model.{name}", table, MODELS.get(name).defaults)
+    from mmbench.corruptions.training import settings
+    settings(cfg)  # train.corruption
     suite = task_suite(task)
     for family, over in cfg["corruption"].items():
         CORRUPTIONS.entry(family)
@@ -324,5 +328,7 @@ def config_hash(cfg: dict[str, Any] | Config) -> str:
     raw = copy.deepcopy(raw)
     for k in NOT_HASHED:
         raw.get("train", {}).pop(k, None)
+    if not raw.get("train", {}).get("corruption", {}).get("family"):
+        raw.get("train", {}).pop("corruption", None)  # off: the hashes of runs before it
     blob = json.dumps(raw, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]

@@ -28,6 +28,7 @@ import torch
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, as_config, config_hash, describe
+from mmbench.corruptions.training import replay_obs
 from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
@@ -98,7 +99,7 @@ class Trainer:
         env_ss, replay_ss, act_ss = np.random.SeedSequence(c.seed).spawn(3)
         self.env_rng = np.random.default_rng(env_ss)
         self.act_rng = np.random.default_rng(act_ss)
-        self.env = make_env(c.task, background=False)
+        self.env = self.build_env()
         self.val_envs = [make_env(c.task, background=False)
                          for _ in range(min(10, c.train.eval_episodes))]
         self.agent = build_agent(c, self.env, self.device)
@@ -141,9 +142,18 @@ class Trainer:
         self.finish()
         return self.run_dir
 
+    def build_env(self):
+        """The collecting env: the task, under the run's ``train.corruption`` when it names
+        a family (what the agent sees; the replay keeps the clean frames unless asked).
+        Validation envs stay clean."""
+        from mmbench.corruptions.training import needs_background, wrap_for_training
+        task = self.cfg.task
+        env = make_env(task, background=needs_background(self.cfg.raw))
+        return wrap_for_training(env, self.cfg.raw, lambda: make_env(task, background=False))
+
     def begin_episode(self) -> None:
         self.obs, info = self.env.reset(seed=int(self.env_rng.integers(2**31)))
-        self.replay.start_episode(self.obs, info["state"])
+        self.replay.start_episode(replay_obs(self.obs, info), info["state"])
         self.ep_ret, self.ep_len = 0.0, 0
         self.act_state = self.agent.model.initial_state()
 
@@ -165,7 +175,7 @@ class Trainer:
         """One env step into the replay; True at the end of an episode."""
         self.action = self.act()
         self.obs, reward, term, trunc, info = self.env.step(self.action)
-        self.replay.add(self.action, reward, term, self.obs, info["state"])
+        self.replay.add(self.action, reward, term, replay_obs(self.obs, info), info["state"])
         self.ep_ret += float(reward)
         self.ep_len += 1
         self.step += 1

@@ -239,3 +239,25 @@ def test_a_run_finished_by_another_code_version_is_stale(tmp_path):
     assert "another code version: redone" in status
     assert "training runs: 2 to do, 0 done" in CliRunner().invoke(
         app, ["run", str(p), "--dry-run"]).output
+
+
+def test_noisy_training_suite_trains_baselines_noisy_and_metricmm_clean():
+    s = load_suite(ROOT / "suites/noisy-training.toml")
+    by = {}
+    for r in s.runs:
+        by.setdefault(r["variant"], set()).add(r["model"]["name"])
+    assert by[""] == {"linearcomb", "concat", "curl", "gmc", "metricmm"}
+    assert by["trainnoise0.5"] == {"linearcomb", "concat", "curl", "gmc"}
+    noisy = [r for r in s.runs if r["variant"] == "trainnoise0.9"][0]["train"]["corruption"]
+    assert noisy == {"family": "gaussian", "level": 0.9, "mods": 1}
+    clean = {config_hash(r) for r in s.runs if r["variant"] == ""}
+    assert clean <= {config_hash(r) for r in load_suite(ROOT / "suites/mujoco.toml").runs}
+
+
+def test_variant_models_must_meet_the_suite_models(tmp_path):
+    p = tmp_path / "v.toml"
+    p.write_text('[suite]\ntasks = ["pendulum-av"]\nmodels = ["concat"]\n'
+                 '[[variants]]\nname = "a"\nmodels = ["gmc"]\n')
+    with pytest.raises(SuiteError, match=r"variants\[0\].models: none of gmc is in "
+                                         "suite.models; valid choices: concat"):
+        load_suite(p)

@@ -8,7 +8,8 @@ overrides of every run, and one or more evaluation grids::
     [suite]      name, tasks, models, seeds, jobs, out, results, report,
                  gpus_per_run, gpus_per_cell
     [task.params] [train] [sac] [model] [corruption]   overrides of mmbench/config.py
-    [[variants]] name = "...", plus overrides (e.g. task.params.sigma = 0.5)
+    [[variants]] name = "...", optionally models = [...] (a variant of those only), plus
+                 overrides (e.g. task.params.sigma = 0.5, train.corruption.level = 0.5)
     [evaluate]   corruptions (list or "all"), mods, persist, levels, episodes, checkpoint,
                  eval_seed, modality        (or [[evaluate]]: several grids)
 
@@ -248,7 +249,7 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
 def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> dict[str, Any]:
     try:
         return resolve(*overrides)
-    except ValueError as e:
+    except (ValueError, UnknownName) as e:
         raise SuiteError(path, key, str(e)) from None
 
 
@@ -285,13 +286,20 @@ def load_suite(path: Path | str) -> Suite:
         if vname in seen:
             raise SuiteError(path, f"variants[{i}].name", f"'{vname}' appears twice")
         seen.add(vname)
-        over = {k: v for k, v in var.items() if k != "name"}
+        over = {k: v for k, v in var.items() if k not in ("name", "models")}
         for k in over:
             if k not in OVERRIDE_SECTIONS:
                 raise SuiteError(path, f"variants[{i}].{k}", f"unknown key; valid choices: "
-                                 f"name, {', '.join(OVERRIDE_SECTIONS)}")
+                                 f"name, models, {', '.join(OVERRIDE_SECTIONS)}")
+        vmodels = models
+        if "models" in var:  # a variant of some models only (e.g. trained with noise)
+            listed = _names(path, f"variants[{i}].models", var["models"], MODELS)
+            vmodels = [m for m in models if m in listed]
+            if not vmodels:
+                raise SuiteError(path, f"variants[{i}].models", f"none of {', '.join(listed)} "
+                                 f"is in suite.models; valid choices: {', '.join(models)}")
         for task in tasks:
-            for model in models:
+            for model in vmodels:
                 for seed in seeds:
                     where = f"variants[{i}]" if "variants" in spec else ""
                     runs.append(_resolved(path, where, base, over, {

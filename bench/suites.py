@@ -45,7 +45,8 @@ def hours(h: tuple[float | None, float | None]) -> str:
     """``train + evaluate`` hours."""
     if None in h:
         return "not measured"
-    return " + ".join(f"{x:,.0f}" if x >= 10 else f"{x:.2f}" for x in h)
+    return " + ".join(f"{x:,.0f}" if x >= 10 else f"{x:.2f}" if x >= 0.01 else "<0.01"
+                      for x in h)
 
 
 def header(f: dict) -> list[str]:

@@ -142,7 +142,7 @@ def dry_run_text(path: Path) -> str:
         c = _counts(acc[stage])
         todo = c["left"] + c["failed"]
         lines.append(f"{title}: {todo} to do, {c['done']} done, {c['running']} running")
-    lines.append(f"evaluation episodes: {episodes}")
+    lines.append(f"evaluation episodes (all cells): {episodes:,}")
     todo_units = [u for st in ("train", "eval") for u, x in acc[st] if x["state"] != "done"]
     est = estimate_plan(todo_units)
     for line in est.lines():
@@ -191,6 +191,8 @@ def _stage(units: list[TrainUnit | EvalUnit], backend, label: str, console
 
 
 def _replace_into(src_dir: Path, dst_dir: Path) -> None:
+    if not src_dir.is_dir():
+        return
     dst_dir.mkdir(parents=True, exist_ok=True)
     for p in src_dir.iterdir():
         os.replace(p, dst_dir / p.name)

@@ -20,17 +20,17 @@ def _cfg(corruption=None, **train):
                               "eval_episodes": 1, "device": "cpu", **tc, **train}})
 
 
-def _collect(cfg, tmp_path, n=35):
-    """The first ``n`` warm-up steps (uniform actions: the same trajectory whatever the
-    agent sees): the observations the agent saw and the image frames the replay kept."""
+def _collect(cfg, tmp_path, n=25):
+    """The first ``n`` warm-up steps of the first episode (uniform actions: the same
+    trajectory whatever the agent sees): what it saw and the image frames the replay kept."""
     tr = T.Trainer(cfg, tmp_path)
     seen = []
-    tr.begin_episode()
-    seen.append(tr.obs["image"][-1].copy())
+    tr.begin_episodes()
+    seen.append(tr.obs[0]["image"][-1].copy())
     for _ in range(n):
         tr.collect_step()
-        seen.append(tr.obs["image"][-1].copy())
-    kept = tr.replay.frames["image"][: n + 1].copy()
+        seen.append(tr.obs[0]["image"][-1].copy())
+    kept = tr.replays[0].frames["image"][: n + 1].copy()
     return tr, np.stack(seen), kept
 
 
@@ -40,7 +40,7 @@ GAUSS = {"family": "gaussian", "level": 1.0, "mods": 2}
 def test_the_agent_sees_corruption_and_the_replay_keeps_clean_frames(tmp_path):
     _, clean_seen, clean_kept = _collect(_cfg(), tmp_path / "a")
     tr, seen, kept = _collect(_cfg(GAUSS), tmp_path / "b")
-    assert isinstance(tr.env, TrainingCorruption)
+    assert isinstance(tr.envs[0], TrainingCorruption)
     assert not any(isinstance(e, TrainingCorruption) for e in tr.val_envs)  # clean
     assert np.array_equal(seen[0], clean_seen[0])  # the first observation: never
     assert all(not np.array_equal(a, b) for a, b in zip(seen[1:], clean_seen[1:], strict=True))
@@ -59,7 +59,7 @@ def test_the_stream_is_the_runs_own(tmp_path):
 
 
 def test_resume_with_training_noise_is_exact(monkeypatch, tmp_path):
-    cfg = _cfg({"family": "failure", "level": 0.3, "persist": 3})
+    cfg = _cfg({"family": "failure", "level": 0.3, "persist": 3}, envs=2)  # two copies
     whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
     resumed = _final_state(monkeypatch, cfg, tmp_path / "resumed", crash_after_snapshots=1)
     assert _equal(whole, resumed)

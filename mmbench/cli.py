@@ -49,8 +49,11 @@ def _levels(text: str) -> list[float]:
         levels = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
         levels = []
-    if not levels or any(not 0.0 <= x <= 1.0 for x in levels):
+    if not levels:
         fail(f"--levels '{text}' is not a comma-separated list of numbers in [0, 1]")
+    bad = [x for x in levels if not 0.0 <= x <= 1.0]
+    if bad:
+        fail(f"--levels '{text}': level {bad[0]:g} outside [0, 1]")
     if len(set(levels)) != len(levels):
         twice = sorted({x for x in levels if levels.count(x) > 1})
         fail(f"--levels '{text}' repeats {', '.join(f'{x:g}' for x in twice)}")
@@ -168,6 +171,8 @@ def evaluate(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
     device: str | None = None,
+    modality: Annotated[str, typer.Option(
+        help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
     from mmbench.config import parse_sets
@@ -195,8 +200,11 @@ def evaluate(
             if not fams:
                 raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
                                  f"modalities of {r}")
+            if corruption == "all" and modality != "any":  # families that apply to it
+                kind = meta["modalities"].get(modality)
+                fams = [f for f in fams if kind is None or CORRUPTIONS.get(f).applies_to(kind)]
             for f in fams:
-                check_request(meta, f, mods, lv, persist, checkpoint)
+                check_request(meta, f, mods, lv, persist, checkpoint, modality)
                 checkpoint_path(r, checkpoint)
                 plan.append((r, f))
         total = len(plan) * len(lv) * episodes
@@ -206,12 +214,14 @@ def evaluate(
             for r, f in plan:
                 bar.update(t, description=f"{r.name} {f}")
                 df = evaluate_run(r, f, mods, lv, episodes, persist, checkpoint, results,
-                                  eval_seed, over, device, on_episode=lambda: bar.advance(t))
+                                  eval_seed, over, device, on_episode=lambda: bar.advance(t),
+                                  modality=modality)
                 frames.append((r, f, df))
     for r, f, df in frames:
         s = summary(df)
         curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in s.itertuples())
-        console.print(f"{r.name} {f} (mods {mods}): {curve}", highlight=False)
+        on = "" if modality == "any" else f", on {modality} only"
+        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
     console.print(f"results in {results}/")
 
 
@@ -219,20 +229,33 @@ def evaluate(
 def report(
     results: Annotated[Path, typer.Option(help="results folder or Parquet file")] =
         Path("results"),
-    format: Annotated[str, typer.Option(help="markdown | latex")] = "markdown",
+    format: Annotated[str, typer.Option(help="markdown | latex | html")] = "markdown",
     out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
-    figures: Annotated[Path | None, typer.Option(help="folder for severity plots")] = None,
+    figures: Annotated[Path | None, typer.Option(
+        help="folder for the figures (PNG and PDF)")] = None,
+    compare: Annotated[str | None, typer.Option(
+        help="'published': ours next to the paper's numbers, cell by cell")] = None,
+    standalone: Annotated[bool, typer.Option(
+        help="LaTeX: a whole document that compiles")] = False,
+    runs: Annotated[Path | None, typer.Option(
+        help="folder searched for run folders (log.csv): learning curves")] = None,
+    seed: Annotated[int, typer.Option(help="bootstrap seed")] = 0,
+    bootstrap: Annotated[int, typer.Option(help="bootstrap resamples")] = 2000,
 ) -> None:
-    """The paper's tables (mean ± std over seeds) from the results store."""
-    from mmbench.report import FORMATS, render
+    """The paper's tables, statistics, claims and figures from the results store."""
+    from mmbench.report import check_options, load_results, render
     from mmbench.report import figures as make_figures
-    from mmbench.store import read_results
 
-    with _Guard():
-        if format not in FORMATS:
-            raise ValueError(f"format '{format}'; valid choices: {', '.join(FORMATS)}")
-        df = read_results(results)
-        text = render(df, format)
+    with _Guard():  # everything is checked and made before anything is written
+        check_options(format, compare)
+        if bootstrap < 100:
+            raise ValueError(f"--bootstrap {bootstrap}: must be >= 100")
+        if runs is not None and not runs.is_dir():
+            raise FileNotFoundError(f"--runs '{runs}' is not a folder")
+        df = load_results(results)
+        text = render(df, format, compare_with=compare, standalone=standalone, seed=seed,
+                      reps=bootstrap, runs=runs, source=str(results),
+                      figures_dir=figures if format == "html" else None)
     if out is None:
         sys.stdout.write(text)
     else:
@@ -240,8 +263,10 @@ def report(
         out.write_text(text)
         console.print(f"report: {out}")
     if figures is not None:
-        for p in make_figures(df, figures):
-            console.print(f"figure: {p}")
+        paths = (sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
+                 if format == "html" else make_figures(df, figures, runs))
+        for p in paths:
+            console.print(f"figure: {p}", highlight=False)
 
 
 @app.command()

@@ -160,14 +160,15 @@ def test_corrupt_parquet_is_one_line(tmp_path):
     res_dir.mkdir()
     (res_dir / "x.parquet").write_bytes(b"PAR1 not really")
     res = runner.invoke(app, ["report", "--results", str(res_dir)])
-    assert "x.parquet: truncated or corrupt Parquet file" in _one_error_line(res)
+    line = _one_error_line(res)
+    assert "x.parquet" in line and "corrupt" in line
 
 
 @pytest.mark.parametrize("levels", [",", "0,0.5,0.5", "0,2", "a,b"])
 def test_bad_levels(run_dir, tmp_path, levels):
     res = runner.invoke(app, ["evaluate", str(run_dir), "--levels", levels,
                               "--results", str(tmp_path / "res")])
-    assert "--levels" in _one_error_line(res)
+    assert "--levels" in _one_error_line(res)  # names the bad text
     assert not (tmp_path / "res").exists()
 
 

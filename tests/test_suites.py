@@ -71,7 +71,7 @@ BAD = {
     "unknown_eval_key": ('[suite]\ntasks = ["pendulum-av"]\nmodels = ["concat"]\n'
                          '[evaluate]\nlevel = [0.5]\n', "evaluate.level: unknown key"),
     "unknown_task": ('[suite]\ntasks = ["pendulum"]\nmodels = ["concat"]\n',
-                     "suite.tasks: unknown task 'pendulum'; valid choices: mujoco/Ant-v5"),
+                     "suite.tasks: unknown task 'pendulum'; valid choices: fetch/PickAndPlace-v4"),
     "unknown_model": ('[suite]\ntasks = ["pendulum-av"]\nmodels = ["nope"]\n',
                       "suite.models: unknown model 'nope'; valid choices: amdf"),
     "unknown_family": ('[suite]\ntasks = ["pendulum-av"]\nmodels = ["concat"]\n'

@@ -136,16 +136,41 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
              ctx: Context) -> np.ndarray:
     """Additive N(0, sigma^2), clipped to the valid range (the authors' cast wrapped).
 
-    Point clouds of width 6 are xyz + rgb: only the coordinates are perturbed."""
+    Point clouds of width 6 are xyz + rgb: only the coordinates are perturbed, and padding
+    rows (all zeros, ``mmbench/tasks/pointcloud.py``) stay padding: noise moves points, it
+    does not create them."""
     sigma = _sigma(params, ctx)
+    mean = params.get("mean_vector", 0.0)
+    if ctx.kind == "vector" and (np.any(mean) or not params.get("clip", True)):
+        return _shifted_normal(x, sigma, mean, rng, ctx, clip=bool(params.get("clip", True)))
     if ctx.kind == "points" and x.ndim >= 1 and x.shape[-1] == 6:
         xyz = slice(0, 3)
         sub = Context(kind="points", low=_slice_cols(ctx.low, xyz),
                       high=_slice_cols(ctx.high, xyz))
         out = x.copy()
         out[..., xyz] = _add_normal(np.ascontiguousarray(x[..., xyz]), sigma, rng, sub)
-        return out
-    return _add_normal(x, sigma, rng, ctx)
+        return _keep_padding(out, x)
+    out = _add_normal(x, sigma, rng, ctx)
+    return _keep_padding(out, x) if ctx.kind == "points" else out
+
+
+def _shifted_normal(x: np.ndarray, sigma: float | np.ndarray, mean: Any,
+                    rng: np.random.Generator, ctx: Context, clip: bool) -> np.ndarray:
+    """Vectors: N(mean, sigma^2), clipped or not (the authors' noise on the sound has a
+    mean of [1, 1, 1, .11, .11, .11] and no clipping: the ``authors-sound`` preset)."""
+    work = np.result_type(x.dtype, np.float32)
+    noise = standard_normal(rng, x.shape).astype(work, copy=False)
+    y = x.astype(work) + noise * np.asarray(sigma, work) + np.asarray(mean, work)
+    return clip_to(y, ctx, x.dtype) if clip else y.astype(x.dtype, copy=False)
+
+
+def _keep_padding(out: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Point clouds: rows that were all zeros (padding) set back to zeros."""
+    if x.ndim >= 2:
+        pad = ~np.any(x != 0, axis=-1)
+        if pad.any():
+            out[pad] = 0
+    return out
 
 
 # -- salt and pepper -------------------------------------------------------------------
@@ -167,7 +192,8 @@ def salt_pepper(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
 
     ``per="element"`` (default) decides every dimension independently, the paper's "each
     dimension of the observation" (an RGB pixel may get a coloured speck); ``per="pixel"``
-    decides once per pixel (all channels) or per point."""
+    decides once per pixel (all channels) or per point. Point-cloud padding rows (all
+    zeros) stay padding."""
     t = _threshold(float(params["ratio"]), "salt_pepper ratio")
     u = uniform16(rng, _decision_shape(x, str(params.get("per", "element")), ctx.kind))
     hit = _below(u, t)
@@ -182,7 +208,8 @@ def salt_pepper(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
             out += (hit & ~salt) * lo
         out += salt * hi
         return out.astype(x.dtype, copy=False)
-    return np.where(hit, np.where(salt, hi, lo), x).astype(x.dtype, copy=False)
+    out = np.where(hit, np.where(salt, hi, lo), x).astype(x.dtype, copy=False)
+    return _keep_padding(out, x) if ctx.kind == "points" else out
 
 
 # -- patches ---------------------------------------------------------------------------

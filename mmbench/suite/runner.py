@@ -205,9 +205,9 @@ def report_key(plan: Plan) -> str:
 
 
 def write_report(plan: Plan, console) -> Path:
-    """The report of the suite's own done cells, each file written atomically, under a
-    claim so two runners never interleave their figures; skipped when it already shows
-    exactly these cells."""
+    """The report of the suite's own done cells (and the learning curves of its runs' logs),
+    each file written atomically, under a claim so two runners never interleave their
+    figures; skipped when it already shows exactly these cells."""
     import pandas as pd
 
     from mmbench.report import figures, render
@@ -232,7 +232,7 @@ def write_report(plan: Plan, console) -> Path:
                 try:
                     (tmp / "r.md").write_text(render(df, "markdown"))
                     (tmp / "r.tex").write_text(render(df, "latex"))
-                    figures(df, tmp / "fig")
+                    figures(df, tmp / "fig", runs=plan.suite.out.absolute())  # + learning curves
                     _replace_into(tmp / "fig", report.with_suffix(""))
                     os.replace(tmp / "r.tex", report.with_suffix(".tex"))
                     os.replace(tmp / "r.md", report)

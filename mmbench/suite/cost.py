@@ -230,12 +230,12 @@ def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
     o = {k: np.repeat(v[None], ACT_BATCH, 0) for k, v in obs.items()}
     with torch.no_grad():
         state = agent.model.initial_state()
-        agent.model.act(obs_to_torch(o, dev), None, state, True)
+        agent.model.act(obs_to_torch(o, dev), None, state, evaluate=True)
         sync()
         times = []
         for _ in range(acts):
             t0 = time.perf_counter()
-            feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, True)
+            feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, evaluate=True)
             agent.actor.deterministic(feats).cpu()
             times.append(time.perf_counter() - t0)
         t_act = min(times)

@@ -93,6 +93,8 @@ class TrainConfig:
     compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
                         "10-60 s at the first update; equal to rounding)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
+    corruption: dict = opt({}, "corruption while collecting: family, level, mods, persist, "
+                           "replay (clean|corrupted); off when no family (not hashed then)")
 
 
 @dataclass(frozen=True)
@@ -253,6 +255,8 @@ def check_names(cfg: dict[str, Any]) -> None:
                 raise _unknown(f"model.{name}", [f.name for f in _public_fields(ModelConfig)]
                                + MODELS.names(), "config key")
             _check_params(f"model.{name}", table, MODELS.get(name).defaults)
+    from mmbench.corruptions.training import settings
+    settings(cfg)  # train.corruption
     suite = task_suite(task)
     for family, over in cfg["corruption"].items():
         CORRUPTIONS.entry(family)
@@ -338,5 +342,7 @@ def config_hash(cfg: dict[str, Any] | Config) -> str:
     for k, neutral in HASHED_IF_NOT.items():
         if train.get(k, neutral) == neutral:
             train.pop(k, None)
+    if not train.get("corruption", {}).get("family"):  # training noise off: as before it
+        train.pop("corruption", None)
     blob = json.dumps(raw, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]

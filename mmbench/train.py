@@ -28,6 +28,7 @@ import torch
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, as_config, config_hash, describe
+from mmbench.corruptions.training import replay_obs
 from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
@@ -105,7 +106,7 @@ class Trainer:
         self.env_rng = np.random.default_rng(env_ss)
         self.act_rng = np.random.default_rng(act_ss)
         n = c.train.envs
-        self.envs = [make_env(c.task, background=False) for _ in range(n)]
+        self.envs = [self.build_env() for _ in range(n)]
         self.val_envs = [make_env(c.task, background=False)
                          for _ in range(min(10, c.train.eval_episodes))]
         self.agent = build_agent(c, self.envs[0], self.device)
@@ -152,11 +153,20 @@ class Trainer:
         self.finish()
         return self.run_dir
 
+    def build_env(self):
+        """A collecting env: the task, under the run's ``train.corruption`` when it names
+        a family (what the agent sees; the replay keeps the clean frames unless asked).
+        Validation envs stay clean."""
+        from mmbench.corruptions.training import needs_background, wrap_for_training
+        task = self.cfg.task
+        env = make_env(task, background=needs_background(self.cfg.raw))
+        return wrap_for_training(env, self.cfg.raw, lambda: make_env(task, background=False))
+
     def begin_episodes(self) -> None:
         self.obs = []
         for env, replay in zip(self.envs, self.replays, strict=True):
             obs, info = env.reset(seed=int(self.env_rng.integers(2**31)))
-            replay.start_episode(obs, info["state"])
+            replay.start_episode(replay_obs(obs, info), info["state"])
             self.obs.append(obs)
         n = len(self.envs)
         self.ep_ret, self.ep_len = [0.0] * n, [0] * n
@@ -186,7 +196,7 @@ class Trainer:
             if self.ep_done[j]:
                 continue
             obs, reward, term, trunc, info = env.step(self.action[j])
-            replay.add(self.action[j], reward, term, obs, info["state"])
+            replay.add(self.action[j], reward, term, replay_obs(obs, info), info["state"])
             self.obs[j] = obs
             self.ep_ret[j] += float(reward)
             self.ep_len[j] += 1

@@ -93,18 +93,19 @@ class MetricMM(FusionModel):
         total = sum(float(weights[k]) * v for k, v in terms.items())
         return total, {k: v.detach() for k, v in terms.items()}
 
-    @torch.no_grad()
     def act(self, obs, prev_action, state, evaluate):
-        z = self.encode(obs)
-        if not evaluate:
-            return self.fuse(z), None
-        zs = torch.stack([z[k] for k in self.keys], 1)  # (B, N, D)
-        if state is None:  # first step of the episode: predict from the mean, null action
-            prev_z = zs.mean(1)
-            prev_action = torch.zeros(zs.shape[0], self.action_dim, device=zs.device)
-        else:
-            prev_z = state
-        z_hat = self.predict(prev_z, prev_action)
-        w = idw_weights(zs, z_hat, float(self.p["delta"]))
-        fused = (w[..., None] * zs).sum(1)
-        return fused, fused
+        # a no_grad block, not the decorator: the mutation tool skips decorated functions
+        with torch.no_grad():
+            z = self.encode(obs)
+            if not evaluate:
+                return self.fuse(z), None
+            zs = torch.stack([z[k] for k in self.keys], 1)  # (B, N, D)
+            if state is None:  # first step of the episode: predict from the mean, null action
+                prev_z = zs.mean(1)
+                prev_action = torch.zeros(zs.shape[0], self.action_dim, device=zs.device)
+            else:
+                prev_z = state
+            z_hat = self.predict(prev_z, prev_action)
+            w = idw_weights(zs, z_hat, float(self.p["delta"]))
+            fused = (w[..., None] * zs).sum(1)
+            return fused, fused

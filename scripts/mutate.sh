@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Mutation testing of mmbench's core (mutmut 3), one module at a time, NOT part of CI.
+#
+#   scripts/mutate.sh                 # every module below
+#   scripts/mutate.sh metricmm store  # some of them
+#   JOBS=1 scripts/mutate.sh replay   # mutants tested in parallel (default 2)
+#
+# Each module runs in its own scratch copy of the repository (.mutation/<module>/) with a
+# setup.cfg naming the file to mutate and the tests that exercise it, so a run only ever
+# executes that module's targeted tests (mutmut then runs, per mutant, only those of them
+# that call the mutated function). The score printed at the end counts timeouts as
+# killed and leaves out the surviving mutants listed as equivalent in docs/mutation.md.
+# Survivors' diffs: .mutation/<module>/survivors.txt.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+PY=${PY:-$ROOT/.venv/bin/python}
+JOBS=${JOBS:-2}
+
+if ! "$PY" -c "import mutmut" 2>/dev/null; then
+  echo "mutate: installing the 'mutation' extra (mutmut)"
+  "$PY" -m pip install -q -e ".[dev,mutation]"
+fi
+
+# module -> file to mutate | mutant-name glob | targeted tests
+spec() {
+  case "$1" in
+    metricmm) echo "mmbench/models/metricmm.py|mmbench.models.metricmm.*|tests/test_metricmm.py tests/test_strict_metricmm.py" ;;
+    schedule) echo "mmbench/corruptions/schedule.py|mmbench.corruptions.schedule.*|tests/test_schedule.py tests/test_strict_schedule.py" ;;
+    replay)   echo "mmbench/replay.py|mmbench.replay.*|tests/test_replay.py tests/test_strict_replay.py" ;;
+    store)    echo "mmbench/store.py|mmbench.store.*|tests/test_store.py tests/test_strict_store.py" ;;
+    agent)    echo "mmbench/agent.py|mmbench.agent.x_run_episodes__mutmut_*|tests/test_strict_episodes.py" ;;
+    *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent" >&2; exit 2 ;;
+  esac
+}
+
+MODULES=("$@")
+[ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent)
+
+for mod in "${MODULES[@]}"; do
+  IFS='|' read -r file glob tests <<<"$(spec "$mod")"
+  work=.mutation/$mod
+  rm -rf "$work"
+  mkdir -p "$work"
+  cp -r mmbench tests pyproject.toml "$work"/
+  rm -rf "$work"/mmbench/__pycache__ "$work"/tests/__pycache__
+  {
+    echo "[mutmut]"
+    echo "source_paths = mmbench"
+    echo "only_mutate = $file"
+    echo "pytest_add_cli_args_test_selection ="
+    for t in $tests; do echo "    $t"; done
+    echo "pytest_add_cli_args = -p no:cacheprovider"
+    echo "use_git_change_detection = false"
+  } >"$work/setup.cfg"
+  echo "== $mod: $file (tests: $tests)"
+  start=$(date +%s)
+  (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" "$glob" >mutmut.log 2>&1) || {
+    echo "mutate: mutmut failed for $mod, see $work/mutmut.log"; tail -20 "$work/mutmut.log"; exit 1; }
+  echo "   $(( $(date +%s) - start )) s"
+  (cd "$work" && "$PY" - "$mod" "$file" "$glob" "$ROOT/docs/mutation.md" <<'EOF'
+import fnmatch, json, re, subprocess, sys
+from pathlib import Path
+
+mod, file, glob, doc = sys.argv[1:]
+codes = json.loads(Path("mutants", file + ".meta").read_text())["exit_code_by_key"]
+codes = {k: v for k, v in codes.items() if fnmatch.fnmatch(k, glob)}
+equivalent = set(re.findall(r"`(mmbench\.[\w.]+__mutmut_\d+)`", Path(doc).read_text())
+                 if Path(doc).exists() else [])
+killed = [k for k, v in codes.items() if v in (1, 3, 36, 24, -24, 152, 255)]
+survived = [k for k, v in codes.items() if k not in killed]
+equiv = [k for k in survived if k in equivalent]
+stale = [k for k in killed if k in equivalent]
+live = [k for k in survived if k not in equivalent]
+total = len(codes)
+score = len(killed) / max(1, total - len(equiv))
+print(f"   {mod}: killed {len(killed)} / total {total}, equivalent {len(equiv)}, "
+      f"score {100 * score:.1f}% of non-equivalent; not killed and not equivalent: {len(live)}")
+for k in stale:
+    print(f"   note: {k} is listed as equivalent but was killed")
+with open("survivors.txt", "w") as out:
+    for k in sorted(live):
+        show = subprocess.run([sys.executable, "-m", "mutmut", "show", k], capture_output=True,
+                              text=True).stdout
+        out.write(show + "\n")
+        print(f"     survived: {k} (exit {codes[k]})")
+with open("score.json", "w") as out:
+    json.dump({"module": mod, "file": file, "killed": len(killed), "total": total,
+               "equivalent": len(equiv), "live": sorted(live)}, out)
+EOF
+  )
+done

@@ -38,8 +38,12 @@ def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     df = df[list(COLUMNS)].astype(COLUMNS)
     path = results / name
     tmp = results / f".{name}.{uuid.uuid4().hex}.tmp"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:  # a failed or interrupted write leaves no temporary file behind
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

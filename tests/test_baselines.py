@@ -16,11 +16,13 @@ import torch
 
 from mmbench.agent import build_agent
 from mmbench.config import resolve
+from mmbench.evaluate import evaluate_run
 from mmbench.models import MODELS, Batch, build_model, model_config
 from mmbench.models.amdf import AttentionGain, gain_weights
 from mmbench.models.curl import random_shift
 from mmbench.models.losses import bilinear_logits, dot_logits, info_nce, nt_xent
 from mmbench.tasks import make_task
+from mmbench.train import train
 
 IMAGE = 32
 
@@ -316,7 +318,6 @@ TRAIN = {"steps": 200, "learning_starts": 40, "update_every": 2, "eval_every": 1
 def trained(tmp_path_factory):
     """One short run per model, shared by the training and evaluation tests."""
     out = tmp_path_factory.mktemp("runs")
-    train = pytest.importorskip("mmbench.train").train
     cache: dict[str, Path] = {}
 
     def get(name: str) -> Path:
@@ -364,7 +365,6 @@ def test_short_training_run_losses_finite_and_decreasing(trained, name, env):
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_short_run_evaluates_under_failure(trained, name, tmp_path):
-    evaluate_run = pytest.importorskip("mmbench.evaluate").evaluate_run
     df = evaluate_run(trained(name), corruption="failure", mods=1, levels=[0.0, 0.5],
                       episodes=2, persist=1, checkpoint="final", results=tmp_path)
     assert len(df) == 4 and np.isfinite(df["return"]).all()

@@ -297,8 +297,6 @@ def test_frame_stack():
 def test_texture_changes_only_background():
     from mmbench.corruptions import CORRUPTIONS, Context, params_for
 
-    if "texture" not in CORRUPTIONS:
-        pytest.skip("texture corruption not shipped yet")
     env = make_task("mujoco/Hopper-v5", FAST)
     obs, info = env.reset(seed=0)
     x, bg = obs["rgb"], info["background"]["rgb"]

@@ -1,0 +1,48 @@
+"""The test suite itself: it never skips the project's own code.
+
+An ``importorskip`` of an mmbench module turns a broken import into a silent skip, and a
+skip guarded by a condition that is always false hides nothing but still reads as
+coverage. Skips are allowed only where listed here, with the reason they can fire.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+TESTS = Path(__file__).parent
+
+#: (file, reason the skip can fire): none today
+ALLOWED_SKIPS: dict[str, str] = {}
+
+
+def calls(tree: ast.AST):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            yield name, node
+
+
+def test_no_importorskip_of_the_projects_own_modules():
+    found = []
+    for path in sorted(TESTS.glob("*.py")):
+        for name, node in calls(ast.parse(path.read_text())):
+            if name == "importorskip" and node.args:
+                arg = node.args[0]
+                if isinstance(arg, ast.Constant) and str(arg.value).split(".")[0] == "mmbench":
+                    found.append(f"{path.name}:{node.lineno}")
+    assert not found, f"importorskip of mmbench modules: {found}"
+
+
+def test_every_skip_is_one_that_can_fire():
+    found = []
+    for path in sorted(TESTS.glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for name, node in calls(tree):
+            if name in ("skip", "skipif", "xfail", "importorskip"):
+                found.append(path.name)
+        for node in ast.walk(tree):  # decorators written without a call: @pytest.mark.skip
+            if isinstance(node, ast.Attribute) and node.attr in ("skip", "skipif", "xfail"):
+                found.append(path.name)
+    assert set(found) <= set(ALLOWED_SKIPS), sorted(set(found) - set(ALLOWED_SKIPS))

@@ -222,3 +222,28 @@ def test_load_into_a_buffer_that_held_other_data():
     assert dst.t == src.t and dst._ep == src._ep
     steps = check(dst.sample(50), f)
     assert set(steps.tolist()) == set(range(5))
+
+
+def test_no_extra_round_of_draws_once_the_batch_is_full():
+    """When a round of draws fills the batch exactly, the sampler stops there: the
+    generator is left where the pinned draw leaves it."""
+    size = 4
+    valid = set(range(0, 19, 2))  # ten 1-transition episodes: even steps are transitions
+
+    def rounds(seed):
+        rng, got, n = np.random.default_rng(seed), 0, 0
+        while got < size:
+            got += sum(int(a) in valid for a in rng.integers(0, 19, size=2 * size))
+            n += 1
+        return got, n
+
+    seed = next(s for s in range(1000) if rounds(s)[0] == size)
+    rb = FrameReplay(40, space(), 1, 2, np.random.default_rng(seed))
+    f = Feeder(rb)
+    for _ in range(10):
+        f.episode(1)
+    ref = np.random.default_rng(seed)
+    for _ in range(rounds(seed)[1]):
+        ref.integers(0, 19, size=2 * size)
+    check(rb.sample(size), f)
+    assert rb.rng.bit_generator.state == ref.bit_generator.state

@@ -13,7 +13,7 @@ from torch import nn
 
 from mmbench.agent import build_agent
 from mmbench.config import DEFAULTS, resolve
-from mmbench.train import make_env
+from mmbench.tasks import make_env
 
 # (the paper's row, its value, where mmbench keeps it: a config path or a check on the agent)
 PAPER_SAC_TABLE = [
@@ -56,7 +56,7 @@ def hidden_layers(net: nn.Sequential) -> tuple[int, set[int], set[type]]:
 
 def test_defaults_are_the_papers_sac_table():
     cfg = resolve()
-    env = make_env(resolve({"task": {"params": {"image_size": 24}}}))
+    env = make_env(resolve({"task": {"params": {"image_size": 24}}})["task"])
     agent = build_agent(resolve({"task": {"params": {"image_size": 24}},
                                  "train": {"device": "cpu"}}), env, torch.device("cpu"))
     a_dim = env.action_space.shape[0]

@@ -20,10 +20,9 @@ class ScriptedEnv(gym.Env):
     observation_space = spaces.Dict({"x": spaces.Box(-1e9, 1e9, (1, 1), np.float32)})
     action_space = spaces.Box(-1e9, 1e9, (1,), np.float32)
 
-    def __init__(self, with_counts: bool = True):
+    def __init__(self):
         self.resets: list[tuple[int | None, dict | None]] = []
         self.actions: list[tuple[int, int, float]] = []
-        self.with_counts = with_counts
         self.done = True
 
     def _obs(self):
@@ -32,8 +31,7 @@ class ScriptedEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         self.resets.append((seed, options))
         self.i, self.t, self.done = options["episode"], 0, False
-        if self.with_counts:
-            self.counts = {"x": self.i, "y": 2 * self.i}
+        self.counts = {"x": self.i}  # not a corruption wrapper: not reported
         return self._obs(), {}
 
     def step(self, action):
@@ -57,6 +55,8 @@ class Model:
         return ("start", self.initial)
 
     def act(self, obs, prev_action, state, evaluate):
+        if "x" not in obs:  # a real task: a constant policy
+            return torch.zeros(next(iter(obs.values())).shape[0], 1), state
         self.calls.append({"x": obs["x"].numpy().copy(), "dtype": obs["x"].dtype,
                            "prev": None if prev_action is None else prev_action.clone(),
                            "state": state, "evaluate": evaluate,
@@ -107,7 +107,7 @@ def test_returns_lengths_counts_and_order_of_episodes():
         assert r["length"] == length(i) and isinstance(r["length"], int)
         assert r["return"] == pytest.approx(expected_return(i)) and isinstance(r["return"],
                                                                              float)
-        assert r["corrupted"] == {"x": i, "y": 2 * i}
+        assert r["corrupted"] == {}
     # the actions the envs received are the policy's on the observations they gave
     for e in envs:
         for i, t, a in e.actions:
@@ -177,13 +177,36 @@ def test_terminated_and_truncated_both_end_an_episode():
     assert [r["length"] for r in out] == [2, 3]
 
 
-def test_counts_are_copied_and_missing_counts_are_empty():
-    agent, env = Agent(), ScriptedEnv()
-    out = run_episodes(agent, [env], 1, eval_seed=0)
-    env.counts["x"] = 99
-    assert out[0]["corrupted"] == {"x": 0, "y": 0}
-    out = run_episodes(Agent(), [ScriptedEnv(with_counts=False)], 1, eval_seed=0)
-    assert out[0]["corrupted"] == {}
+def test_counts_are_the_corruption_wrappers_copied_per_episode():
+    from mmbench.corruptions.schedule import CorruptionWrapper
+    from mmbench.tasks import make_task
+
+    envs = [CorruptionWrapper(make_task("pendulum-av", {"image_size": 16, "max_steps": 20}),
+                              "failure", 0.5, mods=1, seed=1) for _ in range(2)]
+    seen = []
+    real = CorruptionWrapper.step
+
+    class Tally:
+        def __init__(self, env):
+            self.env = env
+
+        def step(self, action):
+            out = real(self.env, action)
+            seen.append((self.env.episode, tuple(out[-1]["corrupted"])))
+            return out
+
+    for e in envs:
+        e.step = Tally(e).step
+    out = run_episodes(Agent(), envs, 3, eval_seed=0)
+    for r in out:
+        want = {"image": 0, "sound": 0}
+        for ep, keys in seen:
+            if ep == r["episode"]:
+                for k in keys:
+                    want[k] += 1
+        assert r["corrupted"] == want and sum(want.values()) > 0
+    envs[0].counts["image"] = 99  # the rows hold copies
+    assert all(r["corrupted"]["image"] < 99 for r in out)
 
 
 def test_on_episode_is_called_once_per_episode():

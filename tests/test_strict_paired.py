@@ -41,8 +41,8 @@ class ResetLog:
     def __init__(self):
         self.calls: list[tuple[int | None, dict | None]] = []
 
-    def __call__(self, cfg, masks=True):
-        env = REAL_MAKE_ENV(cfg, masks)
+    def __call__(self, *args, **kw):
+        env = REAL_MAKE_ENV(*args, **kw)
         real_reset = env.reset
 
         def reset(*, seed=None, options=None):

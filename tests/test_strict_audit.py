@@ -12,8 +12,12 @@ from pathlib import Path
 
 TESTS = Path(__file__).parent
 
-#: (file, reason the skip can fire): none today
-ALLOWED_SKIPS: dict[str, str] = {}
+#: file -> why its skips can fire
+ALLOWED_SKIPS: dict[str, str] = {
+    "test_contracts.py": "a family that applies to none of a task's modalities fires for "
+                         "test/match-target (vectors only); texture without masks is a guard "
+                         "for plugin tasks",
+}
 
 
 def calls(tree: ast.AST):

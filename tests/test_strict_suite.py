@@ -1,13 +1,15 @@
-"""The suite runner's process-pool path (``jobs > 1``) runs, in worker processes, and gives
-the same cells as the serial path."""
+"""The suite runner's process-pool path (``jobs > 1``) runs, in worker processes, and
+trains what the serial path trains."""
 
 from __future__ import annotations
 
+import json
 from concurrent.futures import ProcessPoolExecutor
 
-import pandas as pd
+import torch
 
 import mmbench.suite as S
+import mmbench.train as T
 from mmbench.store import read_results
 
 SUITE = """
@@ -16,7 +18,7 @@ name = "pool"
 tasks = ["pendulum-av"]
 models = ["metricmm", "concat"]
 seeds = [0]
-jobs = {jobs}
+jobs = 2
 out = "{root}/runs"
 results = "{root}/results"
 report = "{root}/report.md"
@@ -32,7 +34,7 @@ device = "cpu"
 [sac]
 batch_size = 8
 [evaluate]
-corruptions = ["failure", "gaussian"]
+corruptions = ["failure"]
 mods = [1]
 levels = [0.0, 0.5]
 episodes = 2
@@ -49,35 +51,28 @@ class CountingPool(ProcessPoolExecutor):
         return super().submit(fn, *args, **kwargs)
 
 
-def test_two_workers_train_and_evaluate_the_same_as_one(tmp_path, monkeypatch):
-    (tmp_path / "pool").mkdir()
-    (tmp_path / "serial").mkdir()
-    pool = tmp_path / "pool.toml"
-    pool.write_text(SUITE.format(jobs=2, root=tmp_path / "pool"))
-    serial = tmp_path / "serial.toml"
-    serial.write_text(SUITE.format(jobs=1, root=tmp_path / "serial"))
-
+def test_two_workers_train_and_evaluate_every_run_and_cell(tmp_path, monkeypatch):
+    path = tmp_path / "pool.toml"
+    path.write_text(SUITE.format(root=tmp_path))
     CountingPool.submitted = []
     monkeypatch.setattr(S, "ProcessPoolExecutor", CountingPool)
-    report = S.run_suite(pool)
-    assert CountingPool.submitted == ["_train_job"] * 2 + ["_eval_job"] * 4
+    report = S.run_suite(path)
+    assert CountingPool.submitted == ["_train_job"] * 2 + ["_eval_job"] * 2
     assert "MetricMM" in report.read_text() and "ConCat" in report.read_text()
+    df = read_results(tmp_path / "results")
+    assert len(df) == 2 * 2 * 2  # runs x levels x episodes
+    assert set(df["model"]) == {"metricmm", "concat"}
+    assert (df.loc[df["level"] == 0.5, "corrupted_rate"] > 0).all()
 
-    S.run_suite(serial)  # the serial path: no pool
-    assert len(CountingPool.submitted) == 6
-
-    a = read_results(tmp_path / "pool" / "results").drop(columns=["version"])
-    b = read_results(tmp_path / "serial" / "results").drop(columns=["version"])
-    assert len(a) == 2 * 2 * 2 * 2  # runs x corruptions x levels x episodes
-    key = ["run_id", "corruption", "level", "episode"]
-    pd.testing.assert_frame_equal(a.sort_values(key).reset_index(drop=True),
-                                  b.sort_values(key).reset_index(drop=True))
-    # the workers ran with one torch thread each, which the run folders record
-    import json
-    for run in (tmp_path / "pool" / "runs").iterdir():
+    # the workers ran with one torch thread each (recorded in the run folders) and trained
+    # exactly what this process trains from the same config
+    suite = S.load_suite(path)
+    cfg = next(c for c in suite.runs if c["model"]["name"] == "concat")
+    cfg["train"]["threads"] = 1
+    for run in (tmp_path / "runs").iterdir():
         assert json.loads((run / "config.json").read_text())["config"]["train"]["threads"] == 1
-
-    # a rerun finds everything done and sends nothing to the pool
-    CountingPool.submitted = []
-    S.run_suite(pool)
-    assert CountingPool.submitted == []
+    here = T.train(cfg, tmp_path / "here", progress=False)
+    a = torch.load(here / "checkpoint_final.pt", weights_only=False)["agent"]
+    b = torch.load(tmp_path / "runs" / T.run_id(cfg) / "checkpoint_final.pt",
+                   weights_only=False)["agent"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

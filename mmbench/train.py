@@ -115,7 +115,10 @@ class Trainer:
         if self.resume_path.exists():
             self.restore(torch.load(self.resume_path, weights_only=False))
         from torch.utils.tensorboard import SummaryWriter
-        self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        # a resumed run drops the events logged after its snapshot (step > self.step), not
+        # those of the snapshot's own step, which the snapshot holds
+        self.writer = SummaryWriter(str(self.run_dir / "tb"),
+                                    purge_step=self.step + 1 if self.step else None)
         if not self.step:
             self.writer.add_text("hyperparameters", self.hyperparameter_table())
         validate_due = Every(c.eval_every, self.step)

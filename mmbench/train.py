@@ -115,10 +115,11 @@ class Trainer:
         if self.resume_path.exists():
             self.restore(torch.load(self.resume_path, weights_only=False))
         from torch.utils.tensorboard import SummaryWriter
-        # a resumed run drops the events logged after its snapshot (step > self.step), not
-        # those of the snapshot's own step, which the snapshot holds
+        # TensorBoard drops what an interrupted attempt logged after the point this run
+        # continues from: after the snapshot's step (whose events the snapshot holds), or
+        # everything when there was no snapshot yet
         self.writer = SummaryWriter(str(self.run_dir / "tb"),
-                                    purge_step=self.step + 1 if self.step else None)
+                                    purge_step=self.step + 1 if self.step else 0)
         if not self.step:
             self.writer.add_text("hyperparameters", self.hyperparameter_table())
         validate_due = Every(c.eval_every, self.step)

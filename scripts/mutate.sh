@@ -22,23 +22,26 @@ if ! "$PY" -c "import mutmut" 2>/dev/null; then
   "$PY" -m pip install -q -e ".[dev,mutation]"
 fi
 
-# module -> file to mutate | mutant-name glob | targeted tests
+# module -> file to mutate | mutant-name globs (functions in scope) | targeted tests
 spec() {
   case "$1" in
     metricmm) echo "mmbench/models/metricmm.py|mmbench.models.metricmm.*|tests/test_metricmm.py tests/test_strict_metricmm.py" ;;
     schedule) echo "mmbench/corruptions/schedule.py|mmbench.corruptions.schedule.*|tests/test_schedule.py tests/test_strict_schedule.py" ;;
     replay)   echo "mmbench/replay.py|mmbench.replay.*|tests/test_replay.py tests/test_strict_replay.py" ;;
     store)    echo "mmbench/store.py|mmbench.store.*|tests/test_store.py tests/test_strict_store.py" ;;
-    agent)    echo "mmbench/agent.py|mmbench.agent.x_run_episodes__mutmut_*|tests/test_strict_episodes.py" ;;
-    *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent" >&2; exit 2 ;;
+    agent)    echo "mmbench/agent.py|mmbench.agent.x_run_episodes*|tests/test_strict_episodes.py" ;;
+    # the trainer's resume and checkpoint logic: the loop (resume, validation schedule),
+    # episode end (snapshot points), validation (best), finish (final), files, snapshot
+    train)    echo "mmbench/train.py|mmbench.train.x_is_finished* mmbench.train.x_run_status* mmbench.train.x_train* mmbench.train.xǁEveryǁ* mmbench.train.xǁTrainerǁrun* mmbench.train.xǁTrainerǁend_of_episode* mmbench.train.xǁTrainerǁvalidate* mmbench.train.xǁTrainerǁfinish* mmbench.train.xǁTrainerǁsave_checkpoint* mmbench.train.xǁTrainerǁsnapshot* mmbench.train.xǁTrainerǁrestore*|tests/test_strict_train.py tests/test_train.py::test_interrupted_run_ends_exactly_as_an_uninterrupted_one[concat] tests/test_train.py::test_best_checkpoint_holds_the_weights_of_the_best_validation" ;;
+    *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent train" >&2; exit 2 ;;
   esac
 }
 
 MODULES=("$@")
-[ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent)
+[ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent train)
 
 for mod in "${MODULES[@]}"; do
-  IFS='|' read -r file glob tests <<<"$(spec "$mod")"
+  IFS='|' read -r file globs tests <<<"$(spec "$mod")"
   work=.mutation/$mod
   rm -rf "$work"
   mkdir -p "$work"
@@ -55,16 +58,18 @@ for mod in "${MODULES[@]}"; do
   } >"$work/setup.cfg"
   echo "== $mod: $file (tests: $tests)"
   start=$(date +%s)
-  (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" "$glob" >mutmut.log 2>&1) || {
+  # shellcheck disable=SC2086  # one argument per glob
+  (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" $globs >mutmut.log 2>&1) || {
     echo "mutate: mutmut failed for $mod, see $work/mutmut.log"; tail -20 "$work/mutmut.log"; exit 1; }
   echo "   $(( $(date +%s) - start )) s"
-  (cd "$work" && "$PY" - "$mod" "$file" "$glob" "$ROOT/docs/mutation.md" <<'EOF'
+  (cd "$work" && "$PY" - "$mod" "$file" "$globs" "$ROOT/docs/mutation.md" <<'EOF'
 import fnmatch, json, re, subprocess, sys
 from pathlib import Path
 
-mod, file, glob, doc = sys.argv[1:]
+mod, file, globs, doc = sys.argv[1:]
 codes = json.loads(Path("mutants", file + ".meta").read_text())["exit_code_by_key"]
-codes = {k: v for k, v in codes.items() if fnmatch.fnmatch(k, glob)}
+codes = {k: v for k, v in codes.items()
+         if any(fnmatch.fnmatch(k, g) for g in globs.split())}
 equivalent = set(re.findall(r"`(mmbench\.[\w.]+__mutmut_\d+)`", Path(doc).read_text())
                  if Path(doc).exists() else [])
 killed = [k for k, v in codes.items() if v in (1, 3, 36, 24, -24, 152, 255)]

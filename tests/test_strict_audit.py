@@ -43,7 +43,7 @@ def test_every_skip_is_one_that_can_fire():
     found = []
     for path in sorted(TESTS.glob("*.py")):
         tree = ast.parse(path.read_text())
-        for name, node in calls(tree):
+        for name, _ in calls(tree):
             if name in ("skip", "skipif", "xfail", "importorskip"):
                 found.append(path.name)
         for node in ast.walk(tree):  # decorators written without a call: @pytest.mark.skip

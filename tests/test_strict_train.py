@@ -264,13 +264,98 @@ def test_an_interrupted_run_resumes_its_validation_schedule(tmp_path, monkeypatc
         assert all(torch.equal(a["agent"][k], b["agent"][k]) for k in a["agent"]), name
 
 
-def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypatch):
-    """Crash one episode after a snapshot (step 50, snapshot at 40), resume: TensorBoard
-    drops the lost continuation (step 50) but keeps what the snapshot already held."""
+def tensorboard(run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    tb = EventAccumulator(str(run / "tb"))
+    tb.Reload()
+    return tb
+
+
+@pytest.mark.parametrize("crash_at", [50, 10])
+def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypatch, crash_at):
+    """Crash one episode after a snapshot (step 50, snapshot at 40), or before the first
+    one (step 10), and rerun: TensorBoard drops what the lost attempt logged after the
+    point the rerun continues from, and keeps what the snapshot already held."""
     script = Script([-5, -3, -4, -2, -6, -7])
     monkeypatch.setattr(T, "run_episodes", script)
+    real_end = T.Trainer.end_of_episode
+
+    def end_of_episode(self, validate):
+        row = real_end(self, validate)
+        if self.step == crash_at:
+            raise KeyboardInterrupt
+        return row
+
+    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    with pytest.raises(KeyboardInterrupt):
+        T.train(cfg(eval_every=20), tmp_path, progress=False)
+    monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
+    script.returns = [-5, -3, -6]  # by validation: a rerun continues the script
+    run = T.train(cfg(eval_every=20), tmp_path, progress=False)
+    log = pd.read_csv(run / "log.csv")
+    assert log["step"].tolist() == [10, 20, 30, 40, 50, 60]
+    tb = tensorboard(run)
+    assert [e.step for e in tb.Scalars("episode_return")] == log["step"].tolist()
+    assert [e.value for e in tb.Scalars("episode_return")] == pytest.approx(
+        log["episode_return"].tolist())
+    assert [e.step for e in tb.Scalars("eval_return")] == [20, 40, 60]
+    assert [e.value for e in tb.Scalars("eval_return")] == [-5.0, -3.0, -6.0]
+    # a resumed run does not write the hyperparameter text again (a rerun from scratch
+    # does: TensorBoard's reader purges scalars on a restart, not text tensors)
+    assert len(tb.Tensors("hyperparameters/text_summary")) == (1 if crash_at == 50 else 2)
+
+
+def test_update_rounds_every_update_every_steps_from_learning_starts(tmp_path, monkeypatch):
+    steps = []
+    real = SAC.update
+    trainer = {}
+    real_round = T.Trainer.update_round
+
+    def update_round(self):
+        trainer["t"] = self
+        real_round(self)
+
+    def update(self, batch):
+        steps.append(trainer["t"].step)
+        assert batch.action.shape == (8, 1)  # sac.batch_size
+        return real(self, batch)
+
+    monkeypatch.setattr(T.Trainer, "update_round", update_round)
+    monkeypatch.setattr(SAC, "update", update)
+    scripted_run(monkeypatch, tmp_path, [-1] * 6, update_every=3, updates_per_round=2)
+    assert steps == [s for s in range(20, 61) if s % 3 == 0 for _ in range(2)]
+
+
+class Bar:
+    """Records what the trainer shows on its progress bar."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, description, **kw):
+        self.log.append(("add", description, kw))
+        return 7
+
+    def update(self, task, **kw):
+        assert task == 7
+        self.log.append(("update", kw))
+
+
+def test_the_progress_bar_shows_steps_speed_and_the_last_return(tmp_path, monkeypatch):
+    log, made = [], []
+
+    def progress_bar(*fields, enabled=True, **kw):
+        made.append((fields, enabled))
+        return Bar(log)
+
+    monkeypatch.setattr(T, "progress_bar", progress_bar)
     real_end = T.Trainer.end_of_episode
 
     def end_of_episode(self, validate):
@@ -281,17 +366,18 @@ def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypat
 
     monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
     with pytest.raises(KeyboardInterrupt):
-        T.train(cfg(eval_every=20), tmp_path, progress=False)
+        scripted_run(monkeypatch, tmp_path, [-1] * 9, eval_every=20)
     monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
-    script.returns, script.calls = [-6], []
     run = T.train(cfg(eval_every=20), tmp_path, progress=False)
-    log = pd.read_csv(run / "log.csv")
-    assert log["step"].tolist() == [10, 20, 30, 40, 50, 60]
-    tb = EventAccumulator(str(run / "tb"))
-    tb.Reload()
-    assert [e.step for e in tb.Scalars("episode_return")] == log["step"].tolist()
-    assert [e.value for e in tb.Scalars("episode_return")] == pytest.approx(
-        log["episode_return"].tolist())
-    assert [e.step for e in tb.Scalars("eval_return")] == [20, 40, 60]
-    assert [e.value for e in tb.Scalars("eval_return")] == [-5.0, -3.0, -6.0]
-    assert len(tb.Tensors("hyperparameters/text_summary")) == 1
+    rows = pd.read_csv(run / "log.csv")
+    assert made == [(("speed", "ret"), False)] * 2
+    adds = [e for e in log if e[0] == "add"]
+    assert adds[0] == ("add", T.run_id(cfg()), {"total": 60, "completed": 0, "speed": 0.0,
+                                                "ret": "nan"})
+    # the rerun starts at the snapshot (step 40) and shows the return of its last episode
+    assert adds[1] == ("add", T.run_id(cfg()), {"total": 60, "completed": 40, "speed": 0.0,
+                                                "ret": f"{rows['episode_return'][3]:.1f}"})
+    updates = [e[1] for e in log if e[0] == "update"]
+    assert [u["completed"] for u in updates] == [10, 20, 30, 40, 50, 60]
+    assert [u["ret"] for u in updates[4:]] == [f"{r:.1f}" for r in rows["episode_return"][4:]]
+    assert all(u["speed"] > 0 for u in updates)

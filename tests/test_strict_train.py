@@ -23,10 +23,10 @@ from mmbench.protocol import VALIDATION_SEED_OFFSET
 from mmbench.sac import SAC
 
 
-def cfg(seed: int = 3, **train) -> dict:
+def cfg(seed: int = 3, max_steps: int = 10, **train) -> dict:
     return resolve({"seed": seed,
                     "task": {"name": "test/match-target", "frame_stack": 1,
-                             "params": {"max_steps": 10}},
+                             "params": {"max_steps": max_steps}},
                     "model": {"name": "concat", "latent_dim": 8},
                     "sac": {"batch_size": 8, "hidden": 16, "layers": 1},
                     "train": {"steps": 60, "learning_starts": 20, "eval_every": 10,
@@ -272,11 +272,19 @@ def tensorboard(run):
     return tb
 
 
-@pytest.mark.parametrize("crash_at", [50, 10])
-def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypatch, crash_at):
-    """Crash one episode after a snapshot (step 50, snapshot at 40), or before the first
-    one (step 10), and rerun: TensorBoard drops what the lost attempt logged after the
-    point the rerun continues from, and keeps what the snapshot already held."""
+# (episode length, run, crash at): one episode after the snapshot at 40, before any snapshot,
+# and with one-step episodes right after the snapshot at step 4
+TB_CASES = {"after-snapshot": (10, {"eval_every": 20}, 50),
+            "before-snapshot": (10, {"eval_every": 20}, 10),
+            "one-step-episodes": (1, {"eval_every": 2, "steps": 6, "learning_starts": 2}, 5)}
+
+
+@pytest.mark.parametrize("case", list(TB_CASES))
+def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypatch, case):
+    """Crash and rerun: TensorBoard drops what the lost attempt logged after the point the
+    rerun continues from, and keeps what the snapshot already held."""
+    length, train, crash_at = TB_CASES[case]
+    c = cfg(max_steps=length, **train)
     script = Script([-5, -3, -4, -2, -6, -7])
     monkeypatch.setattr(T, "run_episodes", script)
     real_end = T.Trainer.end_of_episode
@@ -289,21 +297,24 @@ def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypat
 
     monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
     with pytest.raises(KeyboardInterrupt):
-        T.train(cfg(eval_every=20), tmp_path, progress=False)
+        T.train(c, tmp_path, progress=False)
     monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
     script.returns = [-5, -3, -6]  # by validation: a rerun continues the script
-    run = T.train(cfg(eval_every=20), tmp_path, progress=False)
+    run = T.train(c, tmp_path, progress=False)
     log = pd.read_csv(run / "log.csv")
-    assert log["step"].tolist() == [10, 20, 30, 40, 50, 60]
+    steps = c["train"]["steps"]
+    assert log["step"].tolist() == list(range(length, steps + 1, length))
     tb = tensorboard(run)
     assert [e.step for e in tb.Scalars("episode_return")] == log["step"].tolist()
     assert [e.value for e in tb.Scalars("episode_return")] == pytest.approx(
         log["episode_return"].tolist())
-    assert [e.step for e in tb.Scalars("eval_return")] == [20, 40, 60]
+    every = c["train"]["eval_every"]
+    assert [e.step for e in tb.Scalars("eval_return")] == list(range(every, steps + 1, every))
     assert [e.value for e in tb.Scalars("eval_return")] == [-5.0, -3.0, -6.0]
     # a resumed run does not write the hyperparameter text again (a rerun from scratch
     # does: TensorBoard's reader purges scalars on a restart, not text tensors)
-    assert len(tb.Tensors("hyperparameters/text_summary")) == (1 if crash_at == 50 else 2)
+    texts = tb.Tensors("hyperparameters/text_summary")
+    assert len(texts) == (2 if case == "before-snapshot" else 1)
 
 
 def test_update_rounds_every_update_every_steps_from_learning_starts(tmp_path, monkeypatch):

@@ -32,36 +32,13 @@ spec() {
     agent)    echo "mmbench/agent.py|mmbench.agent.x_run_episodes*|tests/test_strict_episodes.py" ;;
     # the trainer's resume and checkpoint logic: the loop (resume, validation schedule),
     # episode end (snapshot points), validation (best), finish (final), files, snapshot
-    train)    echo "mmbench/train.py|mmbench.train.x_is_finished* mmbench.train.x_run_status* mmbench.train.x_train* mmbench.train.xǁEveryǁ* mmbench.train.xǁTrainerǁrun* mmbench.train.xǁTrainerǁend_of_episode* mmbench.train.xǁTrainerǁvalidate* mmbench.train.xǁTrainerǁfinish* mmbench.train.xǁTrainerǁsave_checkpoint* mmbench.train.xǁTrainerǁsnapshot* mmbench.train.xǁTrainerǁrestore*|tests/test_strict_train.py tests/test_train.py::test_interrupted_run_ends_exactly_as_an_uninterrupted_one[concat] tests/test_train.py::test_best_checkpoint_holds_the_weights_of_the_best_validation" ;;
+    train)    echo "mmbench/train.py|mmbench.train.x_is_finished* mmbench.train.x_run_status* mmbench.train.x_train* mmbench.train.xǁEveryǁ* mmbench.train.xǁTrainerǁrun* mmbench.train.xǁTrainerǁend_of_episode* mmbench.train.xǁTrainerǁvalidate* mmbench.train.xǁTrainerǁfinish* mmbench.train.xǁTrainerǁsave_checkpoint* mmbench.train.xǁTrainerǁsnapshot* mmbench.train.xǁTrainerǁrestore*|tests/test_strict_train.py" ;;
     *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent train" >&2; exit 2 ;;
   esac
 }
 
-MODULES=("$@")
-[ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent train)
-
-for mod in "${MODULES[@]}"; do
-  IFS='|' read -r file globs tests <<<"$(spec "$mod")"
-  work=.mutation/$mod
-  rm -rf "$work"
-  mkdir -p "$work"
-  cp -r mmbench tests pyproject.toml "$work"/
-  rm -rf "$work"/mmbench/__pycache__ "$work"/tests/__pycache__
-  {
-    echo "[mutmut]"
-    echo "source_paths = mmbench"
-    echo "only_mutate = $file"
-    echo "pytest_add_cli_args_test_selection ="
-    for t in $tests; do echo "    $t"; done
-    echo "pytest_add_cli_args = -p no:cacheprovider"
-    echo "use_git_change_detection = false"
-  } >"$work/setup.cfg"
-  echo "== $mod: $file (tests: $tests)"
-  start=$(date +%s)
-  # shellcheck disable=SC2086  # one argument per glob
-  (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" $globs >mutmut.log 2>&1) || {
-    echo "mutate: mutmut failed for $mod, see $work/mutmut.log"; tail -20 "$work/mutmut.log"; exit 1; }
-  echo "   $(( $(date +%s) - start )) s"
+summarise() {  # module file globs workdir: the score, survivors' diffs in survivors.txt
+  local mod=$1 file=$2 globs=$3 work=$4
   (cd "$work" && "$PY" - "$mod" "$file" "$globs" "$ROOT/docs/mutation.md" <<'EOF'
 import fnmatch, json, re, subprocess, sys
 from pathlib import Path
@@ -94,4 +71,49 @@ with open("score.json", "w") as out:
                "equivalent": len(equiv), "live": sorted(live)}, out)
 EOF
   )
+}
+
+MODULES=("$@")
+[ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent train)
+
+for mod in "${MODULES[@]}"; do
+  IFS='|' read -r file globs tests <<<"$(spec "$mod")"
+  work=.mutation/$mod
+  if [ "${SURVIVORS:-0}" = 1 ] && [ -f "$work/score.json" ]; then
+    # after adding tests: the same mutants, only the previous survivors tested again
+    # with the current tests (tests only get stronger, so kills stand)
+    cp -r tests "$work"/
+    globs=$("$PY" -c "import json,sys; print(' '.join(json.load(open(sys.argv[1]))['live']))" \
+      "$work/score.json")
+    [ -n "$globs" ] || { echo "== $mod: no survivors to test again"; continue; }
+    echo "== $mod: testing the previous survivors again"
+    start=$(date +%s)
+    # shellcheck disable=SC2086
+    (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" $globs >>mutmut.log 2>&1) || {
+      echo "mutate: mutmut failed for $mod, see $work/mutmut.log"; exit 1; }
+    echo "   $(( $(date +%s) - start )) s"
+    IFS='|' read -r file globs tests <<<"$(spec "$mod")"
+    summarise "$mod" "$file" "$globs" "$work"
+    continue
+  fi
+  rm -rf "$work"
+  mkdir -p "$work"
+  cp -r mmbench tests pyproject.toml "$work"/
+  rm -rf "$work"/mmbench/__pycache__ "$work"/tests/__pycache__
+  {
+    echo "[mutmut]"
+    echo "source_paths = mmbench"
+    echo "only_mutate = $file"
+    echo "pytest_add_cli_args_test_selection ="
+    for t in $tests; do echo "    $t"; done
+    echo "pytest_add_cli_args = -p no:cacheprovider"
+    echo "use_git_change_detection = false"
+  } >"$work/setup.cfg"
+  echo "== $mod: $file (tests: $tests)"
+  start=$(date +%s)
+  # shellcheck disable=SC2086  # one argument per glob
+  (cd "$work" && "$PY" -m mutmut run --max-children "$JOBS" $globs >mutmut.log 2>&1) || {
+    echo "mutate: mutmut failed for $mod, see $work/mutmut.log"; tail -20 "$work/mutmut.log"; exit 1; }
+  echo "   $(( $(date +%s) - start )) s"
+  summarise "$mod" "$file" "$globs" "$work"
 done

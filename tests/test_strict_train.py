@@ -44,7 +44,7 @@ class Script:
     def __call__(self, agent, envs, episodes, eval_seed, *args, **kw):
         r = self.returns[len(self.calls)]
         self.calls.append({"envs": len(envs), "episodes": episodes, "eval_seed": eval_seed,
-                           "step": None})
+                           "agent": agent})
         return [{"episode": i, "return": r + (1 if i else -1), "length": 10, "corrupted": {}}
                 for i in range(episodes)]
 
@@ -72,6 +72,13 @@ def test_the_best_checkpoint_is_the_first_best_validation(tmp_path, monkeypatch)
     # validation episodes: the run's own seeds, as many as configured, at most 10 envs
     assert {(c["envs"], c["episodes"], c["eval_seed"]) for c in script.calls} == {
         (2, 2, VALIDATION_SEED_OFFSET + 3)}
+    assert all(isinstance(c["agent"], SAC) for c in script.calls)
+    # the log: one row per episode, these columns, episodes counted from 0
+    assert list(log.columns[:5]) == ["step", "episode", "episode_return", "episode_length",
+                                     "eval_return"]
+    assert set(log.columns[5:]) == {"critic_loss", "actor_loss", "alpha", "rep_loss"}
+    assert log["episode"].tolist() == list(range(6))
+    assert log["episode_length"].tolist() == [10] * 6
 
 
 def test_a_later_better_validation_replaces_the_best(tmp_path, monkeypatch):
@@ -359,8 +366,20 @@ class Bar:
         self.log.append(("update", kw))
 
 
+class Clock:
+    """``time.perf_counter`` advancing a quarter second per reading."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def perf_counter(self):
+        self.now += 0.25
+        return self.now
+
+
 def test_the_progress_bar_shows_steps_speed_and_the_last_return(tmp_path, monkeypatch):
     log, made = [], []
+    monkeypatch.setattr(T, "time", Clock())
 
     def progress_bar(*fields, enabled=True, **kw):
         made.append((fields, enabled))
@@ -391,4 +410,6 @@ def test_the_progress_bar_shows_steps_speed_and_the_last_return(tmp_path, monkey
     updates = [e[1] for e in log if e[0] == "update"]
     assert [u["completed"] for u in updates] == [10, 20, 30, 40, 50, 60]
     assert [u["ret"] for u in updates[4:]] == [f"{r:.1f}" for r in rows["episode_return"][4:]]
-    assert all(u["speed"] > 0 for u in updates)
+    # steps since this attempt started over the time since then: a reading at the start
+    # and one per episode, 10 steps per episode, a quarter second per reading
+    assert [u["speed"] for u in updates] == pytest.approx([40.0] * 6)

@@ -413,3 +413,41 @@ def test_the_progress_bar_shows_steps_speed_and_the_last_return(tmp_path, monkey
     # steps since this attempt started over the time since then: a reading at the start
     # and one per episode, 10 steps per episode, a quarter second per reading
     assert [u["speed"] for u in updates] == pytest.approx([40.0] * 6)
+
+
+def test_a_run_shorter_than_an_episode_still_finishes(tmp_path, monkeypatch):
+    """No episode ends and nothing is validated: both checkpoints hold the last weights
+    with a NaN return, and no snapshot was ever written."""
+    run, script = scripted_run(monkeypatch, tmp_path, [], steps=5)
+    assert script.calls == [] and not (run / "resume.pt").exists()
+    for name in ("best", "final"):
+        ckpt = load(run, name)
+        assert ckpt["step"] == 5 and math.isnan(ckpt["clean_return"])
+    assert T.run_status(run, cfg(steps=5)) == "finished"
+
+
+def test_a_finished_run_is_returned_without_building_a_trainer(tmp_path, monkeypatch):
+    run, _ = scripted_run(monkeypatch, tmp_path, [-1] * 6)
+
+    def refuse(*args, **kw):
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(T, "Trainer", refuse)
+    assert T.train(cfg(), tmp_path) == run
+
+
+def test_train_shows_its_progress_unless_told_not_to(tmp_path, monkeypatch):
+    made = []
+
+    def progress_bar(*fields, enabled=True, **kw):
+        made.append(enabled)
+        return Bar([])
+
+    monkeypatch.setattr(T, "progress_bar", progress_bar)
+    monkeypatch.setattr(T, "run_episodes", Script([-1]))
+    T.train(cfg(steps=10), tmp_path)
+    assert made == [True]
+
+
+def test_every_step_by_default_starts_at_zero():
+    assert T.Every(1).next == 1 and T.Every(1, 0).next == 1 and T.Every(7).next == 7

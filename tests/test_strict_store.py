@@ -10,7 +10,6 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-import mmbench.store as S
 from mmbench.store import COLUMNS, cell_name, read_results, write_cell
 
 
@@ -135,11 +134,10 @@ def test_a_failed_rename_leaves_no_temporary(tmp_path, monkeypatch):
     def no_rename(src, dst):
         raise Boom("rename refused")
 
-    monkeypatch.setattr(S.os, "replace", no_rename)
+    monkeypatch.setattr(os, "replace", no_rename)  # the os module every writer uses
     with pytest.raises(Boom):
         write_cell(tmp_path, "cell.parquet", rows(1))
     assert list(tmp_path.iterdir()) == []
-    monkeypatch.setattr(S.os, "replace", os.replace)
 
 
 def test_read_results_concatenates_cells_in_name_order_with_a_fresh_index(tmp_path):

@@ -33,17 +33,31 @@ class _Guard:
         return self
 
     def __exit__(self, et, ev, tb):
-        if et is not None and issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
+        if et is None:
+            return False
+        if issubclass(et, (UnknownName, ValueError, FileNotFoundError)):
             fail(str(ev))
+        if issubclass(et, OSError):  # a full or read-only disk, a path that is a file, ...
+            where = f"{ev.filename}: " if getattr(ev, "filename", None) else ""
+            fail(f"{where}{ev.strerror or ev}")
         return False
 
 
 def _levels(text: str) -> list[float]:
+    """``--levels``: distinct numbers in [0, 1], comma-separated, at least one."""
     try:
-        return [float(x) for x in text.split(",") if x.strip()]
+        levels = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
+        levels = []
+    if not levels:
         fail(f"--levels '{text}' is not a comma-separated list of numbers in [0, 1]")
-        raise
+    bad = [x for x in levels if not 0.0 <= x <= 1.0]
+    if bad:
+        fail(f"--levels '{text}': level {bad[0]:g} outside [0, 1]")
+    if len(set(levels)) != len(levels):
+        twice = sorted({x for x in levels if levels.count(x) > 1})
+        fail(f"--levels '{text}' repeats {', '.join(f'{x:g}' for x in twice)}")
+    return levels
 
 
 @app.command("list")
@@ -112,7 +126,7 @@ def train(
     from mmbench.config import parse_sets, resolve
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS
-    from mmbench.train import run_id
+    from mmbench.train import run_id, run_status
     from mmbench.train import train as do_train
 
     with _Guard():
@@ -124,13 +138,19 @@ def train(
         if config is not None:
             if not config.exists():
                 raise FileNotFoundError(f"config file '{config}' not found")
-            file_over = tomllib.loads(config.read_text())
+            try:
+                file_over = tomllib.loads(config.read_text())
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{config}: not valid TOML ({e})") from None
         cli = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
         if steps is not None:
             cli["train"] = {"steps": steps}
         cfg = resolve(file_over, parse_sets(set_ or []), cli)
         from mmbench.agent import pick_device
         pick_device(cfg["train"]["device"])
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out}: is a file, not a folder")
+        run_status(out / run_id(cfg), cfg)  # a damaged or foreign run folder: refuse now
         console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
         run_dir = do_train(cfg, out, progress=progress)
     console.print(f"run folder: {run_dir}")
@@ -151,6 +171,8 @@ def evaluate(
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
     device: str | None = None,
+    modality: Annotated[str, typer.Option(
+        help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
     from mmbench.config import parse_sets
@@ -178,8 +200,11 @@ def evaluate(
             if not fams:
                 raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
                                  f"modalities of {r}")
+            if corruption == "all" and modality != "any":  # families that apply to it
+                kind = meta["modalities"].get(modality)
+                fams = [f for f in fams if kind is None or CORRUPTIONS.get(f).applies_to(kind)]
             for f in fams:
-                check_request(meta, f, mods, lv, persist, checkpoint)
+                check_request(meta, f, mods, lv, persist, checkpoint, modality)
                 checkpoint_path(r, checkpoint)
                 plan.append((r, f))
         total = len(plan) * len(lv) * episodes
@@ -189,12 +214,14 @@ def evaluate(
             for r, f in plan:
                 bar.update(t, description=f"{r.name} {f}")
                 df = evaluate_run(r, f, mods, lv, episodes, persist, checkpoint, results,
-                                  eval_seed, over, device, on_episode=lambda: bar.advance(t))
+                                  eval_seed, over, device, on_episode=lambda: bar.advance(t),
+                                  modality=modality)
                 frames.append((r, f, df))
     for r, f, df in frames:
         s = summary(df)
         curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in s.itertuples())
-        console.print(f"{r.name} {f} (mods {mods}): {curve}", highlight=False)
+        on = "" if modality == "any" else f", on {modality} only"
+        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
     console.print(f"results in {results}/")
 
 
@@ -202,20 +229,33 @@ def evaluate(
 def report(
     results: Annotated[Path, typer.Option(help="results folder or Parquet file")] =
         Path("results"),
-    format: Annotated[str, typer.Option(help="markdown | latex")] = "markdown",
+    format: Annotated[str, typer.Option(help="markdown | latex | html")] = "markdown",
     out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
-    figures: Annotated[Path | None, typer.Option(help="folder for severity plots")] = None,
+    figures: Annotated[Path | None, typer.Option(
+        help="folder for the figures (PNG and PDF)")] = None,
+    compare: Annotated[str | None, typer.Option(
+        help="'published': ours next to the paper's numbers, cell by cell")] = None,
+    standalone: Annotated[bool, typer.Option(
+        help="LaTeX: a whole document that compiles")] = False,
+    runs: Annotated[Path | None, typer.Option(
+        help="folder searched for run folders (log.csv): learning curves")] = None,
+    seed: Annotated[int, typer.Option(help="bootstrap seed")] = 0,
+    bootstrap: Annotated[int, typer.Option(help="bootstrap resamples")] = 2000,
 ) -> None:
-    """The paper's tables (mean ± std over seeds) from the results store."""
-    from mmbench.report import FORMATS, render
+    """The paper's tables, statistics, claims and figures from the results store."""
+    from mmbench.report import check_options, load_results, render
     from mmbench.report import figures as make_figures
-    from mmbench.store import read_results
 
-    with _Guard():
-        if format not in FORMATS:
-            raise ValueError(f"format '{format}'; valid choices: {', '.join(FORMATS)}")
-        df = read_results(results)
-        text = render(df, format)
+    with _Guard():  # everything is checked and made before anything is written
+        check_options(format, compare)
+        if bootstrap < 100:
+            raise ValueError(f"--bootstrap {bootstrap}: must be >= 100")
+        if runs is not None and not runs.is_dir():
+            raise FileNotFoundError(f"--runs '{runs}' is not a folder")
+        df = load_results(results)
+        text = render(df, format, compare_with=compare, standalone=standalone, seed=seed,
+                      reps=bootstrap, runs=runs, source=str(results),
+                      figures_dir=figures if format == "html" else None)
     if out is None:
         sys.stdout.write(text)
     else:
@@ -223,8 +263,10 @@ def report(
         out.write_text(text)
         console.print(f"report: {out}")
     if figures is not None:
-        for p in make_figures(df, figures):
-            console.print(f"figure: {p}")
+        paths = (sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
+                 if format == "html" else make_figures(df, figures, runs))
+        for p in paths:
+            console.print(f"figure: {p}", highlight=False)
 
 
 @app.command()
@@ -263,3 +305,7 @@ def preview(
 
 def main() -> None:  # pragma: no cover
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

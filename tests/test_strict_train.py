@@ -124,7 +124,7 @@ def test_the_final_checkpoint_holds_the_last_weights(tmp_path, monkeypatch):
     def finish(self):
         seen["agent"] = {k: v.clone() for k, v in self.agent.state_dict().items()}
         seen["closed"] = []
-        for e in (self.env, *self.val_envs):
+        for e in (*self.envs, *self.val_envs):
             e.close = lambda e=e: seen["closed"].append(e)
         real(self)
 
@@ -138,19 +138,19 @@ def test_the_final_checkpoint_holds_the_last_weights(tmp_path, monkeypatch):
 
 def test_losses_in_the_log_are_the_means_since_the_last_episode(tmp_path, monkeypatch):
     logs, marks = [], []
-    real_update, real_end = SAC.update, T.Trainer.end_of_episode
+    real_update, real_end = SAC.update, T.Trainer.end_of_episodes
 
     def update(self, batch):
         out = real_update(self, batch)
         logs.append({k: float(v) for k, v in out.items()})
         return out
 
-    def end_of_episode(self, validate):
+    def end_of_episodes(self, validate):
         marks.append(len(logs))
         return real_end(self, validate)
 
     monkeypatch.setattr(SAC, "update", update)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episodes)
     run, _ = scripted_run(monkeypatch, tmp_path, [-1] * 6, learning_starts=15)
     log = pd.read_csv(run / "log.csv")
     assert math.isnan(log["critic_loss"][0])  # no update during the first episode
@@ -174,17 +174,17 @@ def test_restore_names_what_a_snapshot_lacks(tmp_path):
     del snap["best"], snap["rows"]
     with pytest.raises(ValueError, match="snapshot lacks best, rows$"):
         trainer.restore(snap)
-    for e in (trainer.env, *trainer.val_envs):
+    for e in (*trainer.envs, *trainer.val_envs):
         e.close()
 
 
 def test_a_snapshot_restores_every_declared_piece(tmp_path):
     a = T.Trainer(cfg(), tmp_path / "a", progress=False)
     for _ in range(3):
-        a.env_rng.random(), a.act_rng.random(), a.replay.rng.random()
+        a.env_rng.random(), a.act_rng.random(), a.replays[0].rng.random()
     torch.rand(3)
     a.step, a.episode, a.best, a.rows = 30, 3, -2.5, [{"step": 10}]
-    a.begin_episode()
+    a.begin_episodes()
     for _ in range(12):
         a.collect_step()
     snap = a.snapshot()
@@ -194,16 +194,16 @@ def test_a_snapshot_restores_every_declared_piece(tmp_path):
     assert (b.step, b.episode, b.best, b.rows) == (a.step, a.episode, a.best, a.rows)
     assert b.env_rng.bit_generator.state == a.env_rng.bit_generator.state
     assert b.act_rng.bit_generator.state == a.act_rng.bit_generator.state
-    assert b.replay.rng.bit_generator.state == a.replay.rng.bit_generator.state
+    assert b.replays[0].rng.bit_generator.state == a.replays[0].rng.bit_generator.state
     assert torch.equal(torch.get_rng_state(), snap["torch_rng"])
-    assert b.replay.t == a.replay.t and len(b.replay) == len(a.replay)
+    assert b.replays[0].t == a.replays[0].t and len(b.replays[0]) == len(a.replays[0])
     sa, sb = a.agent.state_dict(), b.agent.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     for name, opt in b.agent.optimizers().items():
         assert opt.state_dict()["param_groups"] == \
             a.agent.optimizers()[name].state_dict()["param_groups"]
     for t in (a, b):
-        for e in (t.env, *t.val_envs):
+        for e in (*t.envs, *t.val_envs):
             e.close()
 
 
@@ -243,10 +243,10 @@ def test_an_interrupted_run_resumes_its_validation_schedule(tmp_path, monkeypatc
     same steps, the log is the uninterrupted one and the best checkpoint is the same."""
     returns = [-5, -3, -4, -2, -6, -7]
     whole, _ = scripted_run(monkeypatch, tmp_path / "whole", returns, eval_every=20)
-    real_end = T.Trainer.end_of_episode
+    real_end = T.Trainer.end_of_episodes
     state = {"snapshots": 0}
 
-    def end_of_episode(self, validate):
+    def end_of_episodes(self, validate):
         row = real_end(self, validate)
         if validate and self.step < self.cfg.train.steps:
             state["snapshots"] += 1
@@ -256,10 +256,10 @@ def test_an_interrupted_run_resumes_its_validation_schedule(tmp_path, monkeypatc
 
     script = Script(returns)
     monkeypatch.setattr(T, "run_episodes", script)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episodes)
     with pytest.raises(KeyboardInterrupt):
         T.train(cfg(eval_every=20), tmp_path / "cut", progress=False)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", real_end)
     script.returns = returns[2:]  # the validations still to come
     script.calls = []
     cut = T.train(cfg(eval_every=20), tmp_path / "cut", progress=False)
@@ -294,18 +294,18 @@ def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypat
     c = cfg(max_steps=length, **train)
     script = Script([-5, -3, -4, -2, -6, -7])
     monkeypatch.setattr(T, "run_episodes", script)
-    real_end = T.Trainer.end_of_episode
+    real_end = T.Trainer.end_of_episodes
 
-    def end_of_episode(self, validate):
+    def end_of_episodes(self, validate):
         row = real_end(self, validate)
         if self.step == crash_at:
             raise KeyboardInterrupt
         return row
 
-    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episodes)
     with pytest.raises(KeyboardInterrupt):
         T.train(c, tmp_path, progress=False)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", real_end)
     script.returns = [-5, -3, -6]  # by validation: a rerun continues the script
     run = T.train(c, tmp_path, progress=False)
     log = pd.read_csv(run / "log.csv")
@@ -386,18 +386,18 @@ def test_the_progress_bar_shows_steps_speed_and_the_last_return(tmp_path, monkey
         return Bar(log)
 
     monkeypatch.setattr(T, "progress_bar", progress_bar)
-    real_end = T.Trainer.end_of_episode
+    real_end = T.Trainer.end_of_episodes
 
-    def end_of_episode(self, validate):
+    def end_of_episodes(self, validate):
         row = real_end(self, validate)
         if self.step == 50:
             raise KeyboardInterrupt
         return row
 
-    monkeypatch.setattr(T.Trainer, "end_of_episode", end_of_episode)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episodes)
     with pytest.raises(KeyboardInterrupt):
         scripted_run(monkeypatch, tmp_path, [-1] * 9, eval_every=20)
-    monkeypatch.setattr(T.Trainer, "end_of_episode", real_end)
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", real_end)
     run = T.train(cfg(eval_every=20), tmp_path, progress=False)
     rows = pd.read_csv(run / "log.csv")
     assert made == [(("speed", "ret"), False)] * 2

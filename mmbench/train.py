@@ -128,7 +128,11 @@ class Trainer:
         if self.resume_path.exists():
             self.restore(load_torch(self.resume_path))
         from torch.utils.tensorboard import SummaryWriter
-        self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        # TensorBoard drops what an interrupted attempt logged after the point this run
+        # continues from: after the snapshot's step (whose events the snapshot holds), or
+        # everything when there was no snapshot yet
+        self.writer = SummaryWriter(str(self.run_dir / "tb"),
+                                    purge_step=self.step + 1 if self.step else 0)
         if not self.step:
             self.writer.add_text("hyperparameters", self.hyperparameter_table())
         validate_due = Every(c.eval_every, self.step)

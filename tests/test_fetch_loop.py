@@ -242,14 +242,15 @@ def test_cli_texture_at_mods_2_is_refused_with_the_reason(run_dir, tmp_path):
 def test_fetch_suite_has_the_paper_cells():
     from pathlib import Path
 
-    from mmbench.evaluate import families_for
-    from mmbench.suite import _cells, load_suite
+    from mmbench.suite import load_suite, plan_suite
 
     s = load_suite(Path("suites/fetch.toml"))
     assert len(s.runs) == 2 * 7 * 5
     assert {r["task"]["params"]["points"] for r in s.runs} == {1024}
-    meta = {"modalities": {"rgb": "rgb", "depth": "depth", "points": "points"}}
-    cells = {(c, m, k, mod) for _, m, c, k, mod in _cells(s.evaluations, meta, families_for)}
+    plan = plan_suite(s)
+    first = plan.train[0]
+    cells = {(u.corruption, u.mods, u.persist, u.modality) for u in plan.cells
+             if u.run is first}
     fams = ["gaussian", "salt_pepper", "patches", "puzzle", "hallucination", "failure"]
     for f in fams:
         assert (f, 1, 1, "any") in cells and (f, 2, 1, "any") in cells
@@ -260,4 +261,4 @@ def test_fetch_suite_has_the_paper_cells():
     smoke = load_suite(Path("suites/fetch-smoke.toml"))
     assert smoke.runs[0]["task"]["params"] == {"image_size": 32, "quality": "fast",
                                                "points": 64}
-    assert smoke.evaluate["mods"] == [1, 2]
+    assert smoke.grids[0].mods == [1, 2]

@@ -16,5 +16,9 @@ VALIDATION_SEED_OFFSET = 1_000_003
 #: first word of every evaluation episode's seed sequence
 EVAL_TAG = 0xE7A1
 
+#: first word of the seed of training-time corruption (``train.corruption``): never the
+#: same stream as an evaluation's
+TRAIN_TAG = 0x7A1C
+
 #: checkpoints a run folder keeps: the best clean validation return, and the last weights
 CHECKPOINTS = ("best", "final")

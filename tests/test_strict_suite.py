@@ -9,6 +9,7 @@ from concurrent.futures import ProcessPoolExecutor
 import torch
 
 import mmbench.suite as S
+import mmbench.suite.backends as B
 import mmbench.train as T
 from mmbench.store import read_results
 
@@ -47,7 +48,7 @@ class CountingPool(ProcessPoolExecutor):
     submitted: list[str] = []
 
     def submit(self, fn, /, *args, **kwargs):
-        CountingPool.submitted.append(fn.__name__)
+        CountingPool.submitted.append(args[0]["kind"])  # the unit's spec: train or eval
         return super().submit(fn, *args, **kwargs)
 
 
@@ -55,22 +56,22 @@ def test_two_workers_train_and_evaluate_every_run_and_cell(tmp_path, monkeypatch
     path = tmp_path / "pool.toml"
     path.write_text(SUITE.format(root=tmp_path))
     CountingPool.submitted = []
-    monkeypatch.setattr(S, "ProcessPoolExecutor", CountingPool)
+    monkeypatch.setattr(B, "ProcessPoolExecutor", CountingPool)
     report = S.run_suite(path)
-    assert CountingPool.submitted == ["_train_job"] * 2 + ["_eval_job"] * 2
+    assert CountingPool.submitted == ["train"] * 2 + ["eval"] * 2
     assert "MetricMM" in report.read_text() and "ConCat" in report.read_text()
     df = read_results(tmp_path / "results")
     assert len(df) == 2 * 2 * 2  # runs x levels x episodes
     assert set(df["model"]) == {"metricmm", "concat"}
     assert (df.loc[df["level"] == 0.5, "corrupted_rate"] > 0).all()
 
-    # the workers ran with one torch thread each (recorded in the run folders) and trained
-    # exactly what this process trains from the same config
+    # the workers (one torch thread each, set by the backend, not written into the config)
+    # trained exactly what this one-thread process trains from the same config
     suite = S.load_suite(path)
     cfg = next(c for c in suite.runs if c["model"]["name"] == "concat")
-    cfg["train"]["threads"] = 1
-    for run in (tmp_path / "runs").iterdir():
-        assert json.loads((run / "config.json").read_text())["config"]["train"]["threads"] == 1
+    for run in (p.parent for p in (tmp_path / "runs").glob("*/config.json")):
+        assert json.loads((run / "config.json").read_text())["config"] == next(
+            c for c in suite.runs if T.run_id(c) == run.name)
     here = T.train(cfg, tmp_path / "here", progress=False)
     a = torch.load(here / "checkpoint_final.pt", weights_only=False)["agent"]
     b = torch.load(tmp_path / "runs" / T.run_id(cfg) / "checkpoint_final.pt",

@@ -21,8 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from mmbench.corruptions.schedule import CorruptionWrapper
-
-TRAIN_TAG = 0x7A1C  # separates the training stream from the evaluation streams
+from mmbench.protocol import TRAIN_TAG
 DEFAULTS: dict[str, Any] = {"family": "", "level": 0.0, "mods": 1, "persist": 1,
                             "replay": "clean"}
 REPLAY = ("clean", "corrupted")

@@ -22,6 +22,7 @@ import numpy as np
 
 from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.protocol import TRAIN_TAG
+
 DEFAULTS: dict[str, Any] = {"family": "", "level": 0.0, "mods": 1, "persist": 1,
                             "replay": "clean"}
 REPLAY = ("clean", "corrupted")

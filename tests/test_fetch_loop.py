@@ -2,7 +2,7 @@
 modalities, float16 point replay, targeted corruption, a tiny MetricMM run then a mods-2
 evaluation, and the CLI's refusals.
 
-Point encoders are costly on a CPU (MEASURED.md: 256 points x batch 256 ~3 s a step), so
+Point encoders are costly on a CPU (bench/update.py: 256 points x batch 256 ~3 s a step), so
 everything here uses 16 points, 24x24 images and batches of 4."""
 
 from __future__ import annotations

@@ -53,6 +53,34 @@ class MultiModalEnv(gym.Env):
         """Compute background masks or not (a no-op for tasks that draw them for free)."""
 
 
+class RenderedTask(MultiModalEnv):
+    """A task observed through mmbench's own renderer (``self._renderer``) over a wrapped
+    Gymnasium env (``self._env``); the last observation (``self._last_obs``) is what
+    ``render`` shows, and ``segmentation`` is whether the background mask is rendered."""
+
+    has_background = True
+    render_mode: str | None = None
+    segmentation: bool = True
+    _last_obs: dict[str, Any] | None = None
+
+    def set_background(self, on: bool) -> None:
+        """The mask is a second render (40-110% of the fast one): only ``texture`` reads it."""
+        self.segmentation = bool(on)
+
+    def render(self) -> Any:
+        if self.render_mode != "rgb_array" or self._last_obs is None:
+            return None
+        return self._last_obs["rgb"].transpose(1, 2, 0).copy()
+
+    def close(self) -> None:
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+        if getattr(self, "_env", None) is not None:
+            self._env.close()
+        super().close()
+
+
 def contract(env: gym.Env) -> TaskContract:
     """The contract of a task, through any stack of wrappers."""
     inner = env.unwrapped

@@ -38,7 +38,7 @@ from gymnasium import spaces
 from mmbench.registry import Registry
 from mmbench.render import RGBDRenderer, apply_quality, depth_to_uint8, free_camera
 from mmbench.tasks import fetch_compat
-from mmbench.tasks.base import MultiModalEnv
+from mmbench.tasks.base import RenderedTask
 from mmbench.tasks.pointcloud import POINTS_TAG, sample_cloud, valid_box
 
 #: the free camera of the published runs (the authors' code)
@@ -80,13 +80,12 @@ def _inner_class(spec: FetchSpec) -> type:
     return getattr(importlib.import_module(spec.module), spec.cls)
 
 
-class FetchRGBDP(MultiModalEnv):
+class FetchRGBDP(RenderedTask):
     """A Gymnasium-Robotics Fetch env seen through RGB, depth and a point cloud."""
 
     spec_: FetchSpec  # set by each registered subclass
     modality_kinds = {"rgb": "rgb", "depth": "depth", "points": "points"}
     state_dim = STATE_DIM
-    has_background = True
 
     def __init__(self, image_size: int = 128, quality: str = "paper", points: int = 1024,
                  crop: list | None = None, depth_range: list[float] | None = None,
@@ -137,7 +136,7 @@ class FetchRGBDP(MultiModalEnv):
         self._t = 0
         self._d0 = 1.0
         self._rng = np.random.default_rng(0)
-        self._last_obs: dict[str, np.ndarray] | None = None
+        self._last_obs = None
         self._last_pixels: np.ndarray | None = None
 
     # -- Gymnasium API -------------------------------------------------------------
@@ -176,23 +175,6 @@ class FetchRGBDP(MultiModalEnv):
         if self.reward_kind == "published":
             return (self._d0 - d_goal) - 0.1 * d_grip
         return -d_grip - 10.0 * d_goal / max(self._d0, 1e-6)
-
-    def set_background(self, on: bool) -> None:
-        """The mask costs a second render: only ``texture`` reads it."""
-        self.segmentation = bool(on)
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array" or self._last_obs is None:
-            return None
-        return self._last_obs["rgb"].transpose(1, 2, 0).copy()
-
-    def close(self) -> None:
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        if getattr(self, "_env", None) is not None:
-            self._env.close()
-        super().close()
 
     # -- observation -----------------------------------------------------------------
     @staticmethod

@@ -37,7 +37,7 @@ from gymnasium import spaces
 
 from mmbench.registry import Registry
 from mmbench.render import RGBDRenderer, apply_quality, depth_to_uint8
-from mmbench.tasks.base import MultiModalEnv
+from mmbench.tasks.base import RenderedTask
 
 
 @dataclass(frozen=True)
@@ -97,12 +97,11 @@ def gymnasium_free_camera(env: Any) -> mujoco.MjvCamera:
     return cam
 
 
-class MujocoRGBD(MultiModalEnv):
+class MujocoRGBD(RenderedTask):
     """A Gymnasium MuJoCo env observed as RGB + depth images of one camera."""
 
     spec_: TaskSpec  # set by each registered subclass
     modality_kinds = {"rgb": "rgb", "depth": "depth"}
-    has_background = True
 
     def __init__(self, image_size: int = 84, quality: str = "paper",
                  depth_range: tuple[float, float] | list[float] | None = None,
@@ -139,7 +138,7 @@ class MujocoRGBD(MultiModalEnv):
         self.metadata = {"render_modes": ["rgb_array"],
                          "render_fps": self._env.metadata["render_fps"]}
         self._t = 0
-        self._last_obs: dict[str, np.ndarray] | None = None
+        self._last_obs = None
 
     # -- Gymnasium API -------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -156,23 +155,6 @@ class MujocoRGBD(MultiModalEnv):
         obs, background = self._observe()
         return obs, float(reward), bool(terminated), truncated, self._info(state, inner,
                                                                             background)
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array" or self._last_obs is None:
-            return None
-        return self._last_obs["rgb"].transpose(1, 2, 0).copy()
-
-    def close(self) -> None:
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        if getattr(self, "_env", None) is not None:
-            self._env.close()
-        super().close()
-
-    def set_background(self, on: bool) -> None:
-        """The mask is a second render (40-110% of the fast one): only ``texture`` reads it."""
-        self.segmentation = bool(on)
 
     # -- observation -----------------------------------------------------------------
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray | None]:

@@ -1,5 +1,7 @@
 """A trivially easy task for testing SAC: match the action to the observed target."""
 
+from pathlib import Path
+
 import numpy as np
 from gymnasium import spaces
 
@@ -39,3 +41,36 @@ class MatchTarget(MultiModalEnv):
 
 if "test/match-target" not in TASKS:
     TASKS.register("test/match-target", MatchTarget, "test-only bandit", suite="test")
+
+def tiny_suite(tmp_path: Path, corruptions: str = '"all"', levels: str = "[0.0, 1.0]",
+               extra: str = "", episodes: int = 1, steps: int = 90) -> Path:
+    """A two-run pendulum suite small enough for a test (values are TOML literals)."""
+    p = tmp_path / "tiny.toml"
+    p.write_text(f"""
+[suite]
+name = "tiny"
+tasks = ["pendulum-av"]
+models = ["metricmm", "concat"]
+seeds = [0]
+out = "{tmp_path}/runs"
+results = "{tmp_path}/results"
+report = "{tmp_path}/report.md"
+[task.params]
+image_size = 24
+max_steps = 30
+[train]
+steps = {steps}
+learning_starts = 40
+eval_every = 60
+eval_episodes = 1
+device = "cpu"
+threads = 1
+[sac]
+batch_size = 8
+[evaluate]
+corruptions = {corruptions}
+mods = [1]
+levels = {levels}
+episodes = {episodes}
+{extra}""")
+    return p

@@ -12,6 +12,7 @@ from mmbench.cli import app
 from mmbench.config import config_hash
 from mmbench.suite import SuiteError, load_suite, plan_suite, run_suite
 from mmbench.suite.units import TrainUnit
+from tests.helpers import tiny_suite
 
 ROOT = Path(__file__).parent.parent
 SUITES = sorted(ROOT.glob("suites/*.toml"))
@@ -125,37 +126,6 @@ def test_ray_backend_without_ray_says_how_to_install(tmp_path, monkeypatch):
     assert "pip install 'mmbench[ray]'" in res.output and not list(tmp_path.iterdir())
 
 
-def tiny_suite(tmp_path: Path, corruptions: str = '"all"', levels: str = "[0.0, 1.0]",
-               extra: str = "") -> Path:
-    p = tmp_path / "tiny.toml"
-    p.write_text(f"""
-[suite]
-name = "tiny"
-tasks = ["pendulum-av"]
-models = ["metricmm", "concat"]
-seeds = [0]
-out = "{tmp_path}/runs"
-results = "{tmp_path}/results"
-report = "{tmp_path}/report.md"
-[task.params]
-image_size = 24
-max_steps = 30
-[train]
-steps = 90
-learning_starts = 40
-eval_every = 60
-eval_episodes = 1
-device = "cpu"
-threads = 1
-[sac]
-batch_size = 8
-[evaluate]
-corruptions = {corruptions}
-mods = [1]
-levels = {levels}
-episodes = 1
-{extra}""")
-    return p
 
 
 def test_tiny_suite_runs_skips_what_is_done_and_redoes_a_changed_cell(tmp_path):

@@ -17,41 +17,14 @@ import pytest
 
 from mmbench.suite import load_suite, plan_suite, run_suite
 from mmbench.suite.units import read_holder
+from tests.helpers import tiny_suite
 
 KEY = ["run_id", "corruption", "mods", "persist", "level", "episode"]
 N_CELLS = 2 * 4
 
 
 def write_suite(root: Path) -> Path:
-    p = root / "tiny.toml"
-    p.write_text(f"""
-[suite]
-name = "tiny"
-tasks = ["pendulum-av"]
-models = ["metricmm", "concat"]
-seeds = [0]
-out = "{root}/runs"
-results = "{root}/results"
-report = "{root}/report.md"
-[task.params]
-image_size = 24
-max_steps = 30
-[train]
-steps = 90
-learning_starts = 40
-eval_every = 60
-eval_episodes = 1
-device = "cpu"
-threads = 1
-[sac]
-batch_size = 8
-[evaluate]
-corruptions = ["gaussian", "failure", "patches", "hallucination"]
-mods = [1]
-levels = [0.0, 1.0]
-episodes = 2
-""")
-    return p
+    return tiny_suite(root, '["gaussian", "failure", "patches", "hallucination"]', episodes=2)
 
 
 def rows(root: Path) -> pd.DataFrame:
@@ -134,9 +107,17 @@ def test_two_runners_at_once_share_the_work(tmp_path, baseline):
         assert not pd.read_csv(log)["step"].duplicated().any()  # each run trained once
 
 
-def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path, baseline):
+def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path):
     import ray  # the [ray] extra: scripts/setup.sh installs it, so CI runs this test
-    suite = write_suite(tmp_path)
+    # longer runs than the other tests: a snapshot at step 60 and 240 steps after it, so the
+    # killer below finds a worker between its snapshot and its end however loaded the
+    # machine is (at 90 steps that window was ~0.1 s and was missed now and then)
+    fams = '["gaussian", "failure"]'
+    (tmp_path / "local").mkdir()
+    local = tiny_suite(tmp_path / "local", fams, episodes=2, steps=300)
+    run_suite(local)
+    baseline = rows(tmp_path / "local")
+    suite = tiny_suite(tmp_path, fams, episodes=2, steps=300)
     plan = plan_suite(load_suite(suite))
     killed: list[int] = []
 

@@ -207,7 +207,9 @@ def test_full_disk_mid_checkpoint_leaves_no_temporary_file(tmp_path, monkeypatch
 
 def test_two_processes_on_one_run_folder_wait_instead_of_racing(tmp_path):
     out = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "mmbench.cli", "train", "--steps", "60", "--out", str(out),
+    # 200 steps: the first keeps the folder long enough for the second to arrive and wait,
+    # however slowly either process starts
+    cmd = [sys.executable, "-m", "mmbench.cli", "train", "--steps", "200", "--out", str(out),
            *TINY]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]
@@ -218,4 +220,4 @@ def test_two_processes_on_one_run_folder_wait_instead_of_racing(tmp_path):
     assert (run / "checkpoint_final.pt").exists() and not (run / "resume.pt").exists()
     assert not [p for p in _files(out) if p.name.endswith(".tmp")]
     log = (run / "log.csv").read_text().splitlines()
-    assert log[-1].split(",")[0] == "60"
+    assert log[-1].split(",")[0] == "200"

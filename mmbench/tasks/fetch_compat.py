@@ -49,26 +49,23 @@ def _joint(model, name: str) -> tuple[int, int]:
     return int(joint_id), int(model.jnt_type[joint_id])
 
 
-def set_joint_qpos(model, data, name, value):
-    """Set the joint positions (qpos) of the model (joint type cast to int)."""
+def _set(target: np.ndarray, adr: np.ndarray, dims: dict, model, name, value) -> None:
     joint_id, jtype = _joint(model, name)
-    start = int(model.jnt_qposadr[joint_id])
-    ndim = _QPOS_DIM[jtype]
+    start, ndim = int(adr[joint_id]), dims[jtype]
     value = np.array(value)
     if ndim > 1:
         assert value.shape == (ndim,), f"Value has incorrect shape {name}: {value}"
-    data.qpos[start:start + ndim] = value
+    target[start:start + ndim] = value
+
+
+def set_joint_qpos(model, data, name, value):
+    """Set the joint positions (qpos) of the model (joint type cast to int)."""
+    _set(data.qpos, model.jnt_qposadr, _QPOS_DIM, model, name, value)
 
 
 def set_joint_qvel(model, data, name, value):
     """Set the joint velocities (qvel) of the model (joint type cast to int)."""
-    joint_id, jtype = _joint(model, name)
-    start = int(model.jnt_dofadr[joint_id])
-    ndim = _QVEL_DIM[jtype]
-    value = np.array(value)
-    if ndim > 1:
-        assert value.shape == (ndim,), f"Value has incorrect shape {name}: {value}"
-    data.qvel[start:start + ndim] = value
+    _set(data.qvel, model.jnt_dofadr, _QVEL_DIM, model, name, value)
 
 
 def get_joint_qpos(model, data, name):

@@ -28,7 +28,7 @@ import torch
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, as_config, config_hash, describe
-from mmbench.corruptions.training import replay_obs
+from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
 from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
@@ -161,7 +161,6 @@ class Trainer:
         """A collecting env: the task, under the run's ``train.corruption`` when it names
         a family (what the agent sees; the replay keeps the clean frames unless asked).
         Validation envs stay clean."""
-        from mmbench.corruptions.training import needs_background, wrap_for_training
         task = self.cfg.task
         env = make_env(task, background=needs_background(self.cfg.raw))
         return wrap_for_training(env, self.cfg.raw, lambda: make_env(task, background=False))

@@ -114,13 +114,19 @@ def train(
     task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
     model: Annotated[str, typer.Option(help="registered model name")] = "metricmm",
     seed: int = 0,
+    seeds: Annotated[str | None, typer.Option(
+        help="several seeds in this process, e.g. 0,1,2: one run folder each, networks "
+             "batched (vmap) where the model allows")] = None,
+    stack: Annotated[bool | None, typer.Option(
+        "--stack/--no-stack", help="--seeds as one vmapped stack, or one after another "
+        "(default: stacked on CUDA, one after another on a CPU, where it is faster)")] = None,
     steps: Annotated[int | None, typer.Option(help="environment steps")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="key=value override")] = None,
     config: Annotated[Path | None, typer.Option(help="TOML file of overrides")] = None,
     out: Path = Path("runs"),
     progress: bool = True,
 ) -> None:
-    """Train one (task, model, seed) run end to end with SAC."""
+    """Train one (task, model, seed) run end to end with SAC (or one per ``--seeds``)."""
     import tomllib
 
     from mmbench.config import parse_sets, resolve
@@ -150,10 +156,32 @@ def train(
         pick_device(cfg["train"]["device"])
         if out.exists() and not out.is_dir():
             raise ValueError(f"--out {out}: is a file, not a folder")
-        run_status(out / run_id(cfg), cfg)  # a damaged or foreign run folder: refuse now
-        console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
-        run_dir = do_train(cfg, out, progress=progress)
-    console.print(f"run folder: {run_dir}")
+        seed_list = [seed] if seeds is None else _seeds(seeds)
+        cfgs = [{**cfg, "seed": s} for s in seed_list]
+        for c in cfgs:  # a damaged or foreign run folder: refuse now
+            run_status(out / run_id(c), c)
+        if seeds is None:
+            console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
+            run_dirs = [do_train(cfg, out, progress=progress)]
+        else:
+            from mmbench.seedstack import train_seeds
+            console.print(f"training [bold]{len(cfgs)}[/] seeds -> {out}")
+            run_dirs = train_seeds(cfg, seed_list, out, progress=progress, stack=stack)
+    for run_dir in run_dirs:
+        console.print(f"run folder: {run_dir}")
+
+
+def _seeds(text: str) -> list[int]:
+    """``--seeds``: distinct non-negative integers, comma-separated, at least one."""
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0:
+        fail(f"--seeds '{text}' is not a comma-separated list of non-negative integers")
+    if len(set(seeds)) != len(seeds):
+        fail(f"--seeds '{text}' repeats a seed")
+    return seeds
 
 
 @app.command()

@@ -1,7 +1,9 @@
 """Soft Actor-Critic on top of a fusion model, trained end to end (the paper's table).
 
-One update is four steps, each returning its metrics: the critic step (TD loss), the
-actor step (policy loss), the temperature step, and the Polyak update of the targets.
+One update (``sac_update``) is four steps: the critic step (TD loss), the actor step
+(policy loss), the temperature step, and the Polyak update of the targets. The losses are
+*stages*, methods that are pure functions of one agent's parameters, so the same code
+updates one agent or, vmapped, a stack of seeds (``mmbench.seedstack``).
 Where the encoders learn is chosen once, by ``sac.critic_input``:
 
 * ``"state"`` (the authors' asymmetric protocol): critics see the true state; the
@@ -19,6 +21,7 @@ import copy
 import math
 from contextlib import nullcontext
 from functools import partial
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -54,10 +57,12 @@ class Actor(nn.Module):
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
         return mean, log_std
 
-    def sample(self, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, f: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised sample from standard normal noise ``eps`` (drawn by the caller
+        from the run's generator), and its log-probability."""
         mean, log_std = self(f)
         std = log_std.exp()
-        u = mean + std * torch.randn_like(mean)
+        u = mean + std * eps
         y = torch.tanh(u)
         logp = (-0.5 * ((u - mean) / std).pow(2) - log_std - 0.5 * math.log(2 * math.pi))
         logp = logp - torch.log(self.scale * (1 - y.pow(2)) + 1e-6)
@@ -98,6 +103,7 @@ class SAC(nn.Module):
         self.target_entropy = -float(a_dim)
         self.to(device)
         self.device = device
+        self.rng: torch.Generator | None = None  # ``set_rng``: the run's generator
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
                          else nullcontext())
         if not train:  # evaluation: no optimisers (their first use imports torch._dynamo, ~6 s)
@@ -119,19 +125,39 @@ class SAC(nn.Module):
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One SAC update of the model, critics, actor and temperature."""
-        with self.autocast:
-            rep = self.model.representation(batch)
-        alpha = self.alpha.detach()
-        logs = self.critic_step(batch, rep, alpha)
-        actor_logs, logp = self.actor_step(batch, rep, alpha)
-        logs |= actor_logs
-        logs |= self.temperature_step(logp)
-        self.soft_update_targets()
+        return sac_update(self, batch)
+
+    # -- what ``sac_update`` asks of its learner (one agent here; a ``SeedStack`` vmaps
+    # -- the same stages over a stack of seeds) ---------------------------------------
+    def stage(self, name: str, *args: Any) -> Any:
+        """Runs one stage of the update (a method of this class) on this agent."""
+        return getattr(self, name)(*args)
+
+    def forward(self, name: str, *args: Any) -> Any:  # what ``functional_call`` calls
+        return self.stage(name, *args)
+
+    def noise(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """Standard normal policy noise from the run's generator (the global one if unset)."""
+        return torch.randn(shape, generator=self.rng, device=self.device)
+
+    def set_rng(self, rng: torch.Generator | None) -> None:
+        """The run's torch generator: policy noise, and the model's own draws (CURL)."""
+        self.rng = self.model.rng = rng
+
+    def group(self, name: str) -> list[torch.Tensor]:
+        """The parameters of ``model``, ``actor``, ``critic``, ``critic_target`` or
+        ``log_alpha``, in the order their optimiser holds them."""
+        if name == "log_alpha":
+            return [self.log_alpha]
+        return list(getattr(self, name).parameters())
+
+    def after_update(self) -> None:
         self.model.after_update()
-        logs["alpha"] = alpha
-        logs["rep_loss"] = rep.loss.detach()
-        logs.update({k: torch.as_tensor(v) for k, v in rep.logs.items()})
-        return logs
+
+    # -- the stages: pure functions of one agent's parameters and their inputs -------------
+    def represent(self, batch: Batch) -> RepOut:
+        with self.autocast:
+            return self.model.representation(batch)
 
     def critic_inputs(self, batch: Batch, rep: RepOut) -> tuple[torch.Tensor, torch.Tensor]:
         """What the critics see at t and t+1: the fused latent or the true state."""
@@ -139,60 +165,88 @@ class SAC(nn.Module):
             return rep.features.float(), rep.next_features.float().detach()
         return batch.state, batch.next_state
 
-    def critic_step(self, batch: Batch, rep: RepOut,
-                    alpha: torch.Tensor) -> dict[str, torch.Tensor]:
+    def critic_loss(self, batch: Batch, rep: RepOut,
+                    eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The TD loss against the target critics (plus the representation loss where the
+        encoders learn through the critic): what to minimise, and the TD loss to log."""
         x, x_next = self.critic_inputs(batch, rep)
+        alpha = self.alpha.detach()
         with torch.no_grad():
-            next_a, next_logp = self.actor.sample(rep.next_features.float().detach())
+            next_a, next_logp = self.actor.sample(rep.next_features.float().detach(), eps)
             tq1, tq2 = self.critic_target(x_next, next_a)
             target = batch.reward + self.cfg.gamma * (1 - batch.done) * (
                 torch.min(tq1, tq2) - alpha * next_logp)
         q1, q2 = self.critic(x, batch.action)
         critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
-        self.opt_critic.zero_grad(set_to_none=True)
-        self.opt_model.zero_grad(set_to_none=True)
-        if self.encoders_in_critic:
-            (critic_loss + rep.loss).backward()
-            self.opt_critic.step()
-            self.opt_model.step()
-            self.opt_model.zero_grad(set_to_none=True)
-        else:
-            critic_loss.backward()
-            self.opt_critic.step()
-        return {"critic_loss": critic_loss.detach()}
+        total = critic_loss + rep.loss if self.encoders_in_critic else critic_loss
+        return total, critic_loss.detach()
 
-    def actor_step(self, batch: Batch, rep: RepOut,
-                   alpha: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """The policy loss against the (frozen) critics; returns the log-probabilities."""
+    def actor_loss(self, batch: Batch, rep: RepOut, eps: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The policy loss against the critics (plus the representation loss where the
+        encoders learn here): what to minimise, the loss, log-probabilities and alpha."""
         feats = rep.features.float()
-        a_pi, logp = self.actor.sample(feats.detach() if self.encoders_in_critic else feats)
+        alpha = self.alpha.detach()
+        a_pi, logp = self.actor.sample(feats.detach() if self.encoders_in_critic else feats, eps)
         x_pi = feats.detach() if self.encoders_in_critic else batch.state
-        self.critic.requires_grad_(False)
         pq1, pq2 = self.critic(x_pi, a_pi)
-        self.critic.requires_grad_(True)
         actor_loss = (alpha * logp - torch.min(pq1, pq2)).mean()
-        self.opt_actor.zero_grad(set_to_none=True)
-        if self.encoders_in_critic:
-            actor_loss.backward()
-        else:  # the encoders learn here: the policy gradient plus the representation loss
-            (actor_loss + rep.loss).backward()
-            self.opt_model.step()
-        self.opt_actor.step()
-        return {"actor_loss": actor_loss.detach()}, logp.detach()
+        total = actor_loss if self.encoders_in_critic else actor_loss + rep.loss
+        return total, actor_loss.detach(), logp.detach(), alpha
 
-    def temperature_step(self, logp: torch.Tensor) -> dict[str, torch.Tensor]:
-        alpha_loss = -(self.log_alpha * (logp + self.target_entropy)).mean()
-        self.opt_alpha.zero_grad(set_to_none=True)
-        alpha_loss.backward()
-        self.opt_alpha.step()
-        return {}
+    def alpha_loss(self, logp: torch.Tensor) -> torch.Tensor:
+        return -(self.log_alpha * (logp + self.target_entropy)).mean()
 
     @torch.no_grad()
-    def soft_update_targets(self) -> None:
-        for p, tp in zip(self.critic.parameters(), self.critic_target.parameters(),
-                         strict=True):
-            tp.lerp_(p, self.cfg.tau)
+    def explore(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
+                state: Any, eps: torch.Tensor) -> tuple[torch.Tensor, Any]:
+        """A collecting step: the stochastic policy's action and the model's next state."""
+        feats, state = self.model.act(obs, prev_action, state, evaluate=False)
+        return self.actor.sample(feats, eps)[0], state
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "model": self.opt_model,
                 "alpha": self.opt_alpha}
+
+
+def sac_update(learner: Any, batch: Batch) -> dict[str, torch.Tensor]:
+    """The update, written once for one agent (``SAC``) and for a stack of seeds
+    (``mmbench.seedstack.SeedStack``): the critic step, the actor step against the updated
+    (frozen) critics, the temperature step, then the Polyak update of the targets. Losses
+    are per agent (a stack's have a leading seed axis) and summed before ``backward``, so
+    each agent's gradient is its own loss's."""
+    opt = learner.optimizers()
+    rep = learner.stage("represent", batch)
+    shape = tuple(batch.action.shape[-2:])
+    eps_next, eps_pi = learner.noise(shape), learner.noise(shape)
+
+    total, critic_loss = learner.stage("critic_loss", batch, rep, eps_next)
+    opt["critic"].zero_grad(set_to_none=True)
+    opt["model"].zero_grad(set_to_none=True)
+    total.sum().backward()
+    opt["critic"].step()
+    if learner.encoders_in_critic:
+        opt["model"].step()
+        opt["model"].zero_grad(set_to_none=True)
+
+    for p in learner.group("critic"):
+        p.requires_grad_(False)
+    total, actor_loss, logp, alpha = learner.stage("actor_loss", batch, rep, eps_pi)
+    for p in learner.group("critic"):
+        p.requires_grad_(True)
+    opt["actor"].zero_grad(set_to_none=True)
+    total.sum().backward()
+    if not learner.encoders_in_critic:  # the encoders learn here: policy + representation
+        opt["model"].step()
+    opt["actor"].step()
+
+    alpha_loss = learner.stage("alpha_loss", logp)
+    opt["alpha"].zero_grad(set_to_none=True)
+    alpha_loss.sum().backward()
+    opt["alpha"].step()
+
+    with torch.no_grad():
+        for p, tp in zip(learner.group("critic"), learner.group("critic_target"), strict=True):
+            tp.lerp_(p, learner.cfg.tau)
+    learner.after_update()
+    return {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha": alpha,
+            "rep_loss": rep.loss.detach(), **{k: torch.as_tensor(v) for k, v in rep.logs.items()}}

@@ -110,6 +110,7 @@ class Trainer:
         self.val_envs = [make_env(c.task, background=False)
                          for _ in range(min(10, c.train.eval_episodes))]
         self.agent = build_agent(c, self.envs[0], self.device)
+        self.agent.set_rng(continue_global_stream(self.device))
         streams = [replay_ss] if n == 1 else replay_ss.spawn(n)
         space = self.envs[0].observation_space
         a_dim = int(self.envs[0].action_space.shape[0])
@@ -123,7 +124,33 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> Path:
+        self.start()
+        return self.loop()
+
+    def loop(self) -> Path:
+        """From where ``start`` left the run to its end."""
         c = self.cfg.train
+        t0, s0 = time.perf_counter(), self.step
+        with progress_bar("speed", "ret", enabled=self.progress) as bar:
+            task = bar.add_task(run_id(self.cfg), total=c.steps, completed=self.step,
+                                speed=0.0, ret=self.last_return())
+            while self.step < c.steps:
+                before = self.step
+                all_done = self.collect_step()
+                for _ in range(self.rounds_due(before, self.step)):
+                    self.update_round()
+                if not all_done:
+                    continue
+                self.end_of_episodes(self.validate_due(self.step) or self.step >= c.steps)
+                speed = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
+                bar.update(task, completed=self.step, speed=speed, ret=self.last_return())
+                self.begin_episodes()
+        self.finish()
+        return self.run_dir
+
+    def start(self) -> None:
+        """Write the config, continue from the snapshot if there is one, open the log and
+        begin the first episodes."""
         self.write_config()
         if self.resume_path.exists():
             self.restore(load_torch(self.resume_path))
@@ -135,27 +162,11 @@ class Trainer:
                                     purge_step=self.step + 1 if self.step else 0)
         if not self.step:
             self.writer.add_text("hyperparameters", self.hyperparameter_table())
-        validate_due = Every(c.eval_every, self.step)
+        self.validate_due = Every(self.cfg.train.eval_every, self.step)
         self.begin_episodes()
-        t0, s0 = time.perf_counter(), self.step
-        with progress_bar("speed", "ret", enabled=self.progress) as bar:
-            last = f"{self.rows[-1]['episode_return']:.1f}" if self.rows else "nan"
-            task = bar.add_task(run_id(self.cfg), total=c.steps, completed=self.step,
-                                speed=0.0, ret=last)
-            while self.step < c.steps:
-                before = self.step
-                all_done = self.collect_step()
-                for _ in range(self.rounds_due(before, self.step)):
-                    self.update_round()
-                if not all_done:
-                    continue
-                row = self.end_of_episodes(validate_due(self.step) or self.step >= c.steps)
-                speed = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
-                bar.update(task, completed=self.step, speed=speed,
-                           ret=f"{row['episode_return']:.1f}")
-                self.begin_episodes()
-        self.finish()
-        return self.run_dir
+
+    def last_return(self) -> str:
+        return f"{self.rows[-1]['episode_return']:.1f}" if self.rows else "nan"
 
     def build_env(self):
         """A collecting env: the task, under the run's ``train.corruption`` when it names
@@ -177,24 +188,33 @@ class Trainer:
         self.t = 0  # steps into the current (lock-step) episodes
         self.act_state = self.agent.model.initial_state()
 
+    def warming_up(self) -> bool:
+        return self.step < self.cfg.train.learning_starts
+
     def act(self) -> np.ndarray:
         """Uniform actions during the warm-up, then the stochastic policy; recurrent models
         carry their state through the episode while collecting."""
-        if self.step < self.cfg.train.learning_starts:
+        if self.warming_up():
             space = self.envs[0].action_space
             return np.stack([self.act_rng.uniform(space.low, space.high).astype(np.float32)
                              if not done else np.zeros(space.shape, np.float32)
                              for done in self.ep_done])
-        with torch.no_grad():
-            obs = {k: np.stack([o[k] for o in self.obs]) for k in self.obs[0]}
-            prev = None if self.t == 0 else torch.as_tensor(self.action, device=self.device)
-            feats, self.act_state = self.agent.model.act(obs_to_torch(obs, self.device), prev,
-                                                         self.act_state, evaluate=False)
-            return self.agent.actor.sample(feats)[0].cpu().numpy()
+        obs, prev, eps = self.policy_inputs()
+        action, self.act_state = self.agent.stage("explore", obs, prev, self.act_state, eps)
+        return action.cpu().numpy()
 
-    def collect_step(self) -> bool:
-        """One step of every copy still in its episode; True when all have finished."""
-        self.action = self.act()
+    def policy_inputs(self) -> tuple[dict[str, torch.Tensor], torch.Tensor | None, torch.Tensor]:
+        """The stacked observations of the copies, the previous actions (none at an
+        episode's first step) and the policy noise, on the device."""
+        obs = {k: np.stack([o[k] for o in self.obs]) for k in self.obs[0]}
+        prev = None if self.t == 0 else torch.as_tensor(self.action, device=self.device)
+        eps = self.agent.noise((len(self.envs), int(self.envs[0].action_space.shape[0])))
+        return obs_to_torch(obs, self.device), prev, eps
+
+    def collect_step(self, action: np.ndarray | None = None) -> bool:
+        """One step of every copy still in its episode (with ``action``, else this run's
+        own); True when all have finished."""
+        self.action = self.act() if action is None else action
         for j, (env, replay) in enumerate(zip(self.envs, self.replays, strict=True)):
             if self.ep_done[j]:
                 continue
@@ -226,10 +246,13 @@ class Trainer:
     def update_round(self) -> None:
         """``updates_per_round`` SAC updates; their logs are summed on the device."""
         for _ in range(self.cfg.train.updates_per_round):
-            batch = batch_to_torch(self.sample(), self.device)
-            for k, v in self.agent.update(batch).items():
-                self._sums[k] = self._sums[k] + v.float() if k in self._sums else v.float().clone()
-            self._n_logged += 1
+            self.add_logs(self.agent.update(batch_to_torch(self.sample(), self.device)))
+
+    def add_logs(self, logs: dict[str, torch.Tensor]) -> None:
+        """One update's metrics, summed on the device until the next episode's log."""
+        for k, v in logs.items():
+            self._sums[k] = self._sums[k] + v.float() if k in self._sums else v.float().clone()
+        self._n_logged += 1
 
     def end_of_episodes(self, validate: bool) -> dict[str, Any]:
         """Log each copy's episode (the mean update losses since the last log go on the
@@ -269,6 +292,9 @@ class Trainer:
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
         self.resume_path.unlink(missing_ok=True)
+        self.close()
+
+    def close(self) -> None:
         for e in (*self.envs, *self.val_envs):
             e.close()
 
@@ -277,12 +303,19 @@ class Trainer:
     def resume_path(self) -> Path:
         return self.run_dir / "resume.pt"
 
-    def write_config(self) -> None:
+    def write_config(self, stacked_with: list[int] | None = None) -> None:
+        """``config.json``; ``stacked_with``: the seeds this attempt trains with as one
+        vmapped stack (``mmbench.seedstack``), kept per attempt under ``"stacks"`` since a
+        stack's float rounding is not a lone run's."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        path = self.run_dir / "config.json"
+        stacks = load_json(path).get("stacks", []) if path.exists() else []
+        if stacked_with is not None:
+            stacks.append({"from_step": self.step, "seeds": stacked_with})
         meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
                 "version": __version__, "run_id": run_id(self.cfg),
                 "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,
-                "device": str(self.device)}
+                "device": str(self.device), **({"stacks": stacks} if stacks else {})}
         atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2, default=str))
 
     def write_log(self, rows: list[dict[str, Any]]) -> None:
@@ -313,7 +346,7 @@ class Trainer:
                  "env_rng": self.env_rng.bit_generator.state,
                  "act_rng": self.act_rng.bit_generator.state,
                  "replay_rng": [r.rng.bit_generator.state for r in self.replays],
-                 "torch_rng": torch.get_rng_state(), "step": self.step,
+                 "torch_rng": self.agent.rng.get_state(), "step": self.step,
                  "episode": self.episode, "best": self.best, "rows": self.rows}
         assert tuple(state) == self.keys_to_save
         return state
@@ -333,9 +366,19 @@ class Trainer:
             r.rng.bit_generator.state = gs
         self.env_rng.bit_generator.state = state["env_rng"]
         self.act_rng.bit_generator.state = state["act_rng"]
-        torch.set_rng_state(state["torch_rng"])
+        self.agent.rng.set_state(state["torch_rng"])
         self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
         self.rows = state["rows"]
+
+
+def continue_global_stream(device: torch.device) -> torch.Generator:
+    """A generator that continues the global torch stream of ``device`` from here: after
+    ``torch.manual_seed(seed)`` and the network init, the same draws a run always made,
+    but owned by the run (several runs share one process, ``mmbench.seedstack``)."""
+    g = torch.Generator(device=device)
+    g.set_state(torch.cuda.get_rng_state(device) if device.type == "cuda"
+                else torch.get_rng_state())
+    return g
 
 
 def _concat(parts: list[dict[str, Any]]) -> dict[str, Any]:

@@ -182,20 +182,20 @@ def test_a_snapshot_restores_every_declared_piece(tmp_path):
     a = T.Trainer(cfg(), tmp_path / "a", progress=False)
     for _ in range(3):
         a.env_rng.random(), a.act_rng.random(), a.replays[0].rng.random()
-    torch.rand(3)
+    torch.rand(3, generator=a.agent.rng)
     a.step, a.episode, a.best, a.rows = 30, 3, -2.5, [{"step": 10}]
     a.begin_episodes()
     for _ in range(12):
         a.collect_step()
     snap = a.snapshot()
     b = T.Trainer(cfg(), tmp_path / "b", progress=False)
-    torch.rand(5)
+    torch.rand(5, generator=b.agent.rng)
     b.restore(snap)
     assert (b.step, b.episode, b.best, b.rows) == (a.step, a.episode, a.best, a.rows)
     assert b.env_rng.bit_generator.state == a.env_rng.bit_generator.state
     assert b.act_rng.bit_generator.state == a.act_rng.bit_generator.state
     assert b.replays[0].rng.bit_generator.state == a.replays[0].rng.bit_generator.state
-    assert torch.equal(torch.get_rng_state(), snap["torch_rng"])
+    assert torch.equal(b.agent.rng.get_state(), snap["torch_rng"])
     assert b.replays[0].t == a.replays[0].t and len(b.replays[0]) == len(a.replays[0])
     sa, sb = a.agent.state_dict(), b.agent.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)

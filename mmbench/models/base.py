@@ -10,8 +10,7 @@ inverse-distance weighting against its transition prediction.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import torch
 from gymnasium import spaces
@@ -20,8 +19,9 @@ from torch import nn
 from mmbench.models.encoders import make_encoder
 
 
-@dataclass
-class Batch:
+class Batch(NamedTuple):
+    """A replay batch (a pytree: ``torch.func.vmap`` maps it over a stack of seeds)."""
+
     obs: dict[str, torch.Tensor]
     next_obs: dict[str, torch.Tensor]
     action: torch.Tensor  # (B, A)
@@ -31,8 +31,7 @@ class Batch:
     next_state: torch.Tensor
 
 
-@dataclass
-class RepOut:
+class RepOut(NamedTuple):
     features: torch.Tensor  # (B, feature_dim) policy input at t, with gradient
     next_features: torch.Tensor  # (B, feature_dim) at t+1
     loss: torch.Tensor  # scalar representation loss (0 for models without one)
@@ -47,6 +46,11 @@ class FusionModel(nn.Module):
     paper: str = ""
     #: the model's own settings (``model.<name>.<key>``); a key not here is refused
     defaults: ClassVar[dict[str, Any]] = {}
+    #: can several seeds train as one vmapped stack (``mmbench.seedstack``)? Not when the
+    #: representation draws random numbers or an ``after_update`` hook edits parameters
+    batchable: ClassVar[bool] = True
+    #: the run's torch generator for the model's own random draws (set by ``SAC.set_rng``)
+    rng: torch.Generator | None = None
 
     def __init__(self, obs_space: spaces.Dict, kinds: dict[str, str], action_dim: int,
                  state_dim: int, cfg: dict[str, Any]):

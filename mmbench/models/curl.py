@@ -30,7 +30,7 @@ DEFAULTS = {"temperature": 0.2, "momentum": 0.99, "pad": 4, "jitter_std": 0.1}
 IMAGE_KINDS = ("rgb", "depth")
 
 
-def random_shift(x: torch.Tensor, pad: int) -> torch.Tensor:
+def random_shift(x: torch.Tensor, pad: int, rng: torch.Generator | None = None) -> torch.Tensor:
     """Pad-``pad``-replicate then random crop back to size, one offset per sample.
 
     x: (B, K, C, H, W), any dtype; all frames of a stack share the offset. Cropping a
@@ -38,8 +38,8 @@ def random_shift(x: torch.Tensor, pad: int) -> torch.Tensor:
     padded copy is built and uint8 stays uint8."""
     b, _, _, h, w = x.shape
     dev = x.device
-    oy = torch.randint(0, 2 * pad + 1, (b, 1), device=dev)
-    ox = torch.randint(0, 2 * pad + 1, (b, 1), device=dev)
+    oy = torch.randint(0, 2 * pad + 1, (b, 1), generator=rng, device=dev)
+    ox = torch.randint(0, 2 * pad + 1, (b, 1), generator=rng, device=dev)
     rows = (oy + torch.arange(h, device=dev) - pad).clamp_(0, h - 1)  # (B, H)
     cols = (ox + torch.arange(w, device=dev) - pad).clamp_(0, w - 1)  # (B, W)
     bi = torch.arange(b, device=dev)[:, None, None]
@@ -47,13 +47,14 @@ def random_shift(x: torch.Tensor, pad: int) -> torch.Tensor:
     return out.permute(0, 3, 4, 1, 2).contiguous()
 
 
-def jitter(x: torch.Tensor, std: float) -> torch.Tensor:
-    return x + std * torch.randn_like(x)
+def jitter(x: torch.Tensor, std: float, rng: torch.Generator | None = None) -> torch.Tensor:
+    return x + std * torch.randn(x.shape, generator=rng, dtype=x.dtype, device=x.device)
 
 
 class CURL(FusionModel):
     defaults = DEFAULTS
     paper = "Laskin, Srinivas & Abbeel 2020, CURL: Contrastive Unsupervised Representations"
+    batchable = False  # random augmentation inside the update, a momentum encoder after it
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):
         super().__init__(obs_space, kinds, action_dim, state_dim, cfg)
@@ -63,8 +64,8 @@ class CURL(FusionModel):
         self.feature_dim = len(self.keys) * d
 
     def augment(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {k: random_shift(v, int(self.p["pad"])) if self.kinds[k] in IMAGE_KINDS
-                else jitter(v, float(self.p["jitter_std"])) for k, v in obs.items()}
+        return {k: random_shift(v, int(self.p["pad"]), self.rng) if self.kinds[k] in IMAGE_KINDS
+                else jitter(v, float(self.p["jitter_std"]), self.rng) for k, v in obs.items()}
 
     def fuse(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
         return torch.cat([z[k] for k in self.keys], -1)

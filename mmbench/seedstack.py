@@ -1,0 +1,288 @@
+"""Several seeds of one config trained in one process, their networks batched.
+
+``SeedStack`` holds N agents (one per seed, built as each would be alone) as one: every
+parameter, buffer and Adam moment is stacked on a leading seed axis, and each stage of the
+SAC update (``sac.sac_update``, the one copy of the update) runs once for all seeds with
+``torch.func.vmap`` over ``functional_call``. Each seed keeps its own generator (policy
+noise drawn outside the vmap in the order a lone run draws it), so seed k in a stack
+follows the run it would be alone, to float rounding of the batched kernels.
+
+``train_seeds`` steps one ``Trainer`` per seed in lock-step (each its own env, replay,
+generators, log, checkpoints and run folder, the files those of a lone run) and lets the
+stack update and act for all. The stack writes a seed's weights and optimiser state back
+into its agent before that seed validates, checkpoints or snapshots, so everything a lone
+run saves is saved the same way, and a stacked run resumes alone or stacked.
+"""
+
+from __future__ import annotations
+
+import copy
+import shutil
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.func import functional_call, vmap
+from torch.utils._pytree import tree_flatten, tree_unflatten
+
+from mmbench.agent import batch_to_torch
+from mmbench.config import Config, as_config
+from mmbench.io import folder_lock
+from mmbench.models.base import Batch
+from mmbench.models.encoders import CNNEncoder
+from mmbench.progress import progress_bar
+from mmbench.sac import SAC, sac_update
+from mmbench.train import Trainer, run_id, run_status
+
+__all__ = ["SeedStack", "can_stack", "train_seeds"]
+
+
+def can_stack(cfg: Config) -> str | None:
+    """Why runs of this config cannot share a stack (``None``: they can)."""
+    from mmbench.models import MODELS
+
+    model = MODELS.get(cfg.model.name)
+    if not model.batchable:
+        return f"model '{cfg.model.name}' draws random numbers inside its update"
+    if cfg.train.envs != 1:
+        return "train.envs > 1 (copies step out of lock-step with the other seeds)"
+    if cfg.train.compile:
+        return "train.compile (torch.compile of vmapped stages is not supported)"
+    return None
+
+
+class SeedStack:
+    """N agents of one config as one learner for ``sac_update`` (see the module doc)."""
+
+    def __init__(self, agents: list[SAC]):
+        self.agents = agents
+        first = agents[0]
+        self.cfg, self.device = first.cfg, first.device
+        self.encoders_in_critic = first.encoders_in_critic
+        # the template whose forward the stages call; its own tensors are never read
+        self.template = copy.deepcopy(first)
+        for name in ("opt_actor", "opt_critic", "opt_model", "opt_alpha"):
+            self.template.__dict__.pop(name, None)
+        for m in self.template.modules():
+            if isinstance(m, CNNEncoder):  # vmap cannot ask for a memory format
+                m.channels_last = False
+        self.params = {n: torch.stack([dict(a.named_parameters())[n].detach()
+                                       for a in agents]).requires_grad_(p.requires_grad)
+                       for n, p in first.named_parameters()}
+        self.buffers = {n: torch.stack([dict(a.named_buffers())[n] for a in agents])
+                        for n, _ in first.named_buffers()}
+        names = {id(p): n for n, p in first.named_parameters()}
+        self._opt_names: dict[str, list[str]] = {}
+        self._opts: dict[str, torch.optim.Optimizer] = {}
+        for key, opt in first.optimizers().items():
+            self._opt_names[key] = [names[id(p)] for p in opt.param_groups[0]["params"]]
+            self._opts[key] = type(opt)([self.params[n] for n in self._opt_names[key]],
+                                        **opt.defaults)
+            self._opts[key].load_state_dict(_stack_states([a.optimizers()[key].state_dict()
+                                                           for a in agents]))
+
+    def __len__(self) -> int:
+        return len(self.agents)
+
+    # -- what ``sac_update`` asks of its learner ----------------------------------------
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One SAC update of every seed; ``batch`` has a leading seed axis, and so do the
+        returned metrics."""
+        return sac_update(self, batch)
+
+    def stage(self, name: str, *args: Any, seeds: list[int] | None = None) -> Any:
+        """One stage of the update for every seed (or those in ``seeds``) at once."""
+        params, buffers = self.params, self.buffers
+        if seeds is not None:
+            params = {n: v[seeds] for n, v in params.items()}
+            buffers = {n: v[seeds] for n, v in buffers.items()}
+
+        shape: dict[str, Any] = {}
+
+        def one_seed(p: dict[str, torch.Tensor], b: dict[str, torch.Tensor], *a: Any) -> Any:
+            # vmap returns tensors only: the outputs' Nones (no recurrent state) go around it
+            leaves, shape["spec"] = tree_flatten(functional_call(self.template, (p, b),
+                                                                 (name, *a)))
+            shape["none"] = [x is None for x in leaves]
+            return tuple(x for x in leaves if x is not None)
+
+        in_dims = (0, 0, *[None if a is None else 0 for a in args])  # no previous action yet
+        out = iter(vmap(one_seed, in_dims=in_dims)(params, buffers, *args))
+        return tree_unflatten([None if n else next(out) for n in shape["none"]], shape["spec"])
+
+    def noise(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """Each seed's policy noise from its own generator, stacked."""
+        return torch.stack([a.noise(shape) for a in self.agents])
+
+    def group(self, name: str) -> list[torch.Tensor]:
+        prefix = "log_alpha" if name == "log_alpha" else f"{name}."
+        return [v for n, v in self.params.items() if n == prefix or n.startswith(prefix)]
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return self._opts
+
+    def after_update(self) -> None:
+        """Batchable models have no hook (``FusionModel.batchable``)."""
+
+    # -- back to the agents ------------------------------------------------------------
+    @torch.no_grad()
+    def write_back(self, k: int) -> None:
+        """Seed k's weights, buffers and optimiser state into its own agent."""
+        agent = self.agents[k]
+        for n, p in agent.named_parameters():
+            p.copy_(self.params[n][k])
+        for n, b in agent.named_buffers():
+            b.copy_(self.buffers[n][k])
+        for key, opt in agent.optimizers().items():
+            opt.load_state_dict(_slice_state(self._opts[key].state_dict(), k))
+
+
+def _stack_states(states: list[dict[str, Any]]) -> dict[str, Any]:
+    """One optimiser state from the same optimiser of N agents (moments stacked; the
+    step counts agree: the seeds update in lock-step)."""
+    out: dict[str, Any] = {"param_groups": states[0]["param_groups"], "state": {}}
+    for i, first in states[0]["state"].items():
+        out["state"][i] = {k: (v.clone() if k == "step" else torch.stack([s["state"][i][k]
+                                                                          for s in states]))
+                           for k, v in first.items()}
+    return out
+
+
+def _slice_state(state: dict[str, Any], k: int) -> dict[str, Any]:
+    return {"param_groups": state["param_groups"],
+            "state": {i: {n: (v.clone() if n == "step" else v[k].clone())
+                          for n, v in st.items()} for i, st in state["state"].items()}}
+
+
+def _stack_batches(batches: list[Batch]) -> Batch:
+    return Batch(*[{k: torch.stack([b[f][k] for b in batches]) for k in batches[0][f]}
+                   if isinstance(batches[0][f], dict) else torch.stack([b[f] for b in batches])
+                   for f in range(len(Batch._fields))])
+
+
+class StackedTrainers:
+    """One ``Trainer`` per seed stepped in lock-step, the stack acting and updating."""
+
+    def __init__(self, trainers: list[Trainer], progress: bool = True):
+        self.trainers = trainers
+        self.progress = progress
+        self.stack = SeedStack([t.agent for t in trainers])
+
+    def act(self) -> list[np.ndarray]:
+        """Warm-up actions from each run's own generator, then the stacked policy; seeds at
+        an episode's first step (no previous action) act apart from the others."""
+        if self.trainers[0].warming_up():
+            return [t.act() for t in self.trainers]
+        actions: list[np.ndarray] = [np.empty(0)] * len(self.trainers)
+        for seeds in _by_episode_start(self.trainers):
+            ins = [self.trainers[k].policy_inputs() for k in seeds]
+            obs = {key: torch.stack([i[0][key] for i in ins]) for key in ins[0][0]}
+            prev = None if ins[0][1] is None else torch.stack([i[1] for i in ins])
+            states = [self.trainers[k].act_state for k in seeds]
+            state = None if states[0] is None else torch.stack(states)
+            eps = torch.stack([i[2] for i in ins])
+            sub = None if len(seeds) == len(self.trainers) else seeds
+            with torch.no_grad():
+                a, state = self.stack.stage("explore", obs, prev, state, eps, seeds=sub)
+            a = a.cpu().numpy()
+            for j, k in enumerate(seeds):
+                actions[k] = a[j]
+                self.trainers[k].act_state = None if state is None else state[j]
+        return actions
+
+    def update_round(self) -> None:
+        first = self.trainers[0]
+        for _ in range(first.cfg.train.updates_per_round):
+            batch = _stack_batches([batch_to_torch(t.sample(), first.device)
+                                    for t in self.trainers])
+            logs = self.stack.update(batch)
+            for k, t in enumerate(self.trainers):
+                t.add_logs({n: v[k] for n, v in logs.items()})
+
+    def run(self) -> list[Path]:
+        ts = self.trainers  # started (``Trainer.start``), all at the same step
+        steps = ts[0].cfg.train.steps
+        t0, s0 = time.perf_counter(), ts[0].step
+        label = f"{run_id(ts[0].cfg).rsplit('__seed', 1)[0]} x{len(ts)} seeds"
+        with progress_bar("speed", "ret", enabled=self.progress) as bar:
+            task = bar.add_task(label, total=steps, completed=ts[0].step, speed=0.0,
+                                ret=ts[0].last_return())
+            while ts[0].step < steps:
+                before = ts[0].step
+                done = [t.collect_step(a) for t, a in zip(ts, self.act(), strict=True)]
+                for _ in range(ts[0].rounds_due(before, ts[0].step)):
+                    self.update_round()
+                for k, t in enumerate(ts):
+                    if not done[k]:
+                        continue
+                    validate = t.validate_due(t.step) or t.step >= steps
+                    if validate:  # the seed validates, checkpoints, snapshots as it would alone
+                        self.stack.write_back(k)
+                    t.end_of_episodes(validate)
+                    t.begin_episodes()
+                speed = len(ts) * (ts[0].step - s0) / max(time.perf_counter() - t0, 1e-9)
+                bar.update(task, completed=ts[0].step, speed=speed, ret=ts[0].last_return())
+        for k, t in enumerate(ts):
+            self.stack.write_back(k)
+            t.finish()
+        return [t.run_dir for t in ts]
+
+
+def _by_episode_start(trainers: list[Trainer]) -> list[list[int]]:
+    """Seeds grouped by whether they are at their episode's first step."""
+    first = [k for k, t in enumerate(trainers) if t.t == 0]
+    rest = [k for k, t in enumerate(trainers) if t.t != 0]
+    return [g for g in (first, rest) if g]
+
+
+def train_seeds(cfg: dict[str, Any] | Config, seeds: list[int], out_dir: Path,
+                progress: bool = True, stack: bool | None = None) -> list[Path]:
+    """Train ``cfg`` at each of ``seeds`` in this process, into the run folders that N
+    separate ``train`` calls would fill; finished runs are skipped.
+
+    ``stack``: train them as one vmapped stack (True), one after another (False: the
+    results of N separate runs, bit for bit), or ``None``: stacked on CUDA, one after
+    another on a CPU, where grouped convolutions under vmap lose to the plain ones
+    (``bench/seeds.py``). A stack needs a batchable model and runs at one step (fresh, or
+    snapshots taken together); otherwise the seeds go one after another."""
+    base = as_config(cfg).raw
+    cfgs = [as_config({**base, "seed": int(s)}) for s in seeds]
+    dirs = [Path(out_dir) / run_id(c) for c in cfgs]
+    created = [not d.exists() for d in dirs]
+    try:
+        with ExitStack() as locks:
+            for c, d in zip(cfgs, dirs, strict=True):
+                if run_status(d, c) == "finished":
+                    continue
+                d.mkdir(parents=True, exist_ok=True)
+                locks.enter_context(folder_lock(d, run_id(c),
+                                                echo=lambda m: print(m, file=sys.stderr)))
+            todo = [c for c, d in zip(cfgs, dirs, strict=True) if run_status(d, c) != "finished"]
+            trainers = [Trainer(c, out_dir, progress=progress) for c in todo]
+            for t in trainers:
+                t.start()
+            if stack is None:
+                stack = trainers[0].device.type == "cuda" if trainers else False
+            why = (can_stack(cfgs[0]) if len(trainers) > 1 else None) or (
+                "their snapshots are at different steps"
+                if len({t.step for t in trainers}) > 1 else None)
+            if len(trainers) > 1 and why is None and stack:
+                for t in trainers:
+                    t.write_config(stacked_with=[c.seed for c in todo])
+                StackedTrainers(trainers, progress).run()
+                return dirs
+            if len(trainers) > 1 and stack:
+                print(f"training seeds {', '.join(str(c.seed) for c in todo)} one after "
+                      f"another: {why}", file=sys.stderr)
+            for t in trainers:
+                t.loop()
+    except BaseException:
+        for d, new in zip(dirs, created, strict=True):
+            if new and not (d / "config.json").exists():
+                shutil.rmtree(d, ignore_errors=True)
+        raise
+    return dirs

@@ -1,0 +1,169 @@
+"""Several seeds in one process (``mmbench.seedstack``): each seed of a vmapped stack
+follows the run it would be alone, and writes the files a lone run writes."""
+
+import pandas as pd
+import pytest
+import torch
+from typer.testing import CliRunner
+
+import mmbench.train as T
+from mmbench.cli import app
+from mmbench.config import resolve
+from mmbench.io import load_json
+from mmbench.seedstack import StackedTrainers, can_stack, train_seeds
+
+
+def _cfg(model="concat", critic="state", steps=300, **train):
+    return resolve({"task": {"params": {"image_size": 24, "max_steps": 50}},
+                    "model": {"name": model}, "sac": {"batch_size": 16, "critic_input": critic},
+                    "train": {"steps": steps, "learning_starts": 20, "eval_every": 100,
+                              "eval_episodes": 1, "device": "cpu", "buffer_size": 400,
+                              **train}})
+
+
+def _collect(trainers, stack, until):
+    """Collect and update in lock-step until ``until`` steps (no episode ends before)."""
+    while trainers[0].step < until:
+        before = trainers[0].step
+        if stack is None:
+            trainers[0].collect_step()
+            for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
+                trainers[0].update_round()
+            continue
+        for t, a in zip(trainers, stack.act(), strict=True):
+            t.collect_step(a)
+        for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
+            stack.update_round()
+
+
+def _trainer(cfg, seed, out):
+    t = T.Trainer({**cfg, "seed": seed}, out, progress=False)
+    t.start()
+    return t
+
+
+@pytest.mark.parametrize("model,critic", [
+    ("concat", "state"), ("concat", "latent"), ("metricmm", "state"), ("metricmm", "latent"),
+    ("amdf", "state"), ("coral", "state"), ("gmc", "state"), ("linearcomb", "latent")])
+def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic):
+    cfg = _cfg(model, critic)
+    alone = _trainer(cfg, 1, tmp_path / "alone")
+    _collect([alone], None, 26)  # updates at steps 20 to 26
+    trainers = [_trainer(cfg, s, tmp_path / "stack") for s in (0, 1, 2)]
+    stacked = StackedTrainers(trainers, progress=False)
+    _collect(trainers, stacked, 26)
+    assert alone._n_logged == trainers[1]._n_logged == 7
+    for k in alone._sums:  # the summed losses of the first updates
+        torch.testing.assert_close(trainers[1]._sums[k], alone._sums[k], rtol=1e-5, atol=1e-6)
+    # the actions the policy took while collecting, from seed 1's own generator
+    torch.testing.assert_close(torch.from_numpy(trainers[1].replays[0].action[:26]),
+                               torch.from_numpy(alone.replays[0].action[:26]),
+                               rtol=1e-5, atol=1e-6)
+    for k in range(3):
+        stacked.stack.write_back(k)
+    mine, other = trainers[1].agent.state_dict(), trainers[0].agent.state_dict()
+    gaps = {n: (mine[n] - v).abs().max().item() for n, v in alone.agent.state_dict().items()}
+    assert max(gaps.values()) < 1e-4, max(gaps.items(), key=lambda kv: kv[1])
+    # and the test could fail: another seed's weights are far from seed 1's
+    assert max((other[n] - v).abs().max().item() for n, v in mine.items()) > 1e-2
+    # Adam's moments went back with the weights
+    for name, opt in alone.agent.optimizers().items():
+        a = opt.state_dict()["state"]
+        b = trainers[1].agent.optimizers()[name].state_dict()["state"]
+        for i in a:
+            # float rounding of the batched kernels, against the moment's own scale
+            gap = (b[i]["exp_avg"] - a[i]["exp_avg"]).abs().max()
+            assert gap <= 1e-2 * a[i]["exp_avg"].abs().max() + 1e-9
+            assert float(b[i]["step"]) == float(a[i]["step"]) == 7
+
+
+def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):
+    cfg = _cfg(steps=150)
+    dirs = train_seeds(cfg, [0, 1], tmp_path / "stack", progress=False, stack=True)
+    lone = T.train({**cfg, "seed": 1}, tmp_path / "alone", progress=False)
+    assert [d.name for d in dirs] == ["pendulum-av__concat__seed0", "pendulum-av__concat__seed1"]
+    assert T.run_status(dirs[1], {**cfg, "seed": 1}) == "finished"  # the same config hash
+    assert sorted(p.name for p in dirs[1].iterdir()) == sorted(p.name for p in lone.iterdir())
+    a, b = pd.read_csv(dirs[1] / "log.csv"), pd.read_csv(lone / "log.csv")
+    assert list(a.columns) == list(b.columns)
+    assert a[["step", "episode", "episode_length"]].equals(b[["step", "episode", "episode_length"]])
+    # the first episode after the warm-up carries the mean losses of its updates
+    assert a["critic_loss"].iloc[0] == pytest.approx(b["critic_loss"].iloc[0], rel=1e-4)
+    ca = torch.load(dirs[1] / "checkpoint_final.pt", weights_only=False)
+    cb = torch.load(lone / "checkpoint_final.pt", weights_only=False)
+    assert ca.keys() == cb.keys() and ca["agent"].keys() == cb["agent"].keys()
+    assert ca["step"] == cb["step"] == 150
+    meta = load_json(dirs[1] / "config.json")
+    assert meta["stacks"] == [{"from_step": 0, "seeds": [0, 1]}]
+    assert "stacks" not in load_json(lone / "config.json")
+
+
+def test_on_a_cpu_seeds_train_one_after_another_by_default_bit_for_bit(tmp_path):
+    cfg = _cfg(steps=60)
+    dirs = train_seeds(cfg, [0, 1], tmp_path / "both", progress=False)
+    lone = T.train({**cfg, "seed": 1}, tmp_path / "alone", progress=False)
+    a = torch.load(dirs[1] / "checkpoint_final.pt", weights_only=False)["agent"]
+    b = torch.load(lone / "checkpoint_final.pt", weights_only=False)["agent"]
+    assert all(torch.equal(a[n], b[n]) for n in a)
+    assert "stacks" not in load_json(dirs[1] / "config.json")
+
+
+def test_a_model_that_cannot_stack_trains_its_seeds_one_after_another_unchanged(tmp_path,
+                                                                                capsys):
+    cfg = _cfg("curl", steps=60)
+    assert "random" in can_stack(T.as_config(cfg))
+    dirs = train_seeds(cfg, [0, 1], tmp_path / "both", progress=False, stack=True)
+    assert "one after another" in capsys.readouterr().err
+    for seed, d in zip((0, 1), dirs, strict=True):  # each run owns its generators
+        lone = T.train({**cfg, "seed": seed}, tmp_path / f"alone{seed}", progress=False)
+        a = torch.load(d / "checkpoint_final.pt", weights_only=False)["agent"]
+        b = torch.load(lone / "checkpoint_final.pt", weights_only=False)["agent"]
+        assert all(torch.equal(a[n], b[n]) for n in a)
+
+
+def _final(monkeypatch, cfg, out, crash_seed=None):
+    """Train seeds 0 and 1 stacked, optionally crashing right after ``crash_seed``'s
+    second snapshot, then rerun; the final checkpoints' weights per seed."""
+    real_end = T.Trainer.end_of_episodes
+    left = {"n": 2}
+
+    def end_of_episodes(self, validate):
+        row = real_end(self, validate)
+        if self.cfg.seed == crash_seed and validate and self.resume_path.exists():
+            left["n"] -= 1
+            if left["n"] == 0:
+                raise KeyboardInterrupt
+        return row
+
+    monkeypatch.setattr(T.Trainer, "end_of_episodes", end_of_episodes)
+    if crash_seed is not None:
+        with pytest.raises(KeyboardInterrupt):
+            train_seeds(cfg, [0, 1], out, progress=False, stack=True)
+        assert all((d / "resume.pt").exists() for d in out.iterdir())
+    dirs = train_seeds(cfg, [0, 1], out, progress=False, stack=True)
+    return [torch.load(d / "checkpoint_final.pt", weights_only=False)["agent"] for d in dirs]
+
+
+def test_an_interrupted_stack_resumes_stacked_and_ends_exactly_as_an_uninterrupted_one(
+        tmp_path, monkeypatch, capsys):
+    cfg = _cfg(steps=250)
+    whole = _final(monkeypatch, cfg, tmp_path / "whole")
+    cut = _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=1)  # both at one step
+    assert "one after another" not in capsys.readouterr().err
+    for a, b in zip(whole, cut, strict=True):
+        assert all(torch.equal(a[n], b[n]) for n in a)
+
+
+def test_snapshots_at_different_steps_finish_one_after_another(tmp_path, monkeypatch, capsys):
+    cfg = _cfg(steps=250)
+    _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=0)  # seed 1 is one snapshot behind
+    assert "snapshots are at different steps" in capsys.readouterr().err
+    for d in (tmp_path / "cut").iterdir():
+        assert T.is_finished(d) and not (d / "resume.pt").exists()
+
+
+@pytest.mark.parametrize("bad", ["0,0", "a,1", "-1", ","])
+def test_bad_seeds_are_one_line_and_exit_2(tmp_path, bad):
+    r = CliRunner().invoke(app, ["train", "--seeds", bad, "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and r.output.count("\n") == 1 and "--seeds" in r.output
+    assert not (tmp_path / "o").exists()

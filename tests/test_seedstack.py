@@ -1,6 +1,8 @@
 """Several seeds in one process (``mmbench.seedstack``): each seed of a vmapped stack
 follows the run it would be alone, and writes the files a lone run writes."""
 
+import copy
+
 import pandas as pd
 import pytest
 import torch
@@ -167,3 +169,31 @@ def test_bad_seeds_are_one_line_and_exit_2(tmp_path, bad):
     r = CliRunner().invoke(app, ["train", "--seeds", bad, "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and r.output.count("\n") == 1 and "--seeds" in r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_a_suite_with_stack_seeds_trains_each_models_seeds_as_one_stack(tmp_path):
+    from mmbench.suite import load_suite, plan_suite, run_suite
+    from mmbench.suite.backends import RayBackend
+    from mmbench.suite.units import SeedGroup, group_seeds
+    from tests.helpers import tiny_suite
+
+    p = tiny_suite(tmp_path, '["gaussian"]', "[0.0]")
+    p.write_text(p.read_text().replace('models = ["metricmm", "concat"]\nseeds = [0]',
+                                       'models = ["concat"]\nseeds = [0, 1]\n'
+                                       'stack_seeds = true'))
+    plan = plan_suite(load_suite(p))
+    groups = group_seeds(plan.train)
+    assert len(groups) == 1 and isinstance(groups[0], SeedGroup)
+    assert groups[0].name == "pendulum-av__concat__seeds0-1"
+    spec = copy.deepcopy(groups[0].spec())
+    spec["members"][0]["cfg"]["train"]["device"] = "cuda"  # one GPU share for the stack
+    assert RayBackend(gpus_per_run=0.5).resources(spec, 1)["num_gpus"] == 0.5
+    run_suite(p)
+    for u in plan.train:
+        assert u.done()
+        assert load_json(u.run_dir / "config.json")["stacks"][0]["seeds"] == [0, 1]
+    assert all(c.done() for c in plan.cells)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(p.read_text().replace("stack_seeds = true", 'stack_seeds = "yes"'))
+    with pytest.raises(ValueError, match="suite.stack_seeds"):
+        load_suite(bad)

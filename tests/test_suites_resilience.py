@@ -120,10 +120,11 @@ def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path):
     suite = tiny_suite(tmp_path, fams, episodes=2, steps=300)
     plan = plan_suite(load_suite(suite))
     killed: list[int] = []
+    over = threading.Event()
 
     def kill_a_worker() -> None:  # SIGKILL the Ray worker training a run, once
-        deadline = time.time() + 120
-        while time.time() < deadline and not killed:
+        # no deadline but the suite's end: Ray's niced workers start late on a loaded machine
+        while not over.is_set() and not killed:
             for u in plan.train:
                 if (u.run_dir / "resume.pt").exists():
                     pid = read_holder(u.lock).get("pid")
@@ -138,6 +139,7 @@ def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path):
         t = threading.Thread(target=kill_a_worker, daemon=True)
         t.start()
         run_suite(suite, backend="ray")
+        over.set()
         t.join(1)
     finally:
         ray.shutdown()

@@ -61,7 +61,9 @@ class LocalBackend:
 
 
 def _wants_gpu(spec: dict[str, Any], cluster_gpus: float) -> bool:
-    cfg = (spec["cfg"] if spec["kind"] == "train" else spec["run"]["cfg"])
+    if spec["kind"] == "train_seeds":
+        spec = spec["members"][0]
+    cfg = spec["cfg"] if spec["kind"] == "train" else spec["run"]["cfg"]
     device = cfg["train"]["device"]
     return device == "cuda" or (device == "auto" and cluster_gpus > 0)
 
@@ -106,7 +108,8 @@ class RayBackend:
         evaluates on CUDA."""
         g = 0.0
         if _wants_gpu(spec, cluster_gpus):
-            g = self.gpus_per_run if spec["kind"] == "train" else self.gpus_per_cell
+            # a seed group is one process, its stack on one share of a device
+            g = self.gpus_per_cell if spec["kind"] == "eval" else self.gpus_per_run
         return {"num_cpus": 1, "num_gpus": g}
 
     def run(self, specs: list[dict[str, Any]], on_done: Progress) -> list[Outcome]:

@@ -6,7 +6,7 @@ overrides of every run, and one or more evaluation grids::
     include = "mujoco.toml"      # optional: start from another suite (path relative to
                                  # this file; a list is applied in order), then override
     [suite]      name, tasks, models, seeds, jobs, out, results, report,
-                 gpus_per_run, gpus_per_cell
+                 gpus_per_run, gpus_per_cell, stack_seeds
     [task.params] [train] [sac] [model] [corruption]   overrides of mmbench/config.py
     [[variants]] name = "...", optionally models = [...] (a variant of those only), plus
                  overrides (e.g. task.params.sigma = 0.5, train.corruption.level = 0.5)
@@ -45,6 +45,8 @@ SUITE_KEYS = {
     "report": "report path (default reports/<name>.md)",
     "gpus_per_run": "GPUs a CUDA training unit asks of Ray (fractions share a device)",
     "gpus_per_cell": "GPUs a CUDA evaluation unit asks of Ray",
+    "stack_seeds": "train each (task, variant, model)'s seeds in one process as one vmapped "
+                   "stack (mmbench.seedstack; pays on CUDA, not on a CPU)",
 }
 EVAL_DEFAULTS: dict[str, Any] = {
     "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
@@ -89,6 +91,7 @@ class Suite:
     gpus_per_run: float = 1.0
     gpus_per_cell: float = 0.25
     files: list[Path] = field(default_factory=list)  # this file and what it includes
+    stack_seeds: bool = False
 
 
 # -- reading and merging -------------------------------------------------------------------
@@ -317,7 +320,10 @@ def load_suite(path: Path | str) -> Suite:
     for k, v in (("gpus_per_run", gpr), ("gpus_per_cell", gpc)):
         if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v:
             raise SuiteError(path, f"suite.{k}", f"{v!r}: must be a number > 0 (e.g. 0.25)")
+    stack = s.get("stack_seeds", False)
+    if not isinstance(stack, bool):
+        raise SuiteError(path, "suite.stack_seeds", f"{stack!r}: valid choices: true, false")
     return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
                  Path(s.get("results", f"results/{name}")),
                  Path(s.get("report", f"reports/{name}.md")), jobs,
-                 str(s.get("description", "")), float(gpr), float(gpc), files)
+                 str(s.get("description", "")), float(gpr), float(gpc), files, stack)

@@ -22,6 +22,8 @@ from mmbench.suite.units import (
     EvalUnit,
     TrainUnit,
     describe_holder,
+    group_seeds,
+    held,
     is_held,
     read_failure,
     run_dir_for,
@@ -154,7 +156,7 @@ def dry_run_text(path: Path) -> str:
 # -- running -------------------------------------------------------------------------------
 
 def _wait_free(units: list[TrainUnit | EvalUnit]) -> None:
-    while any(is_held(u.lock) is not None for u in units):
+    while any(held(u) is not None for u in units):
         time.sleep(POLL_S)
 
 
@@ -165,7 +167,7 @@ def _stage(units: list[TrainUnit | EvalUnit], backend, label: str, console
     from mmbench.progress import progress_bar
     failures: list[dict[str, Any]] = []
     pending = [u for u in units if not u.done()]
-    others = [(u, h) for u in pending if (h := is_held(u.lock)) is not None]
+    others = [(u, h) for u in pending if (h := held(u)) is not None]
     if others:
         who = sorted({describe_holder(h) for _, h in others})
         console.print(f"{label}: another runner ({'; '.join(who)}) is working on "
@@ -271,7 +273,8 @@ def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = 
     done = sum(u.done() for u in plan.train)
     console.print(f"suite [bold]{suite.name}[/]: {len(plan.train)} runs ({done} already "
                   f"trained), {len(plan.cells)} cells; {be.describe()}", highlight=False)
-    failures = _stage(plan.train, be, "train", console)
+    runs = group_seeds(plan.train) if suite.stack_seeds else plan.train
+    failures = _stage(runs, be, "train", console)
     ready = {u.run_dir for u in plan.train if u.done()}
     cells = [c for c in plan.cells if c.run.run_dir in ready]
     console.print(f"evaluating {sum(not c.done() for c in cells)} cell(s)"

@@ -23,6 +23,7 @@ import os
 import socket
 import time
 import traceback
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,18 +103,64 @@ class TrainUnit:
         except (IndexError, ValueError):
             return ""
 
-    def run(self) -> None:
-        from mmbench.train import train
+    def prepare(self) -> None:
+        """Clear what would stop ``train`` from continuing or starting this run."""
         if self.recorded() == {}:  # killed while train() wrote it: it rewrites it
             (self.run_dir / "config.json").unlink()
         if self.state() == "stale":  # keep the old run beside, train this version afresh
             meta = self.recorded() or {}
             aside = self.run_dir.with_name(f"{self.run_dir.name}.v{meta.get('version')}")
             os.replace(self.run_dir, aside)
+
+    def run(self) -> None:
+        from mmbench.train import train
+        self.prepare()
         train(self.cfg, self.run_dir.parent, progress=False)
 
     def spec(self) -> dict[str, Any]:
         return {"kind": "train", "cfg": self.cfg, "run_dir": str(self.run_dir)}
+
+
+@dataclass
+class SeedGroup:
+    """The training runs of one (task, variant, model) at several seeds, trained in one
+    process as one vmapped stack (``suite.stack_seeds``); claimed, done and failed as
+    its runs are."""
+
+    members: list[TrainUnit]
+    kind: str = "train_seeds"
+
+    @property
+    def name(self) -> str:
+        first = self.members[0].name.rsplit("__seed", 1)[0]
+        return f"{first}__seeds{'-'.join(str(m.cfg['seed']) for m in self.members)}"
+
+    @property
+    def key(self) -> str:
+        return _digest([m.key for m in self.members])
+
+    def done(self) -> bool:
+        return all(m.done() for m in self.members)
+
+    def run(self) -> None:
+        from mmbench.seedstack import train_seeds
+        todo = [m for m in self.members if not m.done()]
+        for m in todo:
+            m.prepare()
+        train_seeds(todo[0].cfg, [m.cfg["seed"] for m in todo], todo[0].run_dir.parent,
+                    progress=False, stack=True)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "train_seeds", "members": [m.spec() for m in self.members]}
+
+
+def group_seeds(units: list[TrainUnit]) -> list[TrainUnit | SeedGroup]:
+    """Training units that differ only in their seed, as one ``SeedGroup`` each."""
+    groups: dict[str, list[TrainUnit]] = {}
+    for u in units:
+        groups.setdefault(config_hash({**u.cfg, "seed": 0}) + str(u.run_dir.parent),
+                          []).append(u)
+    return [g[0] if len(g) == 1 else SeedGroup(g) for g in groups.values()]
 
 
 def cell_file_name(run_id: str, corruption: str, mods: int, persist: int, modality: str,
@@ -218,10 +265,12 @@ class EvalUnit:
                 "results": str(self.results)}
 
 
-def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit:
+def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit | SeedGroup:
     """Units travel to workers as plain dicts (picklable, readable in Ray's dashboard)."""
     if spec["kind"] == "train":
         return TrainUnit(spec["cfg"], Path(spec["run_dir"]))
+    if spec["kind"] == "train_seeds":
+        return SeedGroup([TrainUnit(m["cfg"], Path(m["run_dir"])) for m in spec["members"]])
     s = dict(spec)
     run = unit_from_spec(s.pop("run"))
     s.pop("kind")
@@ -304,6 +353,14 @@ def read_failure(unit: TrainUnit | EvalUnit) -> dict[str, Any] | None:
     return rec if rec.get("key") == unit.key else None
 
 
+def held(unit: TrainUnit | EvalUnit | SeedGroup) -> dict[str, Any] | None:
+    """The record of another process holding the unit (any run of a seed group)."""
+    for part in (unit.members if isinstance(unit, SeedGroup) else [unit]):
+        if (h := is_held(part.lock)) is not None:
+            return h
+    return None
+
+
 def describe_holder(h: dict[str, Any]) -> str:
     since = time.strftime("%H:%M:%S", time.localtime(h["since"])) if "since" in h else "?"
     return f"pid {h.get('pid', '?')} on {h.get('host', '?')}, since {since}"
@@ -318,20 +375,26 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
         torch.set_num_threads(threads)
     unit = unit_from_spec(spec)
     out: dict[str, Any] = {"name": unit.name, "kind": unit.kind}
-    with Claim(unit.lock) as claim:
-        if not claim.acquired:
-            return {**out, "outcome": "busy", "holder": claim.holder}
+    # a seed group is claimed, failed and cleared as each of its runs
+    parts = unit.members if isinstance(unit, SeedGroup) else [unit]
+    with ExitStack() as stack:
+        for part in parts:
+            claim = stack.enter_context(Claim(part.lock))
+            if not claim.acquired:
+                return {**out, "outcome": "busy", "holder": claim.holder}
         if unit.done():
             return {**out, "outcome": "done"}
         try:
-            unit.run() if unit.kind == "train" else unit.run_eval()
+            unit.run_eval() if isinstance(unit, EvalUnit) else unit.run()
         except Exception as e:  # noqa: BLE001 - recorded for `mmbench status`
             tail = traceback.format_exc().strip().splitlines()[-FAILED_TAIL:]
-            rec = {"key": unit.key, "error": f"{type(e).__name__}: {e}", "tail": tail,
-                   **holder_info()}
-            tmp = failed_path(unit).with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(rec))
-            os.replace(tmp, failed_path(unit))
+            for part in parts:
+                rec = {"key": part.key, "error": f"{type(e).__name__}: {e}", "tail": tail,
+                       **holder_info()}
+                tmp = failed_path(part).with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_text(json.dumps(rec))
+                os.replace(tmp, failed_path(part))
             return {**out, "outcome": "failed", "error": rec["error"]}
-        failed_path(unit).unlink(missing_ok=True)
+        for part in parts:
+            failed_path(part).unlink(missing_ok=True)
         return {**out, "outcome": "ran"}

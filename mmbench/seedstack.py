@@ -249,40 +249,58 @@ def train_seeds(cfg: dict[str, Any] | Config, seeds: list[int], out_dir: Path,
     another on a CPU, where grouped convolutions under vmap lose to the plain ones
     (``bench/seeds.py``). A stack needs a batchable model and runs at one step (fresh, or
     snapshots taken together); otherwise the seeds go one after another."""
+    from mmbench.agent import pick_device
+    from mmbench.train import train
+
     base = as_config(cfg).raw
     cfgs = [as_config({**base, "seed": int(s)}) for s in seeds]
     dirs = [Path(out_dir) / run_id(c) for c in cfgs]
+    todo = [c for c, d in zip(cfgs, dirs, strict=True) if run_status(d, c) != "finished"]
+    if stack is None:
+        stack = pick_device(cfgs[0].train.device).type == "cuda"
+    why = can_stack(cfgs[0]) if stack and len(todo) > 1 else None
+    if stack and len(todo) > 1 and why is None:
+        why = _train_stacked(todo, Path(out_dir), progress)
+        if why is None:
+            return dirs
+    if why is not None:
+        print(f"training seeds {', '.join(str(c.seed) for c in todo)} one after another: "
+              f"{why}", file=sys.stderr)
+    for c in todo:  # one at a time: one replay buffer in memory at once
+        train(c, out_dir, progress)
+    return dirs
+
+
+def _train_stacked(todo: list[Config], out_dir: Path, progress: bool) -> str | None:
+    """Lock, build and start every run, then train them as one stack; returns why not
+    (the runs left for one after another) when their snapshots are at different steps."""
+    dirs = [out_dir / run_id(c) for c in todo]
     created = [not d.exists() for d in dirs]
     try:
         with ExitStack() as locks:
-            for c, d in zip(cfgs, dirs, strict=True):
-                if run_status(d, c) == "finished":
-                    continue
+            for c, d in zip(todo, dirs, strict=True):
                 d.mkdir(parents=True, exist_ok=True)
                 locks.enter_context(folder_lock(d, run_id(c),
                                                 echo=lambda m: print(m, file=sys.stderr)))
-            todo = [c for c, d in zip(cfgs, dirs, strict=True) if run_status(d, c) != "finished"]
+            todo = [c for c, d in zip(todo, dirs, strict=True) if run_status(d, c) != "finished"]
             trainers = [Trainer(c, out_dir, progress=progress) for c in todo]
             for t in trainers:
                 t.start()
-            if stack is None:
-                stack = trainers[0].device.type == "cuda" if trainers else False
-            why = (can_stack(cfgs[0]) if len(trainers) > 1 else None) or (
-                "their snapshots are at different steps"
-                if len({t.step for t in trainers}) > 1 else None)
-            if len(trainers) > 1 and why is None and stack:
+            if len(trainers) < 2:  # the others were finished by the process we waited for
                 for t in trainers:
-                    t.write_config(stacked_with=[c.seed for c in todo])
-                StackedTrainers(trainers, progress).run()
-                return dirs
-            if len(trainers) > 1 and stack:
-                print(f"training seeds {', '.join(str(c.seed) for c in todo)} one after "
-                      f"another: {why}", file=sys.stderr)
+                    t.loop()
+                return None
+            if len({t.step for t in trainers}) > 1:
+                for t in trainers:
+                    t.writer.close()
+                    t.close()
+                return "their snapshots are at different steps"
             for t in trainers:
-                t.loop()
+                t.write_config(stacked_with=[c.seed for c in todo])
+            StackedTrainers(trainers, progress).run()
+            return None
     except BaseException:
         for d, new in zip(dirs, created, strict=True):
             if new and not (d / "config.json").exists():
                 shutil.rmtree(d, ignore_errors=True)
         raise
-    return dirs

@@ -32,7 +32,8 @@ from torch.utils._pytree import tree_flatten, tree_unflatten
 from mmbench.agent import batch_to_torch
 from mmbench.config import Config, as_config
 from mmbench.io import folder_lock
-from mmbench.models.base import Batch
+from mmbench.models import MODELS
+from mmbench.models.base import Batch, FusionModel
 from mmbench.models.encoders import CNNEncoder
 from mmbench.progress import progress_bar
 from mmbench.sac import SAC, sac_update
@@ -43,11 +44,11 @@ __all__ = ["SeedStack", "can_stack", "train_seeds"]
 
 def can_stack(cfg: Config) -> str | None:
     """Why runs of this config cannot share a stack (``None``: they can)."""
-    from mmbench.models import MODELS
-
     model = MODELS.get(cfg.model.name)
     if not model.batchable:
         return f"model '{cfg.model.name}' draws random numbers inside its update"
+    if model.after_update is not FusionModel.after_update:
+        return f"model '{cfg.model.name}' edits its parameters after each update"
     if cfg.train.envs != 1:
         return "train.envs > 1 (copies step out of lock-step with the other seeds)"
     if cfg.train.compile:
@@ -76,12 +77,10 @@ class SeedStack:
         self.buffers = {n: torch.stack([dict(a.named_buffers())[n] for a in agents])
                         for n, _ in first.named_buffers()}
         names = {id(p): n for n, p in first.named_parameters()}
-        self._opt_names: dict[str, list[str]] = {}
         self._opts: dict[str, torch.optim.Optimizer] = {}
-        for key, opt in first.optimizers().items():
-            self._opt_names[key] = [names[id(p)] for p in opt.param_groups[0]["params"]]
-            self._opts[key] = type(opt)([self.params[n] for n in self._opt_names[key]],
-                                        **opt.defaults)
+        for key, opt in first.optimizers().items():  # the same optimisers, on the stacks
+            stacked = [self.params[names[id(p)]] for p in opt.param_groups[0]["params"]]
+            self._opts[key] = type(opt)(stacked, **opt.defaults)
             self._opts[key].load_state_dict(_stack_states([a.optimizers()[key].state_dict()
                                                            for a in agents]))
 

@@ -1,0 +1,283 @@
+"""Evaluation throughput against raw env stepping, per task, as ratios in one run.
+
+    python bench/evaluate.py [--tasks pendulum-av mujoco/Hopper-v5 fetch/Slide-v4]
+        [--size 32] [--model metricmm] [--episodes 10] [--batch 10] [--repeats 3]
+        [--level 0.5] [--threads 1] [--runs /tmp/mmbench-bench-evaluate] [--baseline]
+
+For each task, in one process and interleaved repeat by repeat (same machine load), it
+times, in environment steps per second:
+
+- ``raw``: the task as the evaluator builds it (``make_env``, frame stack, no background
+  mask for ``gaussian``), one env, uniform random actions from a seeded generator,
+  ``episodes`` episodes (reset with each episode's seed); env construction not included;
+- ``run_episodes clean`` / ``run_episodes gX``: ``mmbench.agent.run_episodes`` of a
+  freshly built agent (``build_agent(..., train=False)``, untrained) on ``batch``
+  ``CorruptionWrapper`` envs side by side, ``episodes`` episodes, gaussian at level 0 and
+  at ``--level``; envs built before the clock starts;
+- ``evaluate``: ``mmbench.evaluate.evaluate_run`` (the whole of ``mmbench evaluate`` for
+  one run: env and agent construction, checkpoint loading, both levels, the Parquet cell)
+  on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
+  counted from the returned lengths;
+- with ``--baseline``: the same two loops as written before this bench's changes
+  (``baseline_run_episodes`` below, a frozen copy), for a before/after ratio in one run;
+- with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
+  under the ``CorruptionWrapper``, random actions: raw + the wrapper), ``forward only``
+  (the model's batched ``act`` + the actor on one fixed batch of ``batch`` observations,
+  counted as ``batch`` steps per forward), ``run_episodes bare`` (the loop on envs
+  without the wrapper), and two what-ifs that change code this bench does not own:
+  ``what-if no rng at 0`` (the wrapper at level 0 without the per-step seeded generator,
+  which level 0 never draws from: ``schedule.stream_rng`` patched for that row only) and
+  ``what-if batch N`` (``run_episodes`` clean with ``--whatif-batch`` envs side by side:
+  fewer forwards per step, but batch-size-dependent float rounding changes the returns).
+
+Ratios are against ``raw`` of the same repeat set (medians of ``--repeats``); the first
+repeat of every variant is a warm-up and is dropped. Compare the rows of one run, never
+figures across runs: the 2-vCPU machine this project uses is shared and varies by 2x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mmbench.agent import build_agent, corrupted_counts, episode_seed, obs_to_torch, run_episodes
+from mmbench.config import resolve
+from mmbench.corruptions import CORRUPTIONS, params_for
+from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.evaluate import evaluate_run
+from mmbench.tasks import make_env, task_suite
+
+FAMILY = "gaussian"
+
+
+def task_params(task: str, size: int) -> dict[str, Any]:
+    params: dict[str, Any] = {"image_size": size}
+    if task.startswith(("mujoco/", "fetch/")):
+        params["quality"] = "fast"
+    if task.startswith("fetch/"):
+        params["points"] = 256
+    return params
+
+
+def config(task: str, size: int, model: str) -> dict[str, Any]:
+    return resolve({"task": {"name": task, "params": task_params(task, size)},
+                    "model": {"name": model}, "sac": {"batch_size": 16},
+                    "train": {"device": "cpu", "steps": 300, "learning_starts": 100,
+                              "eval_every": 300, "eval_episodes": 1, "threads": 1}})
+
+
+def raw_steps(env, episodes: int, seed: int = 0) -> int:
+    """Uniform random actions, one env, ``episodes`` episodes: the steps taken."""
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    steps = 0
+    for i in range(episodes):
+        env.reset(seed=episode_seed(seed, i))
+        done = False
+        while not done:
+            _, _, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
+            steps += 1
+            done = term or trunc
+    return steps
+
+
+def baseline_run_episodes(agent, envs, episodes: int, eval_seed: int,
+                          first_episode: int = 0) -> list[dict[str, Any]]:
+    """``run_episodes`` as it was before ``bench/evaluate.py`` (commit 8799a9b): the
+    before of the before/after ratio."""
+    device = agent.device
+    model = agent.model
+    out: list[dict[str, Any]] = []
+    agent.eval()
+    try:
+        for start in range(first_episode, first_episode + episodes, len(envs)):
+            ids = list(range(start, min(start + len(envs), first_episode + episodes)))
+            active = envs[: len(ids)]
+            obs_list = [e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})[0]
+                        for e, i in zip(active, ids, strict=True)]
+            ret = np.zeros(len(ids))
+            length = np.zeros(len(ids), np.int64)
+            done = np.zeros(len(ids), bool)
+            state = model.initial_state()
+            prev_a = None
+            while not done.all():
+                obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+                with torch.no_grad():
+                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state,
+                                             evaluate=True)
+                    act_t = agent.actor.deterministic(feats)
+                actions = act_t.cpu().numpy()
+                prev_a = act_t
+                for j, e in enumerate(active):
+                    if done[j]:
+                        continue
+                    o, r, term, trunc, _ = e.step(actions[j])
+                    obs_list[j] = o
+                    ret[j] += r
+                    length[j] += 1
+                    done[j] = term or trunc
+            for j, i in enumerate(ids):
+                out.append({"episode": i, "return": float(ret[j]), "length": int(length[j]),
+                            "corrupted": corrupted_counts(active[j])})
+    finally:
+        agent.train()
+    return out
+
+
+def wrapper_steps(env, episodes: int, seed: int = 0) -> int:
+    """Like ``raw_steps`` through a ``CorruptionWrapper`` (episode index passed)."""
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    steps = 0
+    for i in range(episodes):
+        env.reset(seed=episode_seed(seed, i), options={"episode": i})
+        done = False
+        while not done:
+            _, _, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
+            steps += 1
+            done = term or trunc
+    return steps
+
+
+def forward_steps(agent, obs: dict[str, np.ndarray], forwards: int) -> int:
+    """``forwards`` batched forwards of one fixed batch, each counted as a batch of steps."""
+    model, state, prev = agent.model, agent.model.initial_state(), None
+    agent.eval()
+    for _ in range(forwards):
+        with torch.no_grad():
+            feats, state = model.act(obs_to_torch(obs, agent.device), prev, state,
+                                     evaluate=True)
+            prev = agent.actor.deterministic(feats)
+        prev.cpu().numpy()
+    agent.train()
+    return forwards * len(next(iter(obs.values())))
+
+
+def tiny_run(cfg: dict[str, Any], runs: Path) -> Path:
+    """A 300-step run of the task, trained once into ``runs`` (reused afterwards)."""
+    from mmbench.train import train
+    return train(cfg, runs, progress=False)
+
+
+def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
+    cfg = config(task, args.size, args.model)
+    dev = torch.device("cpu")
+    params = params_for(task_suite(task), FAMILY, {})
+    masks = CORRUPTIONS.get(FAMILY).needs_background
+    run_dir = tiny_run(cfg, Path(args.runs) / task.replace("/", "-"))
+
+    raw_env = make_env(cfg["task"], masks)
+    n_envs = min(args.batch, args.episodes)
+
+    def wrapped(level: float) -> list:
+        return [CorruptionWrapper(make_env(cfg["task"], masks), FAMILY, level, 1, 1, params,
+                                  seed=0) for _ in range(n_envs)]
+
+    clean, noisy = wrapped(0.0), wrapped(args.level)
+    torch.manual_seed(0)
+    agent = build_agent(cfg, clean[0], dev, train=False)
+
+    def loop(fn, envs):
+        return lambda: sum(r["length"] for r in fn(agent, envs, args.episodes, 0))
+
+    def full(levels):
+        def go() -> int:
+            with tempfile.TemporaryDirectory() as tmp:
+                df = evaluate_run(run_dir, FAMILY, 1, levels, args.episodes, results=Path(tmp),
+                                  device="cpu", batch=args.batch)
+            return int(df["length"].sum())
+        return go
+
+    g = f"g{args.level:g}"
+    variants = {"raw": lambda: raw_steps(raw_env, args.episodes),
+                "run_episodes clean": loop(run_episodes, clean),
+                f"run_episodes {g}": loop(run_episodes, noisy)}
+    if args.baseline:
+        variants["baseline clean"] = loop(baseline_run_episodes, clean)
+        variants[f"baseline {g}"] = loop(baseline_run_episodes, noisy)
+    if args.breakdown:
+        import mmbench.corruptions.schedule as schedule
+
+        one_clean, one_noisy = wrapped(0.0)[0], wrapped(args.level)[0]
+        bare = [make_env(cfg["task"], masks) for _ in range(n_envs)]
+        extra = [one_clean, one_noisy, *bare]
+        first = [e.reset(seed=episode_seed(0, i))[0] for i, e in enumerate(clean)]
+        batch_obs = {k: np.stack([o[k] for o in first]) for k in first[0]}
+        # as many forwards as run_episodes makes: one per step of each batch of episodes
+        forwards = raw_steps(raw_env, 1) * -(-args.episodes // n_envs)
+
+        def no_rng() -> int:  # level 0 never draws: a shared generator stands in
+            real, shared = schedule.stream_rng, np.random.default_rng(0)
+            schedule.stream_rng = lambda *a: shared
+            try:
+                return wrapper_steps(one_clean, args.episodes)
+            finally:
+                schedule.stream_rng = real
+
+        variants["wrapper clean"] = lambda: wrapper_steps(one_clean, args.episodes)
+        variants[f"wrapper {g}"] = lambda: wrapper_steps(one_noisy, args.episodes)
+        variants["forward only"] = lambda: forward_steps(agent, batch_obs, forwards)
+        variants["run_episodes bare"] = loop(run_episodes, bare)
+        variants["what-if no rng at 0"] = no_rng
+        if args.whatif_batch:
+            wide = [CorruptionWrapper(make_env(cfg["task"], masks), FAMILY, 0.0, 1, 1, params,
+                                      seed=0) for _ in range(args.whatif_batch)]
+            extra += wide
+            variants[f"what-if batch {args.whatif_batch}"] = (
+                lambda: sum(r["length"] for r in run_episodes(agent, wide,
+                                                              args.whatif_episodes, 0)))
+    variants[f"evaluate 0+{args.level:g}"] = full([0.0, args.level])
+
+    rates: dict[str, list[float]] = {n: [] for n in variants}
+    for i in range(args.repeats + 1):
+        for name, fn in variants.items():
+            t = time.perf_counter()
+            steps = fn()
+            dt = time.perf_counter() - t
+            if i:  # the first round warms up (allocator, lazy imports, GL contexts)
+                rates[name].append(steps / dt)
+    for e in (raw_env, *clean, *noisy, *(extra if args.breakdown else [])):
+        e.close()
+    return {n: float(np.median(v)) for n, v in rates.items()}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--tasks", nargs="+", default=["pendulum-av"])
+    p.add_argument("--size", type=int, default=32, help="image size of every task")
+    p.add_argument("--model", default="metricmm")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per timed loop")
+    p.add_argument("--batch", type=int, default=10, help="envs side by side (evaluate's)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--level", type=float, default=0.5, help="gaussian level of the noisy rows")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--runs", default=str(Path(tempfile.gettempdir()) / "mmbench-bench-evaluate"),
+                   help="where the tiny trained runs are kept")
+    p.add_argument("--baseline", action="store_true",
+                   help="also time the loop as it was before this bench's changes")
+    p.add_argument("--breakdown", action="store_true", help="where the time goes (see above)")
+    p.add_argument("--whatif-batch", type=int, default=0,
+                   help="with --breakdown: run_episodes clean with this many envs side by side")
+    p.add_argument("--whatif-episodes", type=int, default=50,
+                   help="episodes of the what-if batch row")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"evaluation vs raw stepping, {args.model} (untrained for run_episodes, 300-step "
+          f"run for evaluate), image {args.size}, {args.episodes} episodes, {args.batch} envs "
+          f"side by side, torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
+          f"median of {args.repeats} (+1 warm-up)")
+    print(f"{'task':<20}{'variant':<22}{'steps/s':>10}{'vs raw':>9}")
+    for task in args.tasks:
+        res = bench_task(task, args)
+        for name, rate in res.items():
+            print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -28,7 +28,9 @@ times, in environment steps per second:
   ``what-if no rng at 0`` (the wrapper at level 0 without the per-step seeded generator,
   which level 0 never draws from: ``schedule.stream_rng`` patched for that row only) and
   ``what-if batch N`` (``run_episodes`` clean with ``--whatif-batch`` envs side by side:
-  fewer forwards per step, but batch-size-dependent float rounding changes the returns).
+  fewer forwards per step, but batch-size-dependent float rounding changes the returns),
+  and ``build N envs (s)``: seconds to construct the ``batch`` envs ``evaluate_run``
+  builds per cell (a GL context each on MuJoCo and Fetch).
 
 Ratios are against ``raw`` of the same repeat set (medians of ``--repeats``); the first
 repeat of every variant is a warm-up and is dropped. Compare the rows of one run, never
@@ -235,6 +237,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
     variants[f"evaluate 0+{args.level:g}"] = full([0.0, args.level])
 
     rates: dict[str, list[float]] = {n: [] for n in variants}
+    build: list[float] = []
     for i in range(args.repeats + 1):
         for name, fn in variants.items():
             t = time.perf_counter()
@@ -242,9 +245,19 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
             dt = time.perf_counter() - t
             if i:  # the first round warms up (allocator, lazy imports, GL contexts)
                 rates[name].append(steps / dt)
+        if args.breakdown:  # what evaluate_run builds before its first step
+            t = time.perf_counter()
+            built = [make_env(cfg["task"], masks) for _ in range(n_envs)]
+            if i:
+                build.append(time.perf_counter() - t)
+            for e in built:
+                e.close()
     for e in (raw_env, *clean, *noisy, *(extra if args.breakdown else [])):
         e.close()
-    return {n: float(np.median(v)) for n, v in rates.items()}
+    out = {n: float(np.median(v)) for n, v in rates.items()}
+    if build:
+        out[f"build {n_envs} envs (s)"] = float(np.median(build))
+    return out
 
 
 def main() -> None:
@@ -276,7 +289,10 @@ def main() -> None:
     for task in args.tasks:
         res = bench_task(task, args)
         for name, rate in res.items():
-            print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x", flush=True)
+            if name.startswith("build "):
+                print(f"{task:<20}{name:<22}{rate:>10.2f}", flush=True)
+            else:
+                print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x", flush=True)
 
 
 if __name__ == "__main__":

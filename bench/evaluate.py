@@ -17,7 +17,8 @@ times, in environment steps per second:
 - ``evaluate``: ``mmbench.evaluate.evaluate_run`` (the whole of ``mmbench evaluate`` for
   one run: env and agent construction, checkpoint loading, both levels, the Parquet cell)
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
-  counted from the returned lengths;
+  counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
+  kept across repeats (what a caller evaluating several cells of one task gets);
 - with ``--baseline``: the same two loops as written before this bench's changes
   (``baseline_run_episodes`` below, a frozen copy), for a before/after ratio in one run;
 - with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
@@ -52,7 +53,7 @@ from mmbench.agent import build_agent, corrupted_counts, episode_seed, obs_to_to
 from mmbench.config import resolve
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
-from mmbench.evaluate import evaluate_run
+from mmbench.evaluate import EnvPool, evaluate_run
 from mmbench.tasks import make_env, task_suite
 
 FAMILY = "gaussian"
@@ -188,11 +189,14 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
     def loop(fn, envs):
         return lambda: sum(r["length"] for r in fn(agent, envs, args.episodes, 0))
 
-    def full(levels):
+    pool = EnvPool()
+
+    def full(levels, pooled=False):
         def go() -> int:
             with tempfile.TemporaryDirectory() as tmp:
                 df = evaluate_run(run_dir, FAMILY, 1, levels, args.episodes, results=Path(tmp),
-                                  device="cpu", batch=args.batch)
+                                  device="cpu", batch=args.batch,
+                                  pool=pool if pooled else None)
             return int(df["length"].sum())
         return go
 
@@ -235,6 +239,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
                 lambda: sum(r["length"] for r in run_episodes(agent, wide,
                                                               args.whatif_episodes, 0)))
     variants[f"evaluate 0+{args.level:g}"] = full([0.0, args.level])
+    variants["evaluate, pooled"] = full([0.0, args.level], pooled=True)
 
     rates: dict[str, list[float]] = {n: [] for n in variants}
     build: list[float] = []
@@ -252,6 +257,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
                 build.append(time.perf_counter() - t)
             for e in built:
                 e.close()
+    pool.close()
     for e in (raw_env, *clean, *noisy, *(extra if args.breakdown else [])):
         e.close()
     out = {n: float(np.median(v)) for n, v in rates.items()}

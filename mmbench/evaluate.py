@@ -84,15 +84,62 @@ def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str,
     return make_bank(make, eval_seed, params)
 
 
+class EnvPool:
+    """Clean task envs kept open across the evaluation cells of one process.
+
+    ``evaluate_run`` builds ``batch`` envs per cell and closes them at its end; on MuJoCo
+    and Fetch each holds a GL context that costs far more to build than an env costs to
+    reset (~0.13 s per Hopper env, ~0.3 s per Fetch env at 32x32 on the 2-vCPU box, against
+    a 10-episode cell of 1-20 s). Given ``pool=``, ``evaluate_run`` takes its envs from here
+    and leaves them open for the next cell of the same task, as it already reuses them
+    across levels and episode batches: every episode starts from ``reset(seed=...)``, so
+    its returns do not depend on what the env ran before.
+
+    Holds the envs of one (task config, background mask) at a time: asking for another
+    closes the held ones. ``close()``, or the end of a ``with`` block, closes them all::
+
+        with EnvPool() as pool:
+            for run in runs:
+                evaluate_run(run, "gaussian", pool=pool)
+    """
+
+    def __init__(self) -> None:
+        self._key: str | None = None
+        self._envs: list[Any] = []
+
+    def take(self, task: dict[str, Any], background: bool, n: int) -> list[Any]:
+        """``n`` envs of the task (built as ``make_env(task, background)``), reused."""
+        key = json.dumps([task, bool(background)], sort_keys=True, default=str)
+        if key != self._key:
+            self.close()
+            self._key = key
+        while len(self._envs) < n:
+            self._envs.append(make_env(task, background))
+        return self._envs[:n]
+
+    def close(self) -> None:
+        envs, self._envs, self._key = self._envs, [], None
+        for e in envs:
+            e.close()
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                  levels: list[float] | tuple[float, ...] = PAPER_LEVELS, episodes: int = 50,
                  persist: int = 1, checkpoint: str = "best", results: Path = Path("results"),
                  eval_seed: int = 0, corruption_overrides: dict[str, Any] | None = None,
                  device: str | None = None, batch: int = 10,
                  on_episode: Callable[[], None] | None = None,
-                 modality: str | None = None) -> pd.DataFrame:
+                 modality: str | None = None, pool: EnvPool | None = None) -> pd.DataFrame:
     """Evaluate one cell and write it to the results store. ``modality``: corrupt only
-    that modality (the modality ablation); None or ``any``: ``mods`` drawn uniformly."""
+    that modality (the modality ablation); None or ``any``: ``mods`` drawn uniformly.
+    ``pool``: take the envs from it and leave them open (see ``EnvPool``); without one
+    they are built here and closed at the end."""
     run_dir = Path(run_dir)
     meta = load_run(run_dir)
     levels = [float(x) for x in levels]
@@ -108,15 +155,18 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
     bank = _bank_for(corruption, lambda: make_env(cfg["task"], masks), eval_seed, params)
 
     rows: list[dict[str, Any]] = []
-    envs = [CorruptionWrapper(make_env(cfg["task"], masks), corruption, levels[0], mods, persist,
-                              params, seed=eval_seed, bank=bank, modality=modality)
-            for _ in range(min(batch, episodes))]
+    n_envs = min(batch, episodes)
+    bare = (pool.take(cfg["task"], masks, n_envs) if pool is not None
+            else [make_env(cfg["task"], masks) for _ in range(n_envs)])
+    envs = [CorruptionWrapper(e, corruption, levels[0], mods, persist, params, seed=eval_seed,
+                              bank=bank, modality=modality) for e in bare]
     agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
     # every parameter that defines the task (its defaults included, e.g. Fetch's point
     # count and crop box), with the run's own settings on top
     task_params = {**envs[0].unwrapped.task_params, **cfg["task"]["params"]}
     ckpt = load_torch(ckpt_path, map_location=dev)
     agent.load_state_dict(ckpt["agent"])
+    failed = True
     try:
         rolled = []
         for level in levels:
@@ -124,9 +174,13 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                 e.set_level(level)
             rolled += [(level, r) for r in run_episodes(agent, envs, episodes, eval_seed,
                                                          on_episode=on_episode)]
+        failed = False
     finally:
-        for e in envs:
-            e.close()
+        if pool is None:
+            for e in envs:
+                e.close()
+        elif failed:  # envs left mid-episode by an error: not handed to the next cell
+            pool.close()
     for level, r in rolled:
         n_corrupt = sum(r["corrupted"].values())
         rows.append({
@@ -163,5 +217,5 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
-__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "checkpoint_path", "evaluate_run", "families_for",
-           "summary"]
+__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "EnvPool", "checkpoint_path", "evaluate_run",
+           "families_for", "summary"]

@@ -8,6 +8,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -82,3 +83,66 @@ def test_the_bench_configs_resolve_for_each_task_it_names(bench):
         cfg = bench.config(task, 32, "metricmm")
         assert cfg["task"]["params"]["image_size"] == 32
         assert cfg["train"]["threads"] == 1
+
+
+# -- EnvPool: envs kept open across cells give the cells built fresh -------------------------
+TINY = {"task": {"params": {"image_size": 24, "max_steps": 30}}, "sac": {"batch_size": 16},
+        "train": {"steps": 90, "learning_starts": 40, "eval_every": 60, "eval_episodes": 1,
+                  "device": "cpu", "threads": 1, "buffer_size": 500}}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    from mmbench.train import train
+    return train(resolve(TINY, {"model": {"name": "metricmm"}}),
+                 tmp_path_factory.mktemp("runs"), progress=False)
+
+
+CELLS = [("gaussian", [0.0, 0.5]), ("patches", [0.75]), ("gaussian", [0.25])]
+
+
+def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_path):
+    from mmbench.evaluate import EnvPool, evaluate_run
+    fresh = [evaluate_run(tiny_run, c, 1, lv, 3, results=tmp_path / "fresh", batch=2)
+             for c, lv in CELLS]
+    with EnvPool() as pool:
+        pooled = [evaluate_run(tiny_run, c, 1, lv, 3, results=tmp_path / "pooled", batch=2,
+                               pool=pool) for c, lv in CELLS]
+        held = list(pool._envs)
+        assert len(held) == 2  # built once, for the first cell
+        again = evaluate_run(tiny_run, "gaussian", 1, [0.5], 3, results=tmp_path / "again",
+                             batch=2, pool=pool)
+        assert pool._envs == held
+    assert pool._envs == []
+    for a, b in zip(fresh, pooled, strict=True):
+        pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(again.reset_index(drop=True),
+                                  fresh[0][fresh[0]["level"] == 0.5].reset_index(drop=True))
+
+
+def test_the_pool_holds_one_task_at_a_time_and_grows_on_demand():
+    from mmbench.evaluate import EnvPool
+    a = {"name": "pendulum-av", "params": {"image_size": 24}, "frame_stack": 3}
+    b = {"name": "pendulum-av", "params": {"image_size": 20}, "frame_stack": 3}
+    with EnvPool() as pool:
+        two = pool.take(a, False, 2)
+        assert pool.take(a, False, 1) == two[:1]
+        three = pool.take(a, False, 3)
+        assert three[:2] == two
+        other = pool.take(b, False, 1)  # another task: the held envs are closed
+        assert other[0] not in three
+        assert other[0].observation_space["image"].shape[-1] == 20
+        assert pool.take(b, True, 1)[0] is not other[0]  # the mask setting is part of it
+
+
+def test_an_error_mid_cell_drops_the_pooled_envs(tiny_run, tmp_path, monkeypatch):
+    import mmbench.evaluate as E
+
+    def boom(*a, **kw):
+        raise RuntimeError("boom")
+
+    with E.EnvPool() as pool:
+        monkeypatch.setattr(E, "run_episodes", boom)
+        with pytest.raises(RuntimeError, match="boom"):
+            E.evaluate_run(tiny_run, "gaussian", 1, [0.0], 2, results=tmp_path, pool=pool)
+        assert pool._envs == []

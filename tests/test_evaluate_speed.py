@@ -146,3 +146,24 @@ def test_an_error_mid_cell_drops_the_pooled_envs(tiny_run, tmp_path, monkeypatch
         with pytest.raises(RuntimeError, match="boom"):
             E.evaluate_run(tiny_run, "gaussian", 1, [0.0], 2, results=tmp_path, pool=pool)
         assert pool._envs == []
+
+
+def test_pooled_mujoco_envs_give_the_cells_built_fresh(tmp_path):
+    """What the pool is for: MuJoCo envs (a GL context each) reused across cells, texture
+    (the segmentation render) between mask-free families, and Hopper's early ends."""
+    from mmbench.evaluate import EnvPool, evaluate_run
+    from mmbench.train import train
+    cfg = resolve({"task": {"name": "mujoco/Hopper-v5",
+                            "params": {"image_size": 24, "quality": "fast", "max_steps": 25}},
+                   "model": {"name": "concat"}, "sac": {"batch_size": 8},
+                   "train": {"steps": 60, "learning_starts": 30, "eval_every": 60,
+                             "eval_episodes": 1, "device": "cpu", "threads": 1}})
+    run = train(cfg, tmp_path / "runs", progress=False)
+    cells = [("gaussian", [0.5]), ("failure", [0.5]), ("texture", [1.0]), ("gaussian", [0.0, 0.5])]
+    fresh = [evaluate_run(run, c, 1, lv, 3, 1, "final", tmp_path / "f", batch=2)
+             for c, lv in cells]
+    with EnvPool() as pool:
+        pooled = [evaluate_run(run, c, 1, lv, 3, 1, "final", tmp_path / "p", batch=2,
+                               pool=pool) for c, lv in cells]
+    for a, b in zip(fresh, pooled, strict=True):
+        pd.testing.assert_frame_equal(a, b)

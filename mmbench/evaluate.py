@@ -89,8 +89,9 @@ class EnvPool:
 
     ``evaluate_run`` builds ``batch`` envs per cell and closes them at its end; on MuJoCo
     and Fetch each holds a GL context that costs far more to build than an env costs to
-    reset (~0.13 s per Hopper env, ~0.3 s per Fetch env at 32x32 on the 2-vCPU box, against
-    a 10-episode cell of 1-20 s). Given ``pool=``, ``evaluate_run`` takes its envs from here
+    reset (10 Hopper envs at 32x32: ~1.3-1.8 s on the 2-vCPU box, ~half of a 10-episode,
+    2-level cell of the 300-step test run; see ``bench/evaluate.py --breakdown``, results/
+    throughput-eval-bf16.md). Given ``pool=``, ``evaluate_run`` takes its envs from here
     and leaves them open for the next cell of the same task, as it already reuses them
     across levels and episode batches: every episode starts from ``reset(seed=...)``, so
     its returns do not depend on what the env ran before.

@@ -3,6 +3,7 @@
     python bench/evaluate.py [--tasks pendulum-av mujoco/Hopper-v5 fetch/Slide-v4]
         [--size 32] [--model metricmm] [--episodes 10] [--batch 10] [--repeats 3]
         [--level 0.5] [--threads 1] [--runs /tmp/mmbench-bench-evaluate] [--baseline]
+        [--breakdown [--whatif-batch 25 --whatif-episodes 50]]
 
 For each task, in one process and interleaved repeat by repeat (same machine load), it
 times, in environment steps per second:
@@ -19,8 +20,10 @@ times, in environment steps per second:
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
-- with ``--baseline``: the same two loops as written before this bench's changes
-  (``baseline_run_episodes`` below, a frozen copy), for a before/after ratio in one run;
+- with ``--baseline``: the same two loops with ``run_episodes`` as of commit 8799a9b
+  (``baseline_run_episodes`` below, a frozen copy), for a before/after ratio in one run
+  once the loop changes; while it is unchanged (so far) the pair is an A/A test: the
+  noise floor of the machine (up to 8% on the shared 2-vCPU box);
 - with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
   under the ``CorruptionWrapper``, random actions: raw + the wrapper), ``forward only``
   (the model's batched ``act`` + the actor on one fixed batch of ``batch`` observations,

@@ -28,9 +28,7 @@ times, in environment steps per second:
   under the ``CorruptionWrapper``, random actions: raw + the wrapper), ``forward only``
   (the model's batched ``act`` + the actor on one fixed batch of ``batch`` observations,
   counted as ``batch`` steps per forward), ``run_episodes bare`` (the loop on envs
-  without the wrapper), and two what-ifs that change code this bench does not own:
-  ``what-if no rng at 0`` (the wrapper at level 0 without the per-step seeded generator,
-  which level 0 never draws from: ``schedule.stream_rng`` patched for that row only) and
+  without the wrapper), and a what-if that changes code this bench does not own:
   ``what-if batch N`` (``run_episodes`` clean with ``--whatif-batch`` envs side by side:
   fewer forwards per step, but batch-size-dependent float rounding changes the returns),
   and ``build N envs (s)``: seconds to construct the ``batch`` envs ``evaluate_run``
@@ -211,7 +209,6 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
         variants["baseline clean"] = loop(baseline_run_episodes, clean)
         variants[f"baseline {g}"] = loop(baseline_run_episodes, noisy)
     if args.breakdown:
-        import mmbench.corruptions.schedule as schedule
 
         one_clean, one_noisy = wrapped(0.0)[0], wrapped(args.level)[0]
         bare = [make_env(cfg["task"], masks) for _ in range(n_envs)]
@@ -221,19 +218,10 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
         # as many forwards as run_episodes makes: one per step of each batch of episodes
         forwards = raw_steps(raw_env, 1) * -(-args.episodes // n_envs)
 
-        def no_rng() -> int:  # level 0 never draws: a shared generator stands in
-            real, shared = schedule.stream_rng, np.random.default_rng(0)
-            schedule.stream_rng = lambda *a: shared
-            try:
-                return wrapper_steps(one_clean, args.episodes)
-            finally:
-                schedule.stream_rng = real
-
         variants["wrapper clean"] = lambda: wrapper_steps(one_clean, args.episodes)
         variants[f"wrapper {g}"] = lambda: wrapper_steps(one_noisy, args.episodes)
         variants["forward only"] = lambda: forward_steps(agent, batch_obs, forwards)
         variants["run_episodes bare"] = loop(run_episodes, bare)
-        variants["what-if no rng at 0"] = no_rng
         if args.whatif_batch:
             wide = [CorruptionWrapper(make_env(cfg["task"], masks), FAMILY, 0.0, 1, 1, params,
                                       seed=0) for _ in range(args.whatif_batch)]

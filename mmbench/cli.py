@@ -206,6 +206,7 @@ def evaluate(
     from mmbench.config import parse_sets
     from mmbench.corruptions import CORRUPTIONS
     from mmbench.evaluate import (
+        EnvPool,
         check_request,
         checkpoint_path,
         evaluate_run,
@@ -236,14 +237,15 @@ def evaluate(
                 checkpoint_path(r, checkpoint)
                 plan.append((r, f))
         total = len(plan) * len(lv) * episodes
-        with progress_bar(console=console) as bar:
+        # the task's envs stay open from cell to cell (a GL context each on MuJoCo, Fetch)
+        with progress_bar(console=console) as bar, EnvPool() as pool:
             t = bar.add_task("episodes", total=total)
             frames = []
             for r, f in plan:
                 bar.update(t, description=f"{r.name} {f}")
                 df = evaluate_run(r, f, mods, lv, episodes, persist, checkpoint, results,
                                   eval_seed, over, device, on_episode=lambda: bar.advance(t),
-                                  modality=modality)
+                                  modality=modality, pool=pool)
                 frames.append((r, f, df))
     for r, f, df in frames:
         s = summary(df)

@@ -80,14 +80,21 @@ class CorruptionSchedule:
     def reset(self) -> None:
         self._active, self._left = [], 0
 
-    def step(self, rng: np.random.Generator, t: int) -> list[str]:
-        """Modalities corrupted at step ``t`` (t = 0 is the reset observation: never)."""
+    def draws(self, t: int) -> bool:
+        """Does step ``t`` need its random stream? Not at a reset, nor when nothing can be
+        corrupted (level 0, the clean column): building the stream costs as much as a
+        pendulum step, and skipping it changes no draw (each step has its own stream)."""
+        return t > 0 and (self._left > 0 or (self.mods > 0 and self.level > 0.0))
+
+    def step(self, rng: np.random.Generator | None, t: int) -> list[str]:
+        """Modalities corrupted at step ``t`` (t = 0 is the reset observation: never);
+        ``rng`` may be None where ``draws(t)`` is False."""
         if t == 0:
             return []
         if self._left > 0:
             self._left -= 1
             return self._active
-        if self.mods > 0 and rng.random() < self.level:
+        if self.mods > 0 and self.level > 0.0 and rng.random() < self.level:
             idx = rng.choice(len(self.candidates), size=self.mods, replace=False)
             self._active = [self.candidates[i] for i in sorted(idx)]
             self._left = self.persist - 1
@@ -162,7 +169,8 @@ class CorruptionWrapper(gym.Wrapper):
     def _corrupt(self, obs: dict[str, np.ndarray], info: dict[str, Any]):
         if self.bank is not None and hasattr(self.bank, "observe"):
             self.bank.observe(self.episode, obs)
-        rng = stream_rng(self.seed, self.episode, self.t)
+        rng = (stream_rng(self.seed, self.episode, self.t) if self.schedule.draws(self.t)
+               else None)
         keys = self.schedule.step(rng, self.t)
         if keys:
             obs = dict(obs)

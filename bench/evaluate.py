@@ -209,7 +209,6 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
         variants["baseline clean"] = loop(baseline_run_episodes, clean)
         variants[f"baseline {g}"] = loop(baseline_run_episodes, noisy)
     if args.breakdown:
-
         one_clean, one_noisy = wrapped(0.0)[0], wrapped(args.level)[0]
         bare = [make_env(cfg["task"], masks) for _ in range(n_envs)]
         extra = [one_clean, one_noisy, *bare]

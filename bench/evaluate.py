@@ -20,10 +20,8 @@ times, in environment steps per second:
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
-- with ``--baseline``: the same two loops with ``run_episodes`` as of commit 8799a9b
-  (``baseline_run_episodes`` below, a frozen copy), for a before/after ratio in one run
-  once the loop changes; while it is unchanged (so far) the pair is an A/A test: the
-  noise floor of the machine (up to 8% on the shared 2-vCPU box);
+- with ``--baseline``: the two ``run_episodes`` loops timed a second time (``again``), an
+  A/A pair that shows the noise floor of the machine (up to 8% on the shared 2-vCPU box);
 - with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
   under the ``CorruptionWrapper``, random actions: raw + the wrapper), ``forward only``
   (the model's batched ``act`` + the actor on one fixed batch of ``batch`` observations,
@@ -50,7 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mmbench.agent import build_agent, corrupted_counts, episode_seed, obs_to_torch, run_episodes
+from mmbench.agent import build_agent, episode_seed, obs_to_torch, run_episodes
 from mmbench.config import resolve
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
@@ -77,65 +75,9 @@ def config(task: str, size: int, model: str) -> dict[str, Any]:
 
 
 def raw_steps(env, episodes: int, seed: int = 0) -> int:
-    """Uniform random actions, one env, ``episodes`` episodes: the steps taken."""
-    rng = np.random.default_rng(seed)
-    low, high = env.action_space.low, env.action_space.high
-    steps = 0
-    for i in range(episodes):
-        env.reset(seed=episode_seed(seed, i))
-        done = False
-        while not done:
-            _, _, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
-            steps += 1
-            done = term or trunc
-    return steps
-
-
-def baseline_run_episodes(agent, envs, episodes: int, eval_seed: int,
-                          first_episode: int = 0) -> list[dict[str, Any]]:
-    """``run_episodes`` as it was before ``bench/evaluate.py`` (commit 8799a9b): the
-    before of the before/after ratio."""
-    device = agent.device
-    model = agent.model
-    out: list[dict[str, Any]] = []
-    agent.eval()
-    try:
-        for start in range(first_episode, first_episode + episodes, len(envs)):
-            ids = list(range(start, min(start + len(envs), first_episode + episodes)))
-            active = envs[: len(ids)]
-            obs_list = [e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})[0]
-                        for e, i in zip(active, ids, strict=True)]
-            ret = np.zeros(len(ids))
-            length = np.zeros(len(ids), np.int64)
-            done = np.zeros(len(ids), bool)
-            state = model.initial_state()
-            prev_a = None
-            while not done.all():
-                obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
-                with torch.no_grad():
-                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state,
-                                             evaluate=True)
-                    act_t = agent.actor.deterministic(feats)
-                actions = act_t.cpu().numpy()
-                prev_a = act_t
-                for j, e in enumerate(active):
-                    if done[j]:
-                        continue
-                    o, r, term, trunc, _ = e.step(actions[j])
-                    obs_list[j] = o
-                    ret[j] += r
-                    length[j] += 1
-                    done[j] = term or trunc
-            for j, i in enumerate(ids):
-                out.append({"episode": i, "return": float(ret[j]), "length": int(length[j]),
-                            "corrupted": corrupted_counts(active[j])})
-    finally:
-        agent.train()
-    return out
-
-
-def wrapper_steps(env, episodes: int, seed: int = 0) -> int:
-    """Like ``raw_steps`` through a ``CorruptionWrapper`` (episode index passed)."""
+    """Uniform random actions, one env, ``episodes`` episodes: the steps taken. Each
+    reset passes the episode index, as the evaluator does (a ``CorruptionWrapper`` keys
+    its stream on it; a bare task ignores it)."""
     rng = np.random.default_rng(seed)
     low, high = env.action_space.low, env.action_space.high
     steps = 0
@@ -206,8 +148,8 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
                 "run_episodes clean": loop(run_episodes, clean),
                 f"run_episodes {g}": loop(run_episodes, noisy)}
     if args.baseline:
-        variants["baseline clean"] = loop(baseline_run_episodes, clean)
-        variants[f"baseline {g}"] = loop(baseline_run_episodes, noisy)
+        variants["again clean"] = loop(run_episodes, clean)
+        variants[f"again {g}"] = loop(run_episodes, noisy)
     if args.breakdown:
         one_clean, one_noisy = wrapped(0.0)[0], wrapped(args.level)[0]
         bare = [make_env(cfg["task"], masks) for _ in range(n_envs)]
@@ -217,8 +159,8 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
         # as many forwards as run_episodes makes: one per step of each batch of episodes
         forwards = raw_steps(raw_env, 1) * -(-args.episodes // n_envs)
 
-        variants["wrapper clean"] = lambda: wrapper_steps(one_clean, args.episodes)
-        variants[f"wrapper {g}"] = lambda: wrapper_steps(one_noisy, args.episodes)
+        variants["wrapper clean"] = lambda: raw_steps(one_clean, args.episodes)
+        variants[f"wrapper {g}"] = lambda: raw_steps(one_noisy, args.episodes)
         variants["forward only"] = lambda: forward_steps(agent, batch_obs, forwards)
         variants["run_episodes bare"] = loop(run_episodes, bare)
         if args.whatif_batch:
@@ -269,7 +211,7 @@ def main() -> None:
     p.add_argument("--runs", default=str(Path(tempfile.gettempdir()) / "mmbench-bench-evaluate"),
                    help="where the tiny trained runs are kept")
     p.add_argument("--baseline", action="store_true",
-                   help="also time the loop as it was before this bench's changes")
+                   help="time the run_episodes loops twice (A/A: the noise floor)")
     p.add_argument("--breakdown", action="store_true", help="where the time goes (see above)")
     p.add_argument("--whatif-batch", type=int, default=0,
                    help="with --breakdown: run_episodes clean with this many envs side by side")

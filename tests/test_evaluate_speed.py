@@ -1,5 +1,6 @@
 """bench/evaluate.py compares like with like: its raw and wrapper loops count the steps
-they take, and its forward-only row runs the evaluator's forward. No timing is asserted here (see bench/)."""
+they take, and its forward-only row runs the evaluator's forward. No timing is asserted
+here (see bench/)."""
 
 from __future__ import annotations
 

@@ -304,3 +304,19 @@ def test_make_bank_is_the_same_for_every_model():
     assert not np.array_equal(a._obs["image"][:22], make_bank(task, 4, params)._obs["image"][:22])
     assert HallucinationBank.for_task("pendulum-av", params, 3, {"image_size": SIZE}).size(
         "image") == 22
+
+
+@pytest.mark.parametrize("level,persist,built", [(0.0, 1, 0), (1.0, 1, 10), (1.0, 3, 10)])
+def test_a_step_builds_its_stream_only_where_it_can_draw(monkeypatch, level, persist, built):
+    import mmbench.corruptions.schedule as S
+
+    calls = []
+    real = S.stream_rng
+    monkeypatch.setattr(S, "stream_rng", lambda *a: calls.append(a) or real(*a))
+    env = CorruptionWrapper(task(), "gaussian", level, mods=1, persist=persist)
+    env.reset(seed=0, options={"episode": 0})
+    assert calls == []  # the reset observation is never corrupted
+    for _ in range(10):
+        env.step(env.action_space.sample())
+    assert len(calls) == built  # persisting steps draw fresh noise: they need theirs too
+    assert sum(env.counts.values()) == (0 if level == 0 else 10)

@@ -12,7 +12,9 @@ import mmbench.train as T
 from mmbench.cli import app
 from mmbench.config import resolve
 from mmbench.io import load_json
-from mmbench.seedstack import StackedTrainers, can_stack, train_seeds
+from mmbench.seedstack import StackedTrainers, _by_episode_start, can_stack, train_seeds
+from mmbench.tasks import TASKS
+from tests.helpers import MatchTarget
 
 
 def _cfg(model="concat", critic="state", steps=300, **train):
@@ -24,18 +26,17 @@ def _cfg(model="concat", critic="state", steps=300, **train):
 
 
 def _collect(trainers, stack, until):
-    """Collect and update in lock-step until ``until`` steps (no episode ends before)."""
+    """Collect and update in lock-step until ``until`` steps; a finished episode starts
+    the next (each seed on its own clock)."""
     while trainers[0].step < until:
         before = trainers[0].step
-        if stack is None:
-            trainers[0].collect_step()
-            for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
-                trainers[0].update_round()
-            continue
-        for t, a in zip(trainers, stack.act(), strict=True):
-            t.collect_step(a)
+        actions = stack.act() if stack else [trainers[0].act()]
+        done = [t.collect_step(a) for t, a in zip(trainers, actions, strict=True)]
         for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
-            stack.update_round()
+            stack.update_round() if stack else trainers[0].update_round()
+        for t, d in zip(trainers, done, strict=True):
+            if d:
+                t.begin_episodes()
 
 
 def _trainer(cfg, seed, out):
@@ -197,3 +198,48 @@ def test_a_suite_with_stack_seeds_trains_each_models_seeds_as_one_stack(tmp_path
     bad.write_text(p.read_text().replace("stack_seeds = true", 'stack_seeds = "yes"'))
     with pytest.raises(ValueError, match="suite.stack_seeds"):
         load_suite(bad)
+
+
+class _RandomLength(MatchTarget):
+    """MatchTarget whose episodes end at random (p = 0.15 a step): seeds fall out of step."""
+
+    def step(self, action):
+        obs, r, _, trunc, info = super().step(action)
+        return obs, r, bool(self.np_random.random() < 0.15), trunc, info
+
+
+if "test/random-length" not in TASKS:
+    TASKS.register("test/random-length", _RandomLength, "test-only", suite="test")
+
+
+@pytest.mark.parametrize("model", ["amdf", "concat"])
+def test_seeds_whose_episodes_end_at_different_steps_still_follow_their_lone_runs(tmp_path,
+                                                                                 model):
+    cfg = resolve({"task": {"name": "test/random-length", "frame_stack": 1},
+                   "model": {"name": model, "latent_dim": 16},
+                   "sac": {"batch_size": 16, "hidden": 32, "layers": 2},
+                   "train": {"steps": 500, "learning_starts": 20, "eval_every": 1000,
+                             "eval_episodes": 1, "device": "cpu", "buffer_size": 400}})
+    alone = _trainer(cfg, 1, tmp_path / "alone")
+    _collect([alone], None, 80)
+    trainers = [_trainer(cfg, s, tmp_path / "stack") for s in (0, 1, 2)]
+    stacked = StackedTrainers(trainers, progress=False)
+    starts = []
+    real = stacked.act
+
+    def act():  # record how the seeds split by episode start
+        starts.append(len(_by_episode_start(trainers)))
+        return real()
+
+    stacked.act = act
+    _collect(trainers, stacked, 80)
+    assert 2 in starts  # some steps had seeds at an episode's start and others not
+    torch.testing.assert_close(torch.from_numpy(trainers[1].replays[0].action[:80]),
+                               torch.from_numpy(alone.replays[0].action[:80]),
+                               rtol=1e-4, atol=1e-5)
+    for k in alone._sums:
+        torch.testing.assert_close(trainers[1]._sums[k], alone._sums[k], rtol=1e-4, atol=1e-5)
+    stacked.stack.write_back(1)
+    mine = trainers[1].agent.state_dict()
+    assert max((mine[n] - v).abs().max().item()
+               for n, v in alone.agent.state_dict().items()) < 1e-4

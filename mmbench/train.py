@@ -19,6 +19,8 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from time import sleep
+from time import time as wall_clock
 from typing import Any
 
 import numpy as np
@@ -158,6 +160,7 @@ class Trainer:
         # TensorBoard drops what an interrupted attempt logged after the point this run
         # continues from: after the snapshot's step (whose events the snapshot holds), or
         # everything when there was no snapshot yet
+        _after_earlier_event_files(self.run_dir / "tb")
         self.writer = SummaryWriter(str(self.run_dir / "tb"),
                                     purge_step=self.step + 1 if self.step else 0)
         if not self.step:
@@ -369,6 +372,22 @@ class Trainer:
         self.agent.rng.set_state(state["torch_rng"])
         self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
         self.rows = state["rows"]
+
+
+def _after_earlier_event_files(tb: Path) -> None:
+    """Wait, if need be, until a new TensorBoard event file sorts after the folder's
+    earlier ones. TensorBoard reads them in name order, and a name is
+    ``events.out.tfevents.<second>.<host>.<pid>.<counter>``: within one second a rerun's
+    counter 10 would sort before the crashed attempt's 9, and the purge of the lost
+    attempt's events would then run backwards (seen once in a full test run)."""
+    stamps = []
+    for p in tb.glob("events.out.tfevents.*"):
+        try:
+            stamps.append(int(p.name.split(".")[3]))
+        except (IndexError, ValueError):
+            continue
+    while stamps and int(wall_clock()) <= max(stamps):
+        sleep(0.05)
 
 
 def continue_global_stream(device: torch.device) -> torch.Generator:

@@ -451,3 +451,21 @@ def test_train_shows_its_progress_unless_told_not_to(tmp_path, monkeypatch):
 
 def test_every_step_by_default_starts_at_zero():
     assert T.Every(1).next == 1 and T.Every(1, 0).next == 1 and T.Every(7).next == 7
+
+
+def test_a_rerun_event_file_sorts_after_the_crashed_attempts(tmp_path):
+    """TensorBoard reads event files in name order; within one second a writer counter of
+    10 sorts before 9, so a rerun waits for the next second."""
+    import time
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    tb = tmp_path / "tb"
+    tb.mkdir()
+    old = tb / f"events.out.tfevents.{int(time.time()):010d}.host.1.9"
+    old.write_bytes(b"")
+    T._after_earlier_event_files(tb)
+    w = SummaryWriter(str(tb))
+    w.close()
+    names = sorted(p.name for p in tb.iterdir())
+    assert names[0] == old.name and len(names) == 2

@@ -221,3 +221,48 @@ def test_the_family_sees_the_step_context():
     np.testing.assert_array_equal(np.broadcast_to(snd.low, (3, 6)),
                                   env.observation_space["sound"].low)
     assert img.extra == {"episode": 2} and img.bank is None
+
+
+def test_target_candidates_any_or_one_named_modality_with_its_messages():
+    from mmbench.corruptions.schedule import ANY, target_candidates
+
+    kinds = {"image": "rgb", "sound": "vector"}
+    assert target_candidates(kinds, "gaussian", None, 2) == ["image", "sound"]
+    assert target_candidates(kinds, "gaussian", ANY, 2) == ["image", "sound"]
+    assert target_candidates(kinds, "gaussian", "sound", 1) == ["sound"]
+    with pytest.raises(ValueError) as e:
+        target_candidates(kinds, "gaussian", "depth", 1)
+    assert str(e.value) == ("--modality 'depth': the task has no such modality; valid "
+                            "choices: any, image, sound")
+    with pytest.raises(ValueError) as e:
+        target_candidates(kinds, "patches", "sound", 1)
+    assert str(e.value) == ("--modality 'sound': 'patches' does not apply to vector "
+                            "modalities; valid choices for it: any, image")
+    with pytest.raises(ValueError) as e:
+        target_candidates(kinds, "gaussian", "sound", 2)
+    assert str(e.value) == ("--modality 'sound' corrupts that one modality: --mods must "
+                            "be 1, got 2")
+
+
+def test_a_named_modality_is_the_only_one_corrupted():
+    env = CorruptionWrapper(pendulum(), "gaussian", 1.0, mods=1, modality="sound")
+    env.reset(seed=0, options={"episode": 0})
+    for _ in range(8):
+        _, _, _, _, info = env.step(env.action_space.sample())
+        assert info["corrupted"] == ["sound"]
+    assert env.counts == {"image": 0, "sound": 8}
+    assert env.modality == "sound"
+
+
+@pytest.mark.parametrize("mods,level", [(0, 1.0), (1, 0.0)])
+def test_no_stream_is_built_where_no_event_can_happen(monkeypatch, mods, level):
+    import mmbench.corruptions.schedule as S
+
+    built = []
+    real = S.stream_rng
+    monkeypatch.setattr(S, "stream_rng", lambda *a: built.append(a) or real(*a))
+    env = CorruptionWrapper(pendulum(), "gaussian", level, mods=mods)
+    env.reset(seed=0, options={"episode": 0})
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    assert built == [] and sum(env.counts.values()) == 0

@@ -24,21 +24,8 @@ import numpy as np
 import torch
 
 from mmbench.config import resolve
-from mmbench.seedstack import StackedTrainers
+from mmbench.seedstack import StackedTrainers, collect_and_update
 from mmbench.train import Trainer
-
-
-def _steps(trainers: list[Trainer], stack: StackedTrainers | None, n: int) -> None:
-    """``n`` collected steps of every trainer with their updates (episodes restarted)."""
-    for _ in range(n):
-        before = trainers[0].step
-        actions = stack.act() if stack else [trainers[0].act()]
-        done = [t.collect_step(a) for t, a in zip(trainers, actions, strict=True)]
-        for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
-            stack.update_round() if stack else trainers[0].update_round()
-        for t, d in zip(trainers, done, strict=True):
-            if d:
-                t.begin_episodes()
 
 
 def main() -> None:
@@ -70,7 +57,7 @@ def main() -> None:
             t.begin_episodes()
         stack = StackedTrainers(ts, progress=False) if n > 1 else None
         variants["alone" if n == 1 else f"stack {n}"] = (ts, stack)
-        _steps(ts, stack, args.warmup + 1)  # the warm-up, then a first update round
+        collect_and_update(ts, stack, args.warmup + 1)  # the warm-up, then a first update round
     times: dict[str, list[float]] = {k: [] for k in variants}
     cuda = args.device == "cuda"
     for _ in range(args.repeats):
@@ -78,7 +65,7 @@ def main() -> None:
             if cuda:
                 torch.cuda.synchronize()
             t0 = time.perf_counter()
-            _steps(ts, stack, args.steps)
+            collect_and_update(ts, stack, args.steps)
             if cuda:
                 torch.cuda.synchronize()
             times[name].append(time.perf_counter() - t0)

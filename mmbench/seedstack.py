@@ -231,6 +231,22 @@ class StackedTrainers:
         return [t.run_dir for t in ts]
 
 
+def collect_and_update(trainers: list[Trainer], stack: StackedTrainers | None,
+                       steps: int) -> None:
+    """``steps`` lock-step collection steps of one trainer (``stack`` None) or of a
+    stack's, each with its update rounds; a finished episode begins the next, with no
+    log or validation. The bare loop, for ``bench/seeds.py`` and the equivalence tests."""
+    for _ in range(steps):
+        before = trainers[0].step
+        actions = stack.act() if stack else [trainers[0].act()]
+        done = [t.collect_step(a) for t, a in zip(trainers, actions, strict=True)]
+        for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
+            stack.update_round() if stack else trainers[0].update_round()
+        for t, d in zip(trainers, done, strict=True):
+            if d:
+                t.begin_episodes()
+
+
 def _by_episode_start(trainers: list[Trainer]) -> list[list[int]]:
     """Seeds grouped by whether they are at their episode's first step."""
     first = [k for k, t in enumerate(trainers) if t.t == 0]

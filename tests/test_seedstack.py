@@ -12,7 +12,13 @@ import mmbench.train as T
 from mmbench.cli import app
 from mmbench.config import resolve
 from mmbench.io import load_json
-from mmbench.seedstack import StackedTrainers, _by_episode_start, can_stack, train_seeds
+from mmbench.seedstack import (
+    StackedTrainers,
+    _by_episode_start,
+    can_stack,
+    collect_and_update,
+    train_seeds,
+)
 from mmbench.tasks import TASKS
 from tests.helpers import MatchTarget
 
@@ -26,17 +32,9 @@ def _cfg(model="concat", critic="state", steps=300, **train):
 
 
 def _collect(trainers, stack, until):
-    """Collect and update in lock-step until ``until`` steps; a finished episode starts
-    the next (each seed on its own clock)."""
-    while trainers[0].step < until:
-        before = trainers[0].step
-        actions = stack.act() if stack else [trainers[0].act()]
-        done = [t.collect_step(a) for t, a in zip(trainers, actions, strict=True)]
-        for _ in range(trainers[0].rounds_due(before, trainers[0].step)):
-            stack.update_round() if stack else trainers[0].update_round()
-        for t, d in zip(trainers, done, strict=True):
-            if d:
-                t.begin_episodes()
+    """Collect and update in lock-step until ``until`` steps (each seed's episodes on
+    their own clock)."""
+    collect_and_update(trainers, stack, until - trainers[0].step)
 
 
 def _trainer(cfg, seed, out):

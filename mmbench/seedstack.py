@@ -37,7 +37,7 @@ from mmbench.models.base import Batch, FusionModel
 from mmbench.models.encoders import CNNEncoder
 from mmbench.progress import progress_bar
 from mmbench.sac import SAC, sac_update
-from mmbench.train import Trainer, run_id, run_status
+from mmbench.train import Trainer, merge_batches, run_id, run_status
 
 __all__ = ["SeedStack", "can_stack", "train_seeds"]
 
@@ -83,9 +83,6 @@ class SeedStack:
             self._opts[key] = type(opt)(stacked, **opt.defaults)
             self._opts[key].load_state_dict(_stack_states([a.optimizers()[key].state_dict()
                                                            for a in agents]))
-
-    def __len__(self) -> int:
-        return len(self.agents)
 
     # -- what ``sac_update`` asks of its learner ----------------------------------------
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
@@ -157,12 +154,6 @@ def _slice_state(state: dict[str, Any], k: int) -> dict[str, Any]:
                           for n, v in st.items()} for i, st in state["state"].items()}}
 
 
-def _stack_batches(batches: list[Batch]) -> Batch:
-    return Batch(*[{k: torch.stack([b[f][k] for b in batches]) for k in batches[0][f]}
-                   if isinstance(batches[0][f], dict) else torch.stack([b[f] for b in batches])
-                   for f in range(len(Batch._fields))])
-
-
 class StackedTrainers:
     """One ``Trainer`` per seed stepped in lock-step, the stack acting and updating."""
 
@@ -196,8 +187,8 @@ class StackedTrainers:
     def update_round(self) -> None:
         first = self.trainers[0]
         for _ in range(first.cfg.train.updates_per_round):
-            batch = _stack_batches([batch_to_torch(t.sample(), first.device)
-                                    for t in self.trainers])
+            parts = [t.sample() for t in self.trainers]  # each seed from its own replay
+            batch = batch_to_torch(merge_batches(parts, np.stack), first.device)
             logs = self.stack.update(batch)
             for k, t in enumerate(self.trainers):
                 t.add_logs({n: v[k] for n, v in logs.items()})

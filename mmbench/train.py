@@ -244,7 +244,7 @@ class Trainer:
             return self.replays[0].sample(self.cfg.sac.batch_size)
         n, bs = len(self.replays), self.cfg.sac.batch_size
         parts = [r.sample(bs // n + (j < bs % n)) for j, r in enumerate(self.replays)]
-        return _concat(parts)
+        return merge_batches(parts)
 
     def update_round(self) -> None:
         """``updates_per_round`` SAC updates; their logs are summed on the device."""
@@ -400,10 +400,11 @@ def continue_global_stream(device: torch.device) -> torch.Generator:
     return g
 
 
-def _concat(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """One batch from several (nested dicts of arrays, concatenated along the batch)."""
-    return {k: (_concat([p[k] for p in parts]) if isinstance(v, dict)
-                else np.concatenate([p[k] for p in parts])) for k, v in parts[0].items()}
+def merge_batches(parts: list[dict[str, Any]], join: Any = np.concatenate) -> dict[str, Any]:
+    """One batch from several (nested dicts of arrays): concatenated along the batch, or
+    with ``join=np.stack`` stacked on a new leading axis (the seeds of a stack)."""
+    return {k: (merge_batches([p[k] for p in parts], join) if isinstance(v, dict)
+                else join([p[k] for p in parts])) for k, v in parts[0].items()}
 
 
 def _lookup(d: dict[str, Any], dotted: str) -> Any:

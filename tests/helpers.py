@@ -74,3 +74,14 @@ levels = {levels}
 episodes = {episodes}
 {extra}""")
     return p
+
+
+def result_row(**kw) -> dict:
+    """One well-formed results row (the store's columns), overridden by ``kw``."""
+    base = {"task": "pendulum-av", "variant": "", "model": "metricmm", "seed": 0,
+            "checkpoint": "best", "checkpoint_step": 10, "corruption": "gaussian", "mods": 1,
+            "persist": 1, "level": 0.5, "episode": 0, "return": -100.0, "length": 200,
+            "corrupted_steps": "{}", "corrupted_rate": 0.5, "eval_seed": 0, "run_id": "r",
+            "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
+            "version": "0.1.0"}
+    return {**base, **kw}

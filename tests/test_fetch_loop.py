@@ -82,18 +82,24 @@ def test_set_transformer_ignores_padding():
     assert all(torch.isfinite(p.grad).all() for p in enc.parameters() if p.grad is not None)
 
 
+def _fill(env, rb: FrameReplay, steps: int) -> dict:
+    """``steps`` random transitions of one episode into ``rb``; the last observation."""
+    obs, info = env.reset(seed=0)
+    rb.start_episode(obs, info["state"])
+    for _ in range(steps):
+        a = env.action_space.sample()
+        obs, r, term, trunc, info = env.step(a)
+        rb.add(a, r, term, obs, info["state"])
+    return obs
+
+
 # -- replay -----------------------------------------------------------------------------------
 def test_replay_stores_points_in_float16_and_bounded():
     env = make_task("fetch/Slide-v4", PARAMS)
     rb = FrameReplay(64, env.observation_space, 4, env.unwrapped.state_dim,
                      np.random.default_rng(0))
     assert rb.frames["points"].dtype == np.float16 and rb.frames["rgb"].dtype == np.uint8
-    obs, info = env.reset(seed=0)
-    rb.start_episode(obs, info["state"])
-    for _ in range(10):
-        a = env.action_space.sample()
-        obs, r, term, trunc, info = env.step(a)
-        rb.add(a, r, term, obs, info["state"])
+    obs = _fill(env, rb, 10)
     b = rb.sample(4)
     assert b["obs"]["points"].shape == (4, 3, 16, 6) and b["obs"]["points"].dtype == np.float32
     stored = rb.frames["points"][10].astype(np.float32)
@@ -111,12 +117,7 @@ def filled():
     env = make_env(cfg["task"])
     rb = FrameReplay(40, env.observation_space, 4, env.unwrapped.state_dim,
                      np.random.default_rng(0))
-    obs, info = env.reset(seed=0)
-    rb.start_episode(obs, info["state"])
-    for _ in range(12):
-        a = env.action_space.sample()
-        obs, r, term, trunc, info = env.step(a)
-        rb.add(a, r, term, obs, info["state"])
+    _fill(env, rb, 12)
     yield env, rb
     env.close()
 

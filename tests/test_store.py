@@ -2,17 +2,7 @@ import pandas as pd
 import pytest
 
 from mmbench.store import COLUMNS, read_results, write_cell
-
-
-def _row(**kw):
-    base = {"task": "pendulum-av", "variant": "", "model": "metricmm", "seed": 0,
-            "checkpoint": "best", "checkpoint_step": 10, "corruption": "gaussian", "mods": 1,
-            "persist": 1, "level": 0.5, "episode": 0, "return": -100.0, "length": 200,
-            "corrupted_steps": "{}", "corrupted_rate": 0.5, "eval_seed": 0, "run_id": "r",
-            "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
-            "version": "0.1.0"}
-    base.update(kw)
-    return base
+from tests.helpers import result_row as _row
 
 
 def test_write_and_read_cells_append_and_replace(tmp_path):

@@ -11,16 +11,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from mmbench.store import COLUMNS, cell_name, read_results, write_cell
+from tests.helpers import result_row
 
 
 def rows(n: int = 2, **kw) -> pd.DataFrame:
-    base = {"task": "pendulum-av", "variant": "", "model": "metricmm", "seed": 0,
-            "checkpoint": "best", "checkpoint_step": 10, "corruption": "gaussian", "mods": 1,
-            "persist": 1, "level": 0.5, "episode": 0, "return": -100.0, "length": 200,
-            "corrupted_steps": "{}", "corrupted_rate": 0.5, "eval_seed": 0, "run_id": "r",
-            "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
-            "version": "0.1.0"}
-    return pd.DataFrame([{**base, "episode": i, **kw} for i in range(n)])
+    return pd.DataFrame([result_row(**{"episode": i, **kw}) for i in range(n)])
 
 
 def test_columns_reordered_cast_and_extras_dropped(tmp_path):

@@ -135,10 +135,6 @@ class SeedGroup:
         first = self.members[0].name.rsplit("__seed", 1)[0]
         return f"{first}__seeds{'-'.join(str(m.cfg['seed']) for m in self.members)}"
 
-    @property
-    def key(self) -> str:
-        return _digest([m.key for m in self.members])
-
     def done(self) -> bool:
         return all(m.done() for m in self.members)
 

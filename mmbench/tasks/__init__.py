@@ -15,9 +15,8 @@ import gymnasium as gym
 
 from mmbench.protocol import FRAME_STACK
 from mmbench.registry import Registry
+from mmbench.tasks import fetch, mujoco
 from mmbench.tasks.base import MultiModalEnv, TaskContract, contract
-from mmbench.tasks.fetch import register_fetch
-from mmbench.tasks.mujoco import register_mujoco
 from mmbench.tasks.pendulum import PendulumAV
 from mmbench.wrappers import FrameStack
 
@@ -64,8 +63,18 @@ def task_suite(name: str) -> str:
     return TASKS.entry(name).meta.get("suite", name)
 
 
-register_mujoco(TASKS)
-register_fetch(TASKS)
+def _register_rendered(classes: dict[str, type[MultiModalEnv]], suite: str,
+                       seen_through: str) -> None:
+    """One entry per class of a rendered family (the MuJoCo and Fetch tasks)."""
+    for name, cls in classes.items():
+        spec = cls.spec_
+        TASKS.register(name, cls, f"{spec.env_id} ({spec.description}) seen through "
+                       f"{seen_through}", suite=suite)
+
+
+_register_rendered(mujoco.TASK_CLASSES, "mujoco", "synchronized RGB and depth images")
+_register_rendered(fetch.TASK_CLASSES, "fetch",
+                   "RGB, depth and a point cloud from one render")
 
 
 def gymnasium_id(name: str) -> str:

@@ -35,7 +35,6 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mmbench.registry import Registry
 from mmbench.render import RGBDRenderer, apply_quality, depth_to_uint8, free_camera
 from mmbench.tasks import fetch_compat
 from mmbench.tasks.base import RenderedTask
@@ -219,11 +218,3 @@ def task_class(spec: FetchSpec) -> type[FetchRGBDP]:
 TASK_CLASSES: dict[str, type[FetchRGBDP]] = {
     "fetch/" + env_id.removeprefix("Fetch"): task_class(spec) for env_id, spec in SPECS.items()}
 globals().update({cls.__name__: cls for cls in TASK_CLASSES.values()})
-
-
-def register_fetch(tasks: Registry) -> None:
-    """Add the two tasks to the task registry (suite ``fetch``)."""
-    for name, cls in TASK_CLASSES.items():
-        spec = cls.spec_
-        tasks.register(name, cls, f"{spec.env_id} ({spec.description}) seen through RGB, "
-                       "depth and a point cloud from one render", suite="fetch")

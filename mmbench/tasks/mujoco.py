@@ -35,7 +35,6 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from mmbench.registry import Registry
 from mmbench.render import RGBDRenderer, apply_quality, depth_to_uint8
 from mmbench.tasks.base import RenderedTask
 
@@ -195,11 +194,3 @@ def task_class(spec: TaskSpec) -> type[MujocoRGBD]:
 TASK_CLASSES: dict[str, type[MujocoRGBD]] = {
     f"mujoco/{env_id}": task_class(spec) for env_id, spec in SPECS.items()}
 globals().update({cls.__name__: cls for cls in TASK_CLASSES.values()})
-
-
-def register_mujoco(tasks: Registry) -> None:
-    """Add the six tasks to the task registry (suite ``mujoco``)."""
-    for name, cls in TASK_CLASSES.items():
-        spec = cls.spec_
-        tasks.register(name, cls, f"{spec.env_id} ({spec.description}) seen through "
-                       "synchronized RGB and depth images", suite="mujoco")

@@ -57,25 +57,38 @@ def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic):
     for k in alone._sums:  # the summed losses of the first updates
         torch.testing.assert_close(trainers[1]._sums[k], alone._sums[k], rtol=1e-5, atol=1e-6)
     # the actions the policy took while collecting, from seed 1's own generator
+    # (tolerance: on an AVX2 CPU the grouped convolutions round 1.4e-5 apart by step 26)
     torch.testing.assert_close(torch.from_numpy(trainers[1].replays[0].action[:26]),
                                torch.from_numpy(alone.replays[0].action[:26]),
-                               rtol=1e-5, atol=1e-6)
+                               rtol=1e-4, atol=1e-5)
     for k in range(3):
         stacked.stack.write_back(k)
     mine, other = trainers[1].agent.state_dict(), trainers[0].agent.state_dict()
-    gaps = {n: (mine[n] - v).abs().max().item() for n, v in alone.agent.state_dict().items()}
-    assert max(gaps.values()) < 1e-4, max(gaps.items(), key=lambda kv: kv[1])
+    ref = alone.agent.state_dict()
+    gaps = {n: (mine[n] - v).abs().max().item() for n, v in ref.items()}
+    # Adam moves a weight by about lr per step whatever its gradient's size, so a gradient
+    # near zero whose rounding differs can move it that far: on an AVX2 CPU 71 of concat
+    # (critic latent)'s 943k weights end up to 8e-4 apart, the rest within 1e-4
+    assert max(gaps.values()) < 5e-3, max(gaps.items(), key=lambda kv: kv[1])
+    # in all, seed 1 in the stack is its lone run, not another seed (observed ratio <= 5e-6)
+    near = sum((mine[n] - v).abs().sum().item() for n, v in ref.items())
+    far = sum((other[n] - v).abs().sum().item() for n, v in ref.items())
+    assert near < 1e-4 * far, (near, far)
     # and the test could fail: another seed's weights are far from seed 1's
     assert max((other[n] - v).abs().max().item() for n, v in mine.items()) > 1e-2
     # Adam's moments went back with the weights
+    near = far = 0.0
     for name, opt in alone.agent.optimizers().items():
         a = opt.state_dict()["state"]
         b = trainers[1].agent.optimizers()[name].state_dict()["state"]
+        c = trainers[0].agent.optimizers()[name].state_dict()["state"]
         for i in a:
-            # float rounding of the batched kernels, against the moment's own scale
-            gap = (b[i]["exp_avg"] - a[i]["exp_avg"]).abs().max()
-            assert gap <= 1e-2 * a[i]["exp_avg"].abs().max() + 1e-9
+            near += (b[i]["exp_avg"] - a[i]["exp_avg"]).abs().sum().item()
+            far += (c[i]["exp_avg"] - a[i]["exp_avg"]).abs().sum().item()
             assert float(b[i]["step"]) == float(a[i]["step"]) == 7
+    # float rounding of the batched kernels (a ReLU near zero may flip, so one moment can
+    # move by a few percent), against another seed's moments (observed ratio <= 2e-4)
+    assert near < 1e-3 * far, (near, far)
 
 
 def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):

@@ -17,6 +17,8 @@ ALLOWED_SKIPS: dict[str, str] = {
     "test_contracts.py": "a family that applies to none of a task's modalities fires for "
                          "test/match-target (vectors only); texture without masks is a guard "
                          "for plugin tasks",
+    "test_pinned.py": "no pinned digests recorded for this machine's float numerics (a CPU "
+                      "kind new to the project: another instruction set rounds otherwise)",
     "test_report.py": "no TeX engine, or one without a needed package, on the machine",
     "test_report_html.py": "no headless Chromium on the machine and none installable",
     "test_throughput.py": "stable-baselines3 (the `bench` extra) not installed",

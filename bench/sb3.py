@@ -16,6 +16,11 @@ gradient step, replay sampling and host-to-device copy included: SB3's ``SAC.tra
 and mmbench's ``sample`` -> ``batch_to_torch`` -> ``SAC.update``. Rows alternate (SB3,
 mmbench, SB3, ...) so drifting machine load hits both sides alike; each ``--also`` adds
 an mmbench column with those overrides, timed in the same rotation.
+
+The process keeps freed memory as mmbench's trainer does (``train.keep_memory``, glibc's
+malloc thresholds raised; ``--no-keep-memory`` leaves glibc as it is). That is a setting
+of the whole process, so SB3's side gets it too: the ratios are then a lower bound of what
+mmbench's trainer gains over an SB3 process run as it comes.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from torch import nn
 
 from mmbench.agent import batch_to_torch, build_agent
 from mmbench.config import parse_sets, resolve
+from mmbench.memory import keep_freed_memory
 from mmbench.models.encoders import make_encoder
 from mmbench.replay import FrameReplay
 from mmbench.tasks import contract, make_env
@@ -154,7 +160,11 @@ def main() -> None:
                    help="override of mmbench's config (e.g. train.bf16=true)")
     p.add_argument("--also", action="append", default=[], metavar="'K=V K=V'",
                    help="another mmbench column: these overrides on top of --set")
+    p.add_argument("--no-keep-memory", action="store_true",
+                   help="leave glibc's malloc as it is (mmbench's trainer raises its "
+                        "thresholds: train.keep_memory)")
     args = p.parse_args()
+    kept = not args.no_keep_memory and keep_freed_memory()
     variants = [args.set] + [args.set + a.split() for a in args.also]
     torch.set_num_threads(args.threads)
     shapes = [tuple(int(x) for x in s.split("x")) for s in args.shapes.split(",")]
@@ -162,6 +172,7 @@ def main() -> None:
           f"(share_features_extractor={args.sb3_share}, channels_last="
           f"{args.sb3_channels_last}) vs mmbench concat (critic_input=latent"
           f"{', ' + ', '.join(args.set) if args.set else ''}); {args.device}, "
+          f"keep_memory={kept} (both sides), "
           f"torch {torch.__version__}, {args.threads} threads, median of {args.repeats}")
     for j, a in enumerate(args.also, 1):
         print(f"  mmbench[{j}]: {a}")

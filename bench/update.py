@@ -17,6 +17,14 @@ first row is the default config; the first update's time (compilation) is shown 
 float, then NCHW -> NHWC) against the same values with the layout changed on the uint8
 tensor first (4x fewer bytes moved by the transpose), a change measured here only.
 
+    python bench/update.py --memory [--size 32 --batch 64 --model concat --critic latent]
+        [--threads 1] [--set train.adam=fused ...]
+
+``--memory`` times ``train.keep_memory`` (glibc keeps freed blocks instead of returning
+them to the OS), a setting of the whole process: two worker processes, one with it and
+one without, take turns update by update (same batches, same machine load), and each
+reports its page faults and system time per update beside its time.
+
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s; compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
 """
@@ -128,6 +136,72 @@ def lever_table(args: argparse.Namespace) -> None:
               f"{first[n]:>16.1f}")
 
 
+def _memory_worker(conn, args: argparse.Namespace, keep: bool) -> None:
+    """One side of ``--memory``: builds the agent, then one update per message."""
+    import resource
+
+    from mmbench.memory import keep_freed_memory
+
+    if keep:
+        keep_freed_memory()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = resolve({"task": {"name": args.task, "params": {"image_size": args.size}},
+                   "model": {"name": args.model},
+                   "sac": {"batch_size": args.batch, "critic_input": args.critic},
+                   "train": {"device": args.device}}, parse_sets(args.set))
+    env, rb = fill(cfg, 300)
+    torch.manual_seed(0)
+    agent = build_agent(cfg, env, torch.device(args.device))
+    batches = [batch_to_torch(rb.sample(args.batch), agent.device) for _ in range(4)]
+    conn.send("ready")
+    i = 0
+    while conn.recv():
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        t = time.perf_counter()
+        float(agent.update(batches[i % len(batches)])["critic_loss"])
+        dt = time.perf_counter() - t
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        conn.send((dt, r1.ru_minflt - r0.ru_minflt, r1.ru_utime - r0.ru_utime,
+                   r1.ru_stime - r0.ru_stime))
+        i += 1
+
+
+def memory_table(args: argparse.Namespace) -> None:
+    """``train.keep_memory`` on and off, in two processes taking turns."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    sides = {"keep_memory on": True, "keep_memory off": False}
+    pipes = {}
+    for name, keep in sides.items():
+        parent, child = ctx.Pipe()
+        ctx.Process(target=_memory_worker, args=(child, args, keep), daemon=True).start()
+        pipes[name] = parent
+    for conn in pipes.values():
+        assert conn.recv() == "ready"
+    rows: dict[str, list[tuple[float, int, float, float]]] = {n: [] for n in sides}
+    for i in range(args.repeats + 2):
+        for name, conn in pipes.items():
+            conn.send(True)
+            got = conn.recv()
+            if i >= 2:
+                rows[name].append(got)
+    for conn in pipes.values():
+        conn.send(False)
+    print(f"train.keep_memory, {args.model} (critic_input={args.critic}) on {args.task} "
+          f"{args.size}x{args.size}, batch {args.batch}, {args.device}"
+          f"{', ' + ' '.join(args.set) if args.set else ''}; two processes taking turns, "
+          f"median of {args.repeats}")
+    print(f"{'setting':<18}{'ms/update':>11}{'speed-up':>10}{'page faults':>13}{'user ms':>9}"
+          f"{'sys ms':>8}")
+    base = float(np.median([r[0] for r in rows["keep_memory off"]]))
+    for name, r in rows.items():
+        t, faults, user, sys_s = (float(np.median(c)) for c in zip(*r, strict=True))
+        print(f"{name:<18}{1e3 * t:>11.1f}{base / t:>9.2f}x{faults:>13.0f}{1e3 * user:>9.1f}"
+              f"{1e3 * sys_s:>8.1f}")
+
+
 def _prep_float_first(x: torch.Tensor) -> torch.Tensor:
     b, k, c, h, w = x.shape  # as CNNEncoder.forward does it today
     y = x.reshape(b, k * c, h, w).float().div_(255.0)
@@ -178,7 +252,13 @@ def main() -> None:
     p.add_argument("--levers-only", default="", help="comma-separated levers to time")
     p.add_argument("--critic", default="latent", choices=("state", "latent"))
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--memory", action="store_true", help="train.keep_memory on and off")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override of --memory's agents (e.g. train.adam=fused)")
     args = p.parse_args()
+    if args.memory:
+        memory_table(args)
+        return
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.levers:

@@ -93,6 +93,8 @@ class TrainConfig:
     compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
                         "10-60 s at the first update; equal to rounding)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
+    keep_memory: bool = opt(True, "keep freed memory in the process, not handed back to the "
+                            "OS each update (glibc; fewer page faults; not hashed)")
     corruption: dict = opt({}, "corruption while collecting: family, level, mods, persist, "
                            "replay (clean|corrupted); off when no family (not hashed then)")
 
@@ -326,7 +328,7 @@ def describe() -> list[tuple[str, Any, str]]:
 
 
 #: keys that change how fast a run goes, not what it computes: left out of the hash
-NOT_HASHED = ("threads",)
+NOT_HASHED = ("threads", "keep_memory")
 #: keys added after runs were made: hashed only when set away from this value, so the run
 #: folders made before them keep their hash (and are resumed, not refused)
 HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False, "next_no_grad": False}

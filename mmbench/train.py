@@ -32,6 +32,7 @@ from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device
 from mmbench.config import Config, as_config, config_hash, describe
 from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
 from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
+from mmbench.memory import keep_freed_memory
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
 from mmbench.replay import FrameReplay
@@ -101,6 +102,8 @@ class Trainer:
         self.device = pick_device(c.train.device)
         if c.train.threads:
             torch.set_num_threads(c.train.threads)
+        if c.train.keep_memory:
+            keep_freed_memory()
         # every draw of the run comes from here: torch (network init, policy noise) and
         # three numpy streams (episode start seeds, warm-up actions, replay sampling)
         torch.manual_seed(c.seed)

@@ -28,8 +28,12 @@ from tests.helpers import MatchTarget
 DEVICE = os.environ.get("MMBENCH_TEST_DEVICE", "cpu")
 
 
-def _cfg(model="concat", critic="state", steps=300, **train):
-    return resolve({"task": {"params": {"image_size": 24, "max_steps": 50}},
+#: a Fetch task at its smallest: three modalities, the SetTransformer on 16 points
+FETCH = {"name": "fetch/Slide-v4", "params": {"image_size": 24, "quality": "fast", "points": 16}}
+
+
+def _cfg(model="concat", critic="state", steps=300, task=None, **train):
+    return resolve({"task": task or {"params": {"image_size": 24, "max_steps": 50}},
                     "model": {"name": model}, "sac": {"batch_size": 16, "critic_input": critic},
                     "train": {"steps": steps, "learning_starts": 20, "eval_every": 100,
                               "eval_episodes": 1, "device": DEVICE, "buffer_size": 400,
@@ -48,11 +52,13 @@ def _trainer(cfg, seed, out):
     return t
 
 
-@pytest.mark.parametrize("model,critic", [
-    ("concat", "state"), ("concat", "latent"), ("metricmm", "state"), ("metricmm", "latent"),
-    ("amdf", "state"), ("coral", "state"), ("gmc", "state"), ("linearcomb", "latent")])
-def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic):
-    cfg = _cfg(model, critic)
+@pytest.mark.parametrize("model,critic,task", [
+    ("concat", "state", None), ("concat", "latent", None), ("metricmm", "state", None),
+    ("metricmm", "latent", None), ("amdf", "state", None), ("coral", "state", None),
+    ("gmc", "state", None), ("linearcomb", "latent", None), ("metricmm", "state", FETCH)],
+    ids=lambda v: v["name"] if isinstance(v, dict) else str(v))
+def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic, task):
+    cfg = _cfg(model, critic, task=task)
     alone = _trainer(cfg, 1, tmp_path / "alone")
     _collect([alone], None, 26)  # updates at steps 20 to 26
     trainers = [_trainer(cfg, s, tmp_path / "stack") for s in (0, 1, 2)]

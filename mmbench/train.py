@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import platform
 import shutil
 import sys
 import time
@@ -79,6 +80,22 @@ class Every:
             return False
         self.next = (step // self.every + 1) * self.every
         return True
+
+
+def cpu_kind() -> dict[str, str]:
+    """The CPU a run's numbers come from: its model and the instruction set torch's kernels
+    dispatch to. A seed's results are exact per CPU kind, not across kinds (AVX2 and
+    AVX-512 round differently), so ``config.json`` keeps this beside the torch version."""
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"model": model or platform.processor() or platform.machine(),
+            "isa": torch.backends.cpu.get_cpu_capability()}
 
 
 class Trainer:
@@ -315,13 +332,18 @@ class Trainer:
         stack's float rounding is not a lone run's."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
         path = self.run_dir / "config.json"
-        stacks = load_json(path).get("stacks", []) if path.exists() else []
+        before = load_json(path) if path.exists() else {}
+        stacks = before.get("stacks", [])
         if stacked_with is not None:
             stacks.append({"from_step": self.step, "seeds": stacked_with})
+        cpus = before.get("cpus", [])  # every CPU kind an attempt of the run trained on
+        if cpu_kind() not in cpus:
+            cpus.append(cpu_kind())
         meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
                 "version": __version__, "run_id": run_id(self.cfg),
                 "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,
-                "device": str(self.device), **({"stacks": stacks} if stacks else {})}
+                "device": str(self.device), "cpus": cpus,
+                **({"stacks": stacks} if stacks else {})}
         atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2, default=str))
 
     def write_log(self, rows: list[dict[str, Any]]) -> None:

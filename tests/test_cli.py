@@ -4,6 +4,7 @@ import json
 
 import pandas as pd
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from mmbench.cli import app
@@ -32,6 +33,10 @@ def test_run_folder_is_self_describing(run_dir):
     meta = json.loads((run_dir / "config.json").read_text())
     assert meta["version"] and meta["config_hash"] and meta["config"]["train"]["steps"] == 200
     assert meta["config"]["task"]["params"]["image_size"] == 24
+    # the CPU kind its numbers come from (exact per kind, not across kinds)
+    assert meta["cpus"] == [{"model": meta["cpus"][0]["model"],
+                             "isa": torch.backends.cpu.get_cpu_capability()}]
+    assert meta["cpus"][0]["model"]
     for f in ("checkpoint_final.pt", "checkpoint_best.pt", "log.csv"):
         assert (run_dir / f).exists()
     assert list((run_dir / "tb").iterdir())

@@ -26,6 +26,7 @@ mmbench's trainer gains over an SB3 process run as it comes.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from functools import partial
 from typing import Any
@@ -35,7 +36,7 @@ import torch
 from torch import nn
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import parse_sets, resolve
+from mmbench.config import ConfigError, parse_sets, resolve
 from mmbench.memory import keep_freed_memory
 from mmbench.models.encoders import make_encoder
 from mmbench.replay import FrameReplay
@@ -166,6 +167,12 @@ def main() -> None:
     args = p.parse_args()
     kept = not args.no_keep_memory and keep_freed_memory()
     variants = [args.set] + [args.set + a.split() for a in args.also]
+    try:  # a bad override: one line, before any agent is built
+        for sets in variants:
+            mmbench_config(32, 64, args.device, sets)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     torch.set_num_threads(args.threads)
     shapes = [tuple(int(x) for x in s.split("x")) for s in args.shapes.split(",")]
     print(f"SAC update, SB3 {__import__('stable_baselines3').__version__} MultiInputPolicy "

@@ -32,13 +32,14 @@ of one run, never figures across runs (shared machines vary by 2x).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 import torch
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import parse_sets, resolve
+from mmbench.config import ConfigError, parse_sets, resolve
 from mmbench.replay import FrameReplay
 from mmbench.tasks import make_env
 
@@ -93,16 +94,21 @@ LEVERS: dict[str, list[str]] = {
 }
 
 
+def _base_config(args: argparse.Namespace) -> dict:
+    """The config of ``--levers``' and ``--memory``'s agents before their overrides."""
+    return {"task": {"name": args.task, "params": {"image_size": args.size}},
+            "model": {"name": args.model},
+            "sac": {"batch_size": args.batch, "critic_input": args.critic},
+            "train": {"device": args.device}}
+
+
 def lever_table(args: argparse.Namespace) -> None:
     """Each lever alone and the kept ones together, interleaved update by update."""
     names = list(LEVERS) if not args.levers_only else ["default", *args.levers_only.split(",")]
     unknown = [n for n in names if n not in LEVERS]
     if unknown:
         raise SystemExit(f"error: lever {unknown[0]!r}; valid choices: {', '.join(LEVERS)}")
-    base = {"task": {"name": args.task, "params": {"image_size": args.size}},
-            "model": {"name": args.model},
-            "sac": {"batch_size": args.batch, "critic_input": args.critic},
-            "train": {"device": args.device}}
+    base = _base_config(args)
     env, rb = fill(resolve(base), 300)
     agents = {}
     for name in names:
@@ -146,10 +152,7 @@ def _memory_worker(conn, args: argparse.Namespace, keep: bool) -> None:
         keep_freed_memory()
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfg = resolve({"task": {"name": args.task, "params": {"image_size": args.size}},
-                   "model": {"name": args.model},
-                   "sac": {"batch_size": args.batch, "critic_input": args.critic},
-                   "train": {"device": args.device}}, parse_sets(args.set))
+    cfg = resolve(_base_config(args), parse_sets(args.set))
     env, rb = fill(cfg, 300)
     torch.manual_seed(0)
     agent = build_agent(cfg, env, torch.device(args.device))
@@ -171,6 +174,11 @@ def memory_table(args: argparse.Namespace) -> None:
     """``train.keep_memory`` on and off, in two processes taking turns."""
     import multiprocessing as mp
 
+    try:  # a bad --set: one line here, not a traceback from each worker
+        resolve(_base_config(args), parse_sets(args.set))
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     ctx = mp.get_context("spawn")
     sides = {"keep_memory on": True, "keep_memory off": False}
     pipes = {}

@@ -337,8 +337,9 @@ class Trainer:
         if stacked_with is not None:
             stacks.append({"from_step": self.step, "seeds": stacked_with})
         cpus = before.get("cpus", [])  # every CPU kind an attempt of the run trained on
-        if cpu_kind() not in cpus:
-            cpus.append(cpu_kind())
+        kind = cpu_kind()
+        if kind not in cpus:
+            cpus.append(kind)
         meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
                 "version": __version__, "run_id": run_id(self.cfg),
                 "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,

@@ -4,7 +4,7 @@ as ratios measured side by side in one process (shared machines vary by 2x acros
     pip install -e ".[bench]"      # stable-baselines3, bench only (never a dependency)
     python bench/sb3.py [--shapes 32x64,32x256,84x256] [--threads 2] [--device cpu|cuda]
         [--repeats 15] [--sb3-share] [--sb3-channels-last] [--set train.bf16=true ...]
-        [--also "train.adam=fused train.bf16=true" ...]
+        [--also "train.adam=foreach train.next_no_grad=false" ...]
 
 Both sides: the pendulum seen and heard (``pendulum-av``), the paper's CNN on the image
 stack and the 3x256 MLP on the sound stack, concatenated and projected to 64 features

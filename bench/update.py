@@ -8,17 +8,19 @@ forward + backward on a batch of stacked clouds (``--points`` each, 3 frames), t
 that dominates the Fetch update on a CPU (~26 s at 1000 points, batch 256, idle 2 cores).
 
     python bench/update.py --levers [--size 32 --batch 64 --model concat --critic latent]
-        [--threads 2] [--levers-only fused,compile]
+        [--threads 2] [--levers-only compile,bf16]
 
 ``--levers`` times each throughput lever of the update alone and together, one agent per
 row, the rows interleaved update by update (same batches, same machine load); the
-first row is the default config; the first update's time (compilation) is shown apart.
+speed-ups are against the first row, the update before the levers (foreach Adam, next_obs
+through autograd), and the second row is the default; the first update's time
+(compilation) is shown apart.
 ``--input-prep`` times the CNN's input preparation as written in ``encoders.py`` (uint8 ->
 float, then NCHW -> NHWC) against the same values with the layout changed on the uint8
 tensor first (4x fewer bytes moved by the transpose), a change measured here only.
 
     python bench/update.py --memory [--size 32 --batch 64 --model concat --critic latent]
-        [--threads 1] [--set train.adam=fused ...]
+        [--threads 1] [--set train.adam=foreach ...]
 
 ``--memory`` times ``train.keep_memory`` (glibc keeps freed blocks instead of returning
 them to the OS), a setting of the whole process: two worker processes, one with it and
@@ -80,17 +82,18 @@ def fill(cfg, n: int = 600) -> tuple:
     return env, rb
 
 
-#: the levers of ``--levers``: name -> --set overrides on top of the row's base config
+#: the levers of ``--levers``: name -> --set overrides on top of the row's base config.
+#: The first row is the update as it ran before the levers (the speed-ups are against it);
+#: ``default`` is today's (fused Adam, next_obs without autograd).
+BEFORE = "levers off"
 LEVERS: dict[str, list[str]] = {
+    BEFORE: ["train.adam=foreach", "train.next_no_grad=false"],
     "default": [],
+    "adam foreach": ["train.adam=foreach"],
+    "next_obs with autograd": ["train.next_no_grad=false"],
     "channels_last off": ["train.channels_last=false"],
-    "adam fused": ["train.adam=fused"],
     "compile": ["train.compile=true"],
     "bf16": ["train.bf16=true"],
-    "next_no_grad": ["train.next_no_grad=true"],
-    "fused+next_no_grad": ["train.adam=fused", "train.next_no_grad=true"],
-    "fused+next_no_grad+bf16": ["train.adam=fused", "train.next_no_grad=true",
-                                "train.bf16=true"],
 }
 
 
@@ -104,7 +107,8 @@ def _base_config(args: argparse.Namespace) -> dict:
 
 def lever_table(args: argparse.Namespace) -> None:
     """Each lever alone and the kept ones together, interleaved update by update."""
-    names = list(LEVERS) if not args.levers_only else ["default", *args.levers_only.split(",")]
+    names = (list(LEVERS) if not args.levers_only
+             else [BEFORE, "default", *args.levers_only.split(",")])
     unknown = [n for n in names if n not in LEVERS]
     if unknown:
         raise SystemExit(f"error: lever {unknown[0]!r}; valid choices: {', '.join(LEVERS)}")
@@ -138,7 +142,7 @@ def lever_table(args: argparse.Namespace) -> None:
           f"{torch.__version__}, {torch.get_num_threads()} threads, median of {args.repeats}")
     print(f"{'lever':<22}{'ms/update':>11}{'speed-up':>10}{'first update s':>16}")
     for n in names:
-        print(f"{n:<22}{1e3 * med[n]:>11.1f}{med['default'] / med[n]:>9.2f}x"
+        print(f"{n:<22}{1e3 * med[n]:>11.1f}{med[BEFORE] / med[n]:>9.2f}x"
               f"{first[n]:>16.1f}")
 
 
@@ -262,7 +266,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--memory", action="store_true", help="train.keep_memory on and off")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override of --memory's agents (e.g. train.adam=fused)")
+                   help="config override of --memory's agents (e.g. train.adam=foreach)")
     args = p.parse_args()
     if args.memory:
         memory_table(args)

@@ -86,10 +86,11 @@ class TrainConfig:
     device: str = opt("auto", "where networks run", choices=("auto", "cpu", "cuda"))
     channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
-    adam: str = opt("foreach", "Adam's kernels: foreach (pinned numbers) or fused (~2x faster "
-                    "optimiser steps, equal to rounding)", choices=("foreach", "fused"))
-    next_no_grad: bool = opt(False, "models without a representation loss encode next_obs "
-                             "without autograd (half the encoder backward; equal to rounding)")
+    adam: str = opt("fused", "Adam's kernels: fused (~2x faster optimiser steps) or foreach "
+                    "(runs before 2026-12-17; equal to rounding)", choices=("foreach", "fused"))
+    next_no_grad: bool = opt(True, "models without a representation loss encode next_obs "
+                             "without autograd (half the encoder backward; equal to rounding; "
+                             "false: runs before 2026-12-17)")
     compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
                         "10-60 s at the first update; equal to rounding)")
     threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
@@ -329,8 +330,10 @@ def describe() -> list[tuple[str, Any, str]]:
 
 #: keys that change how fast a run goes, not what it computes: left out of the hash
 NOT_HASHED = ("threads", "keep_memory")
-#: keys added after runs were made: hashed only when set away from this value, so the run
-#: folders made before them keep their hash (and are resumed, not refused)
+#: keys added after runs were made: hashed only when set away from this value (what every
+#: run before the key computed), so the run folders made before them keep their hash. The
+#: defaults of ``adam`` and ``next_no_grad`` moved off it (2026-12-17): a default run now
+#: hashes them, as it computes otherwise (to rounding) than a run made before
 HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False, "next_no_grad": False}
 
 

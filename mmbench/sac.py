@@ -33,10 +33,11 @@ from mmbench.models.encoders import mlp
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
-#: ``train.adam``: how Adam's arithmetic runs. ``foreach`` (the pinned numbers) loops over
-#: the tensors on CPU (torch has no multi-tensor CPU kernels); ``fused`` is one vectorised
-#: kernel per tensor on CPU and one per step on CUDA, ~2x faster Adam, equal to
-#: ``foreach`` to float rounding (not bit for bit).
+#: ``train.adam``: how Adam's arithmetic runs. ``fused`` (the default) is one vectorised
+#: kernel per tensor on CPU and one per step on CUDA, ~2x faster Adam than ``foreach``
+#: (the runs before 2026-12-17 and the pinned tiny runs), which loops over the tensors on
+#: CPU (torch has no multi-tensor CPU kernels); the two agree to float rounding, not bit
+#: for bit.
 ADAM_IMPLS: dict[str, dict[str, bool]] = {"foreach": {"foreach": True},
                                           "fused": {"foreach": False, "fused": True}}
 
@@ -85,7 +86,7 @@ class TwinQ(nn.Module):
 
 class SAC(nn.Module):
     def __init__(self, model: FusionModel, action_space, cfg: SACConfig, model_lr: float,
-                 device: torch.device, *, bf16: bool = False, adam: str = "foreach",
+                 device: torch.device, *, bf16: bool = False, adam: str = "fused",
                  compile: bool = False, train: bool = True):
         super().__init__()
         self.model = model

@@ -35,7 +35,7 @@ step 150 python3 -m pytest -q -p no:cacheprovider \
 step 90 python3 bench/update.py --device "$dev" --size $size --batch $batch --repeats $reps
 step 90 python3 bench/update.py --levers --device "$dev" --size $size --batch $batch \
   --repeats $reps \
-  --levers-only "adam fused,next_no_grad,fused+next_no_grad,bf16,fused+next_no_grad+bf16"
+  --levers-only "adam foreach,next_obs with autograd,bf16"
 step 120 python3 bench/seeds.py --device "$dev" --seeds 1,2,5 --steps 30 --repeats $reps
 step 150 python3 bench/sb3.py --device "$dev" --threads 2 --repeats $reps --shapes $shapes \
-  --also "train.adam=fused train.next_no_grad=true"
+  --also "train.adam=foreach train.next_no_grad=false"

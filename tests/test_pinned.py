@@ -27,6 +27,10 @@ from mmbench.config import resolve
 from mmbench.evaluate import evaluate_run
 from mmbench.train import train
 
+#: the update's levers the digests were recorded with (the defaults before 2026-12-17),
+#: set here so that a change of default leaves every machine's digests valid
+PINNED_LEVERS = {"adam": "foreach", "next_no_grad": False}
+
 #: the pinned runs: (model, critic input)
 RUNS = [("metricmm", "state"), ("amdf", "state"), ("concat", "latent")]
 
@@ -87,7 +91,7 @@ def _cfg(model: str, critic: str) -> dict:
                     "model": {"name": model},
                     "sac": {"batch_size": 16, "critic_input": critic},
                     "train": {"steps": 250, "learning_starts": 60, "eval_every": 100,
-                              "eval_episodes": 2, "device": "cpu"}})
+                              "eval_episodes": 2, "device": "cpu", **PINNED_LEVERS}})
 
 
 def _digest_state(sd: dict) -> str:
@@ -128,9 +132,13 @@ def test_config_hashes_of_existing_run_folders_do_not_move():
     """Run folders are keyed by this hash: a new config key must not change it at its
     default, or every existing run would be refused as "another config"."""
     from mmbench.config import config_hash
-    assert config_hash(resolve({})) == "c1576f997756"
-    assert config_hash(resolve({"model": {"name": "concat"}, "train": {"steps": 5}})) == \
-        "50cfa3faf12f"
+    old_defaults = {"train": dict(PINNED_LEVERS)}  # what a run before 2026-12-17 computed
+    assert config_hash(resolve(old_defaults)) == "c1576f997756"
+    assert config_hash(resolve({"model": {"name": "concat"},
+                                "train": {"steps": 5, **PINNED_LEVERS}})) == "50cfa3faf12f"
+    # the defaults since: fused Adam, next_obs without autograd (they compute otherwise, to
+    # rounding, so they hash otherwise)
+    assert config_hash(resolve({})) == "bc47d4ce8912"
 
 
 def test_the_numerics_fingerprint_is_stable_and_sees_the_inputs(monkeypatch):

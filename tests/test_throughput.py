@@ -48,7 +48,7 @@ def test_fused_adam_gives_the_foreach_update_to_rounding():
     env = make_env(_cfg()["task"])
     rb = _replay(env)
     batches = [batch_to_torch(rb.sample(8), torch.device("cpu")) for _ in range(3)]
-    ref, ref_logs = _trained(_cfg(), env, batches)
+    ref, ref_logs = _trained(_cfg(adam="foreach"), env, batches)
     fused, logs = _trained(_cfg(adam="fused"), env, batches)
     env.close()
     assert all(g["fused"] for o in fused.optimizers().values() for g in o.param_groups)
@@ -58,7 +58,7 @@ def test_fused_adam_gives_the_foreach_update_to_rounding():
         torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5, msg=k)
     for a, b in zip(ref_logs, logs, strict=True):
         torch.testing.assert_close(b["critic_loss"], a["critic_loss"], rtol=1e-4, atol=1e-5)
-    # and not identical to the bit: which is why it is a switch, off by default
+    # and not identical to the bit: which is why runs made with foreach hash otherwise
     assert any(not torch.equal(p, q) for p, q in
                zip(ref.state_dict().values(), fused.state_dict().values(), strict=True))
 
@@ -74,8 +74,10 @@ def test_compile_keeps_the_checkpoint_keys():
 
 
 def test_levers_hash_only_away_from_their_defaults():
-    assert config_hash(_cfg(adam="foreach", compile=False)) == config_hash(_cfg())
-    assert config_hash(_cfg(adam="fused")) != config_hash(_cfg())
+    old = {"adam": "foreach", "next_no_grad": False}  # what every run before them computed
+    assert config_hash(_cfg(**old, compile=False, envs=1)) == config_hash(_cfg(**old))
+    assert config_hash(_cfg(**old)) != config_hash(_cfg())  # the defaults since 2026-12-17
+    assert config_hash(_cfg(adam="fused", next_no_grad=True)) == config_hash(_cfg())
     assert config_hash(_cfg(compile=True)) != config_hash(_cfg())
     with pytest.raises(ConfigError, match="fused"):
         _cfg(adam="sgd")
@@ -106,7 +108,7 @@ def test_next_no_grad_gives_the_one_pass_update_to_rounding():
     env = make_env(_cfg()["task"])
     rb = _replay(env)
     batches = [batch_to_torch(rb.sample(8), torch.device("cpu")) for _ in range(3)]
-    ref, ref_logs = _trained(_cfg(), env, batches)
+    ref, ref_logs = _trained(_cfg(next_no_grad=False), env, batches)
     two, logs = _trained(_cfg(next_no_grad=True), env, batches)
     assert two.model.next_no_grad and not ref.model.next_no_grad
     for k, p in ref.state_dict().items():

@@ -65,8 +65,11 @@ def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic, ta
     stacked = StackedTrainers(trainers, progress=False)
     _collect(trainers, stacked, 26)
     assert alone._n_logged == trainers[1]._n_logged == 7
-    for k in alone._sums:  # the summed losses of the first updates
-        torch.testing.assert_close(trainers[1]._sums[k], alone._sums[k], rtol=1e-5, atol=1e-6)
+    # the summed losses of the first updates (fused Adam on the stacked tensors rounds
+    # otherwise than on one seed's: on an AVX2 CPU Fetch's losses are 2e-5 apart by step 26)
+    for k in alone._sums:
+        torch.testing.assert_close(trainers[1]._sums[k], alone._sums[k], rtol=1e-4, atol=1e-5,
+                                   msg=k)
     # the actions the policy took while collecting, from seed 1's own generator
     # (tolerance: on an AVX2 CPU the grouped convolutions round 1.4e-5 apart by step 26)
     torch.testing.assert_close(torch.from_numpy(trainers[1].replays[0].action[:26]),

@@ -337,8 +337,8 @@ NOT_HASHED = ("threads", "keep_memory")
 HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False, "next_no_grad": False}
 
 
-def config_hash(cfg: dict[str, Any] | Config) -> str:
-    """A short stable hash of what defines a trained run (not where or how fast)."""
+def _hashed_view(cfg: dict[str, Any] | Config) -> dict[str, Any]:
+    """The part of a config that its hash covers."""
     raw = cfg.raw if isinstance(cfg, Config) else cfg
     raw = copy.deepcopy(raw)
     train = raw.get("train", {})
@@ -349,5 +349,46 @@ def config_hash(cfg: dict[str, Any] | Config) -> str:
             train.pop(k, None)
     if not train.get("corruption", {}).get("family"):  # training noise off: as before it
         train.pop("corruption", None)
-    blob = json.dumps(raw, sort_keys=True, default=str).encode()
+    return raw
+
+
+def config_hash(cfg: dict[str, Any] | Config) -> str:
+    """A short stable hash of what defines a trained run (not where or how fast)."""
+    blob = json.dumps(_hashed_view(cfg), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _dotted(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_dotted(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_difference(recorded: dict[str, Any], cfg: dict[str, Any] | Config,
+                      limit: int = 3) -> str:
+    """Why two configs hash apart, for a refusal: ``key A there, B here`` for the first
+    ``limit`` hashed keys where a run folder's ``recorded`` config and ``cfg`` differ."""
+    there, here = _dotted(_hashed_view(recorded)), _dotted(_hashed_view(cfg))
+    neutral = {f"train.{k}": v for k, v in HASHED_IF_NOT.items()}
+
+    def show(d: dict[str, Any], key: str) -> str:
+        return repr(d[key]) if key in d else repr(neutral[key]) if key in neutral else "unset"
+
+    keys = sorted(k for k in there.keys() | here.keys()
+                  if show(there, k) != show(here, k))
+    parts = [f"{k} {show(there, k)} there, {show(here, k)} here" for k in keys[:limit]]
+    if len(keys) > limit:
+        parts.append(f"{len(keys) - limit} more")
+    return "; ".join(parts)
+
+
+def refusal_of_another_config(run_dir: Any, meta: dict[str, Any],
+                              cfg: dict[str, Any] | Config) -> str:
+    """The one line that refuses a run folder holding another config, with what differs."""
+    diff = config_difference(meta["config"], cfg) if isinstance(meta.get("config"), dict) else ""
+    return (f"run folder {run_dir} holds a run with another config (hash "
+            f"{meta.get('config_hash')} != {config_hash(cfg)}{': ' + diff if diff else ''})")

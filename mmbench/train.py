@@ -30,7 +30,7 @@ import torch
 
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
-from mmbench.config import Config, as_config, config_hash, describe
+from mmbench.config import Config, as_config, config_hash, describe, refusal_of_another_config
 from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
 from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
 from mmbench.memory import keep_freed_memory
@@ -60,10 +60,9 @@ def run_status(run_dir: Path, cfg: dict[str, Any] | Config) -> str:
     path = run_dir / "config.json"
     if not path.exists():
         return "new"
-    old = load_json(path).get("config_hash")
-    if old != config_hash(cfg):
-        raise ValueError(f"run folder {run_dir} holds a run with another config "
-                         f"(hash {old} != {config_hash(cfg)}); use another --out")
+    meta = load_json(path)
+    if meta.get("config_hash") != config_hash(cfg):
+        raise ValueError(f"{refusal_of_another_config(run_dir, meta, cfg)}; use another --out")
     return "finished" if is_finished(run_dir) else "resume"
 
 

@@ -121,12 +121,37 @@ def test_finished_run_is_skipped_and_other_config_refused(tmp_path):
     mtime = (run / "checkpoint_final.pt").stat().st_mtime
     assert T.train(_cfg(steps=100), tmp_path, progress=False) == run
     assert (run / "checkpoint_final.pt").stat().st_mtime == mtime
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match="another config .*: train.steps 100 there, 200 here"):
         T.train(_cfg(steps=200), tmp_path, progress=False)
     meta = json.loads((run / "config.json").read_text())
     assert meta["config_hash"] == config_hash(_cfg(steps=100))
     # thread count is how fast, not what: same hash
     assert config_hash(_cfg(steps=100, threads=1)) == config_hash(_cfg(steps=100))
+
+
+def test_a_refusal_names_what_differs_as_for_a_run_made_before_the_levers(tmp_path):
+    """A default run folder made before fused Adam and next_no_grad became the defaults
+    (its config.json records them off) is refused with those two keys named."""
+    old = resolve({"train": {"adam": "foreach", "next_no_grad": False}})
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"config": old, "config_hash":
+                                                  config_hash(old)}, default=str))
+    assert T.run_status(run, old) == "resume"
+    with pytest.raises(ValueError) as e:
+        T.run_status(run, resolve({}))
+    assert str(e.value) == (
+        f"run folder {run} holds a run with another config (hash {config_hash(old)} != "
+        f"{config_hash(resolve({}))}: train.adam 'foreach' there, 'fused' here; "
+        f"train.next_no_grad False there, True here); use another --out")
+    # a run older still, made before the keys existed, is named by the values it ran with
+    older = json.loads(json.dumps(old, default=str))
+    del older["train"]["adam"], older["train"]["next_no_grad"]
+    (run / "config.json").write_text(json.dumps({"config": older,
+                                                  "config_hash": config_hash(older)}))
+    assert config_hash(older) == config_hash(old)
+    with pytest.raises(ValueError, match="train.adam 'foreach' there, 'fused' here"):
+        T.run_status(run, resolve({}))
 
 
 def test_same_seed_same_weights(tmp_path):

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from mmbench import __version__
-from mmbench.config import config_hash
+from mmbench.config import config_hash, refusal_of_another_config
 
 LOCKS = ".locks"
 FAILED_TAIL = 12  # lines of a failure kept for ``mmbench status``
@@ -80,8 +80,7 @@ class TrainUnit:
         if meta is None:
             return "new"
         if meta and meta.get("config_hash") != config_hash(self.cfg):
-            raise ValueError(f"run folder {self.run_dir} holds a run with another config "
-                             f"(hash {meta.get('config_hash')} != {config_hash(self.cfg)}); "
+            raise ValueError(f"{refusal_of_another_config(self.run_dir, meta, self.cfg)}; "
                              f"set another suite.out")
         from mmbench.train import is_finished
         finished = is_finished(self.run_dir)

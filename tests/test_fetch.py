@@ -110,7 +110,7 @@ def test_points_land_on_the_object(name):
 def test_depth_and_points_agree():
     """Re-projecting every point with the camera gives back its pixel and, quantised, the
     depth image's value there; the colour is that pixel's RGB."""
-    env = _task("fetch/PickAndPlace-v4", image_size=48, points=200)
+    env = _task("fetch/PickAndPlace-v4", image_size=48, points=200, points_select="workspace")
     obs, _ = env.reset(seed=1)
     for _ in range(3):
         obs, *_ = env.step(env.action_space.sample())

@@ -94,6 +94,20 @@ def compact_bounds(b: np.ndarray | float) -> np.ndarray | float:
     return np.ascontiguousarray(a)
 
 
+def modality_bounds(env: Any, key: str) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """(low, high) that noise on modality ``key`` clips to and salt-and-pepper's extremes
+    are: the task's ``valid_bounds(key)`` where it declares one (Fetch's points: the crop
+    box, narrower than the observation space, which also admits the all-zero padding
+    rows), else the observation space's bounds; compacted (``compact_bounds``)."""
+    valid = getattr(env.unwrapped, "valid_bounds", None)
+    declared = valid(key) if callable(valid) else None
+    if declared is not None:
+        lo, hi = declared
+        return compact_bounds(np.asarray(lo)), compact_bounds(np.asarray(hi))
+    space = env.observation_space[key]
+    return compact_bounds(space.low), compact_bounds(space.high)
+
+
 def scalar_bounds(ctx: Context) -> tuple[float, float] | None:
     """(low, high) as Python numbers when the bounds are uniform, else None."""
     lo, hi = compact_bounds(ctx.low), compact_bounds(ctx.high)

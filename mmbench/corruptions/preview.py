@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 
 from mmbench.corruptions import CORRUPTIONS, Context, HallucinationBank, params_for, stream_rng
 from mmbench.corruptions.bank import EmptyBank
-from mmbench.corruptions.base import compact_bounds
+from mmbench.corruptions.base import compact_bounds, modality_bounds
 
 IMAGE_KINDS = ("rgb", "depth")
 
@@ -73,8 +73,8 @@ def preview(task_name: str, out: Path, seed: int = 0, task_params: dict[str, Any
             if not entry.obj.applies_to(kind):
                 continue
             space = env.observation_space[key]
-            ctx = Context(kind=kind, low=compact_bounds(space.low),
-                          high=compact_bounds(space.high),
+            low, high = modality_bounds(env, key)
+            ctx = Context(kind=kind, low=low, high=high,
                           background=info.get("background", {}).get(key), bank=bank, key=key,
                           extra={"episode": 0})
             try:

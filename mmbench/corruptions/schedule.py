@@ -23,7 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from mmbench.corruptions.base import Context, compact_bounds
+from mmbench.corruptions.base import Context, modality_bounds
 from mmbench.corruptions.params import complete
 from mmbench.corruptions.registry import CORRUPTIONS
 from mmbench.tasks.base import contract
@@ -136,10 +136,9 @@ class CorruptionWrapper(gym.Wrapper):
             raise ValueError(f"corruption '{family}' applies to none of this task's modalities "
                              f"({', '.join(f'{k}:{v}' for k, v in kinds.items())})")
         self.schedule = CorruptionSchedule(candidates, level, mods, persist)
-        # uniform Box bounds collapse to scalars: same clipping, far cheaper per step
-        self._bounds = {k: (compact_bounds(env.observation_space[k].low),
-                            compact_bounds(env.observation_space[k].high))
-                        for k in candidates}
+        # the task's valid range (points: the crop box), else the space's; uniform bounds
+        # collapse to scalars: same clipping, far cheaper per step
+        self._bounds = {k: modality_bounds(env, k) for k in candidates}
         self.episode = -1
         self.t = 0
         self.counts: dict[str, int] = {k: 0 for k in kinds}

@@ -74,7 +74,7 @@ def _register_rendered(classes: dict[str, type[MultiModalEnv]], suite: str,
 
 _register_rendered(mujoco.TASK_CLASSES, "mujoco", "synchronized RGB and depth images")
 _register_rendered(fetch.TASK_CLASSES, "fetch",
-                   "RGB, depth and a point cloud from one render")
+                   "RGB, depth and a point cloud from one camera")
 
 
 def gymnasium_id(name: str) -> str:

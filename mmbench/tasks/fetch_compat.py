@@ -11,8 +11,10 @@ affected helpers (``set/get_joint_qpos``, ``set/get_joint_qvel``) with versions 
 the joint type to ``int`` first. Fetch envs call them through the module
 (``self._utils = mujoco_utils``), so the module attributes are all that needs replacing.
 
-The patch is idempotent, applied once per process by ``mmbench.tasks.fetch`` before any
-Fetch env is built, and checks itself: :func:`needs_patch` says whether the installed
+The patch is idempotent, applied once per process by ``import mmbench`` (``install``: the
+package imported quietly, which registers its Gymnasium ids, then patched), so any
+Gymnasium-Robotics env works after it, and again by ``mmbench.tasks.fetch`` before a
+Fetch env is built; it checks itself: :func:`needs_patch` says whether the installed
 mujoco has the problem at all (on mujoco < 3.12 the originals are left alone).
 """
 
@@ -109,3 +111,14 @@ def patch() -> bool:
             setattr(mujoco_utils, fn.__name__, fn)
         _patched = True
         return True
+
+
+def install() -> bool:
+    """``import mmbench``'s hook: import Gymnasium-Robotics quietly (registering its envs
+    with Gymnasium) and patch it. False when the package is not installed."""
+    try:
+        import_mujoco_utils()
+    except ImportError:
+        return False
+    patch()
+    return True

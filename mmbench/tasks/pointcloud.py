@@ -40,19 +40,22 @@ def valid_pixels(xyz: np.ndarray, depth: np.ndarray, box: np.ndarray, far: float
 
 
 def sample_cloud(depth: np.ndarray, rgb: np.ndarray, origin: np.ndarray, rays: np.ndarray,
-                 box: np.ndarray, n: int, rng: np.random.Generator, far: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 box: np.ndarray, n: int, rng: np.random.Generator, far: float,
+                 allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(cloud (n, 6) float32, pixel index (n,) int64, -1 on padding rows)``.
 
     ``depth`` (H, W) metres, ``rgb`` (H, W, 3) uint8 of the same render; ``origin`` and
-    ``rays`` from ``RGBDRenderer.camera_rays``. Same points as ``back_project`` +
-    ``valid_pixels``, computed only for the pixels whose depth the box allows."""
+    ``rays`` from ``RGBDRenderer.camera_rays``; ``allowed`` (H * W bool, optional) the
+    pixels a selection may keep (e.g. by segmentation class). Same points as
+    ``back_project`` + ``valid_pixels``, computed only for the pixels whose depth the box
+    allows."""
     flat = depth.reshape(-1)
     # only pixels whose depth can put them in the box: its corners' depths bound them
     corners = np.array(np.meshgrid(*box.T, indexing="ij")).reshape(3, -1).T
     cd = (corners - origin[None]) @ optical_axis(rays)
     lo, hi = max(float(cd.min()), 0.0), min(float(cd.max()), far)
-    cand = np.flatnonzero((flat >= lo) & (flat <= hi))
+    near = (flat >= lo) & (flat <= hi)
+    cand = np.flatnonzero(near if allowed is None else near & allowed)
     xyz = origin[None, :] + flat[cand, None].astype(np.float64) * rays.reshape(-1, 3)[cand]
     inside = np.ones(cand.size, bool)
     for axis in range(3):

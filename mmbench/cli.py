@@ -269,22 +269,22 @@ def report(
         help="LaTeX: a whole document that compiles")] = False,
     runs: Annotated[Path | None, typer.Option(
         help="folder searched for run folders (log.csv): learning curves")] = None,
-    seed: Annotated[int, typer.Option(help="bootstrap seed")] = 0,
-    bootstrap: Annotated[int, typer.Option(help="bootstrap resamples")] = 2000,
+    published_selection: Annotated[str, typer.Option(
+        help="top3: ours and the paper's each as their best 3 seeds (as the authors' "
+             "make_tables.py kept) | all: every seed of ours, the paper's as 5-seed means")]
+        = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
     from mmbench.report import check_options, load_results, render
     from mmbench.report import figures as make_figures
 
     with _Guard():  # everything is checked and made before anything is written
-        check_options(format, compare)
-        if bootstrap < 100:
-            raise ValueError(f"--bootstrap {bootstrap}: must be >= 100")
+        check_options(format, compare, published_selection)
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         df = load_results(results)
-        text = render(df, format, compare_with=compare, standalone=standalone, seed=seed,
-                      reps=bootstrap, runs=runs, source=str(results),
+        text = render(df, format, compare_with=compare, standalone=standalone,
+                      selection=published_selection, runs=runs, source=str(results),
                       figures_dir=figures if format == "html" else None)
     if out is None:
         sys.stdout.write(text)

@@ -1,36 +1,94 @@
-"""Statistics for the report: the paper's mean ± std over seeds, and what a careful reader
-wants beyond it.
+"""Statistics for the report: the paper's mean ± std over seeds, and intervals that cover.
+
+**The seed is the unit.** All levels and columns of one seed come from one trained agent, so
+their returns are correlated: every interval here treats a seed's whole row (its levels,
+its columns) as one observation. Resampling levels apart (the stratified bootstrap of
+before) shrank the intervals to about 55% coverage where they said 95%
+(``bench/coverage.py`` prints the table).
 
 * ``mean_std`` — the mean and the sample standard deviation (``DDOF = 1``) of per-seed means:
-  the paper's cells ("mean and standard deviation over 5 seeds"); it does not say which
-  ddof, so mmbench states its own.
-* ``iqm`` / ``stratified_bootstrap`` — the interquartile mean (25% trimmed from each end)
-  with a percentile stratified-bootstrap CI over seeds, as Agarwal et al. (NeurIPS 2021,
-  "Deep RL at the Edge of the Statistical Precipice") recommend for few-seed RL results:
-  runs (seeds) are resampled with replacement inside each stratum (a severity level, a
-  task). Written here with numpy and scipy rather than taken from ``rliable``: that package
-  pulls in ``arch`` and ``seaborn`` for what is a few vectorised lines, and takes a seeded
-  ``numpy.random.Generator`` less directly.
-* ``normalised_auc`` — the area under a severity curve relative to the model's own clean
-  return, so models of different clean skill compare by how they degrade.
-* ``paired_bootstrap`` — a CI for the difference of two models whose evaluation streams are
-  paired (same episodes, same corruption events): resampling the shared seed index keeps
-  the pairs.
+  the paper's cells ("mean and standard deviation over 5 seeds").
+* ``mean_t`` / ``paired_t`` — Student-t intervals over seeds for a mean of per-seed values and
+  for a paired difference (per-seed difference averaged over the columns first). Exact for
+  normal seed effects at any n, which no bootstrap is at 3-5 seeds.
+* ``iqm_t`` — the interquartile mean of the (seeds x columns) matrix with a jackknife-t
+  interval: leave one *seed* out, the jackknife standard error, Student t with n - 1
+  degrees of freedom. scipy's BCa bootstrap over whole seeds (``scipy.stats.bootstrap``,
+  the index trick) was measured first and covers 69% / 83% / 91% at 3 / 5 / 10 seeds
+  (``bench/coverage.py``); neither scipy nor rliable offers a studentized interval over
+  clustered rows, so these few vectorised lines are written here.
+* ``seed_bootstrap`` — a percentile bootstrap that resamples whole seeds, within each task
+  when rows come from several (rliable's stratification), for statistics with no
+  closed-form interval.
+* Below ``MIN_SEEDS`` seeds no interval is given at all: at 2 seeds a bootstrap "95% CI"
+  is the range of the two values (51% coverage) and a t interval is ±12.7 standard errors.
+* ``normalised_auc`` — the area under a severity curve between a random policy's return (0)
+  and the model's own clean return (1): bounded where the clean return crosses zero.
+* ``compare_cells`` — ours against a published cell (mean ± std over its seeds, possibly the
+  best k of them), with a null distribution simulated for exactly that selection.
 
-Every bootstrap takes a seed and uses its own ``numpy.random.default_rng``: the same
-results give the same CIs.
+Every random draw uses its own ``numpy.random.default_rng``: the same results give the same
+numbers.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache, cached_property
 
 import numpy as np
 from scipy import stats as _st
 
 DDOF = 1
-#: bootstrap resamples; 2000 puts the Monte-Carlo error of a 95% percentile bound well
-#: below the seed-to-seed spread at 2-10 seeds
-REPS = 2000
 ALPHA = 0.05
+#: fewer seeds than this get no interval (see the module docstring)
+MIN_SEEDS = 3
+#: bootstrap resamples; 2000 puts the Monte-Carlo error of a 95% bound well below the
+#: seed-to-seed spread at 3-10 seeds
+REPS = 2000
+#: draws of the simulated null distribution of a published comparison
+NULL_DRAWS = 200_000
+POWER = 0.8
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate, its (1 - ALPHA) interval over ``n`` seeds and how it was made.
+    ``lo``/``hi`` are NaN when ``n < MIN_SEEDS`` (or nothing to spread)."""
+
+    point: float
+    lo: float
+    hi: float
+    n: int
+    method: str
+
+    @property
+    def has_ci(self) -> bool:
+        return not (np.isnan(self.lo) or np.isnan(self.hi))
+
+    def side(self, null: float = 0.0) -> int:
+        """+1 when the interval lies above ``null``, -1 below, 0 when it holds it (or none)."""
+        if not self.has_ci:
+            return 0
+        return 1 if self.lo > null else -1 if self.hi < null else 0
+
+    def text(self, nd: int = 2, why: bool = True) -> str:
+        """"p [lo, hi]"; without an interval the point and (``why``) the reason."""
+        if np.isnan(self.point):
+            return "–"
+        p = f"{self.point:.{nd}f}"
+        if self.has_ci:
+            return f"{p} [{self.lo:.{nd}f}, {self.hi:.{nd}f}]"
+        if why and self.n < MIN_SEEDS:
+            return f"{p} (n = {self.n}: too few seeds for an interval)"
+        return p
+
+    def __iter__(self):  # (point, lo, hi) unpacking, as the tuples of before
+        return iter((self.point, self.lo, self.hi))
+
+
+def _none(n: int = 0, method: str = "") -> Interval:
+    return Interval(float("nan"), float("nan"), float("nan"), n, method)
 
 
 def mean_std(x: np.ndarray, ddof: int = DDOF) -> tuple[float, float]:
@@ -42,12 +100,53 @@ def mean_std(x: np.ndarray, ddof: int = DDOF) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=ddof)) if x.size > ddof else 0.0
 
 
+def t_quantile(n: int, alpha: float = ALPHA) -> float:
+    return float(_st.t.ppf(1 - alpha / 2, n - 1))
+
+
 def t_ci(mean: float, std: float, n: int, alpha: float = ALPHA) -> tuple[float, float]:
     """Student-t CI of a mean from its std over ``n`` seeds (NaN bounds for n < 2)."""
     if n < 2 or np.isnan(std):
         return float("nan"), float("nan")
-    h = float(_st.t.ppf(1 - alpha / 2, n - 1)) * std / np.sqrt(n)
+    h = t_quantile(n, alpha) * std / np.sqrt(n)
     return mean - h, mean + h
+
+
+def _seed_rows(x: np.ndarray) -> np.ndarray:
+    """(seeds x columns), seeds with a missing column dropped: a seed is one observation,
+    so it counts only whole."""
+    x = np.asarray(x, float)
+    if x.ndim == 1:
+        x = x[:, None]
+    return x[~np.isnan(x).any(axis=1)]
+
+
+def t_batch(v: np.ndarray, alpha: float = ALPHA) -> tuple[np.ndarray, ...]:
+    """(lo, hi, point) of the Student-t interval of the mean over the last axis (seeds) of
+    ``v``, batched over the others; NaN bounds below ``MIN_SEEDS``."""
+    n = v.shape[-1]
+    point = v.mean(axis=-1)
+    if n < MIN_SEEDS:
+        nan = np.full(np.shape(point), np.nan)
+        return nan, nan, point
+    h = t_quantile(n, alpha) * v.std(axis=-1, ddof=1) / np.sqrt(n)
+    return point - h, point + h, point
+
+
+def mean_t(x: np.ndarray, alpha: float = ALPHA) -> Interval:
+    """Mean of per-seed values (rows averaged over their columns first), Student-t CI."""
+    v = _seed_rows(x).mean(axis=1)
+    if v.size == 0:
+        return _none(0, "Student t")
+    lo, hi, p = t_batch(v, alpha)
+    return Interval(float(p), float(lo), float(hi), int(v.size), "Student t")
+
+
+def paired_t(a: np.ndarray, b: np.ndarray, alpha: float = ALPHA) -> Interval:
+    """Mean of ``a - b`` over paired seeds (rows, same evaluation streams), Student-t CI on
+    the per-seed differences: what the two share (episode starts, corruption events)
+    cancels before the interval is made."""
+    return mean_t(np.asarray(a, float) - np.asarray(b, float), alpha)
 
 
 def iqm(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
@@ -58,97 +157,84 @@ def iqm(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     return _st.trim_mean(x, 0.25, axis=axis)
 
 
-def stratified_bootstrap(scores: np.ndarray, statistic: str = "iqm", reps: int = REPS,
-                         alpha: float = ALPHA, seed: int = 0) -> tuple[float, float, float]:
-    """Point estimate and percentile CI of the IQM (or mean) of a (seeds x strata) matrix.
+def _pooled_iqm(x: np.ndarray) -> np.ndarray:
+    """IQM over the last two axes (seeds x columns) pooled, batched over the others."""
+    return _st.trim_mean(x.reshape(*x.shape[:-2], -1), 0.25, axis=-1)
 
-    Each resample draws, independently for every stratum (column), as many seeds as that
-    column holds, with replacement, and pools the draws of all strata into one statistic.
-    NaN entries (a seed missing from a stratum) are dropped from their column.
+
+def iqm_t(x: np.ndarray, alpha: float = ALPHA) -> Interval:
+    """IQM of a (seeds x columns) matrix with its jackknife-t CI over whole seeds."""
+    s = _seed_rows(x)
+    n = s.shape[0]
+    if n == 0:
+        return _none(0, "jackknife-t")
+    lo, hi, p = iqm_t_batch(s[None], alpha)
+    return Interval(float(p[0]), float(lo[0]), float(hi[0]), n, "jackknife-t")
+
+
+def iqm_t_batch(x: np.ndarray, alpha: float = ALPHA) -> tuple[np.ndarray, ...]:
+    """(lo, hi, point) of the jackknife-t IQM interval for each matrix of a batch
+    (batch, seeds, columns); NaN bounds below ``MIN_SEEDS``."""
+    n = x.shape[-2]
+    point = _pooled_iqm(x)
+    if n < MIN_SEEDS:
+        nan = np.full(point.shape, np.nan)
+        return nan, nan, point
+    keep = ~np.eye(n, dtype=bool)
+    loo = np.stack([_pooled_iqm(x[..., keep[i], :]) for i in range(n)], axis=-1)
+    se = np.sqrt((n - 1) / n * ((loo - loo.mean(-1, keepdims=True)) ** 2).sum(-1))
+    h = t_quantile(n, alpha) * se
+    return point - h, point + h, point
+
+
+def seed_bootstrap(scores: np.ndarray, statistic: str = "iqm", strata: np.ndarray | None = None,
+                   reps: int = REPS, alpha: float = ALPHA, seed: int = 0) -> Interval:
+    """Percentile bootstrap that resamples whole seeds (rows of ``scores``, all their columns
+    together), independently within each stratum (``strata[i]``: row i's task).
+
+    For statistics with no better interval; a percentile bootstrap still under-covers at
+    few seeds (``bench/coverage.py``), so prefer ``iqm_t`` / ``mean_t`` where they apply.
     """
-    fn = {"iqm": lambda v: _st.trim_mean(v, 0.25, axis=1),
-          "mean": lambda v: v.mean(axis=1)}[statistic]
+    fn = {"iqm": _pooled_iqm, "mean": lambda v: v.mean(axis=(-2, -1))}[statistic]
     s = np.asarray(scores, float)
-    if s.ndim == 1:
-        s = s[:, None]
-    cols = [s[~np.isnan(s[:, j]), j] for j in range(s.shape[1])]
-    cols = [c for c in cols if c.size]
-    if not cols:
-        return float("nan"), float("nan"), float("nan")
-    point = float(fn(np.concatenate(cols)[None])[0])
-    if max(c.size for c in cols) < 2:
-        return point, float("nan"), float("nan")
+    s = s[:, None] if s.ndim == 1 else s
+    keep = ~np.isnan(s).any(axis=1)
+    s = s[keep]
+    g = np.zeros(len(keep), int) if strata is None else np.asarray(strata)
+    g = g[keep]
+    if s.shape[0] == 0:
+        return _none(0, "seed bootstrap")
+    point = float(fn(s[None])[0])
+    groups = [np.flatnonzero(g == k) for k in np.unique(g)]
+    if min(len(ix) for ix in groups) < MIN_SEEDS:
+        return Interval(point, float("nan"), float("nan"), int(s.shape[0]), "seed bootstrap")
     rng = np.random.default_rng(seed)
-    boot = np.concatenate([c[rng.integers(0, c.size, size=(reps, c.size))] for c in cols],
-                          axis=1)
-    lo, hi = np.quantile(fn(boot), [alpha / 2, 1 - alpha / 2])
-    return point, float(lo), float(hi)
+    idx = np.concatenate([ix[rng.integers(0, ix.size, size=(reps, ix.size))] for ix in groups],
+                         axis=1)
+    lo, hi = np.quantile(fn(s[idx]), [alpha / 2, 1 - alpha / 2])
+    return Interval(point, float(lo), float(hi), int(s.shape[0]), "seed bootstrap")
 
 
-def iqm_ci(scores: np.ndarray, reps: int = REPS, alpha: float = ALPHA, seed: int = 0
-           ) -> tuple[float, float, float]:
-    """IQM of a (seeds x strata) matrix with its stratified-bootstrap percentile CI."""
-    return stratified_bootstrap(scores, reps=reps, alpha=alpha, seed=seed)
+# -- normalised area under a severity curve ---------------------------------------------------
 
-
-def mean_ci(x: np.ndarray, reps: int = REPS, alpha: float = ALPHA, seed: int = 0
-            ) -> tuple[float, float, float]:
-    """Mean of per-seed values with a percentile bootstrap CI over seeds."""
-    x = np.asarray(x, float)
-    x = x[~np.isnan(x)]
-    if x.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    if x.size == 1:
-        return float(x[0]), float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    vals = x[rng.integers(0, x.size, size=(reps, x.size))].mean(axis=1)
-    lo, hi = np.quantile(vals, [alpha / 2, 1 - alpha / 2])
-    return float(x.mean()), float(lo), float(hi)
-
-
-def paired_bootstrap(a: np.ndarray, b: np.ndarray, reps: int = REPS, alpha: float = ALPHA,
-                     seed: int = 0) -> tuple[float, float, float]:
-    """Mean of ``a - b`` over paired seeds (rows) with a bootstrap CI that keeps the pairs.
-
-    ``a`` and ``b`` are (seeds x levels) per-seed means on the same evaluation streams;
-    each resample draws seed indices once and uses them for both models, so what the two
-    share (the episode starts, the corruption events) cancels in the difference.
-    """
-    d = np.asarray(a, float) - np.asarray(b, float)
-    if d.ndim == 1:
-        d = d[:, None]
-    d = d[~np.isnan(d).any(axis=1)]
-    if d.shape[0] == 0:
-        return float("nan"), float("nan"), float("nan")
-    point = float(d.mean())
-    if d.shape[0] == 1:
-        return point, float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, d.shape[0], size=(reps, d.shape[0]))
-    vals = d[idx].mean(axis=(1, 2))
-    lo, hi = np.quantile(vals, [alpha / 2, 1 - alpha / 2])
-    return point, float(lo), float(hi)
-
-
-def retention(curve: np.ndarray, clean: float) -> np.ndarray:
-    """Return relative to the clean return, sign-safe: 1 at the clean return, below 1 worse.
-
-    ``1 + (R - R0) / |R0|``: equals ``R / R0`` for positive returns and keeps "higher is
-    better" for negative ones (the pendulum's), where ``R / R0`` would invert.
-    """
-    if np.isnan(clean) or abs(clean) < 1e-9:
+def normalised_curve(curve: np.ndarray, clean: float, floor: float) -> np.ndarray:
+    """Return rescaled so that a random policy's return (``floor``) is 0 and the model's own
+    clean return is 1: (R - floor) / (clean - floor). The denominator is how much the model
+    learnt, which is far from 0 for any model worth comparing; NaN when it is not positive
+    (a model no better than random when clean has no curve to be flat)."""
+    gap = clean - floor
+    if np.isnan(gap) or gap <= 0:
         return np.full(np.shape(curve), np.nan)
-    return 1.0 + (np.asarray(curve, float) - clean) / abs(clean)
+    return (np.asarray(curve, float) - floor) / gap
 
 
-def normalised_auc(levels: np.ndarray, curve: np.ndarray, clean: float) -> float:
-    """Area under ``retention`` over the levels, divided by the level span (1 = flat).
-
-    Trapezoidal over the evaluated levels (including the clean level 0 itself, where the
-    retention is 1 by definition). NaN when a level's value or the clean return is missing.
-    """
+def normalised_auc(levels: np.ndarray, curve: np.ndarray, clean: float, floor: float) -> float:
+    """Area under ``normalised_curve`` over the levels, divided by their span (1 = flat, 0 =
+    down to random at once). Trapezoidal over the evaluated levels (the clean level 0
+    included, 1 there by definition). NaN when a value, the clean return or the floor is
+    missing, or the clean return is not above the floor."""
     lv = np.asarray(levels, float)
-    r = retention(curve, clean)
+    r = normalised_curve(curve, clean, floor)
     if lv.size < 2 or np.isnan(r).any():
         return float("nan")
     span = lv.max() - lv.min()
@@ -161,3 +247,123 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     if x.size < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan")
     return float(_st.spearmanr(x, y).statistic)
+
+
+# -- ours against a published cell -------------------------------------------------------------
+
+def top_k(x: np.ndarray, k: int | None) -> np.ndarray:
+    """The ``k`` highest values of the last axis (all when ``k`` is None or >= n)."""
+    x = np.asarray(x, float)
+    if k is None or k >= x.shape[-1]:
+        return x
+    return np.sort(x, axis=-1)[..., -k:]
+
+
+@dataclass(frozen=True)
+class NullModel:
+    """The comparison statistic T = (m_ours - m_paper) / sqrt(s_ours²/k_o + s_paper²/k_p)
+    simulated under "both sides are the same method": each side's seeds i.i.d. normal with
+    one sigma, each summarised by the mean ± std of its best ``k`` of ``n`` seeds (all when
+    k = n). Under normality T's distribution depends only on (n_o, k_o, n_p, k_p), so one
+    simulation serves every cell with those counts."""
+
+    crit: float  # |T| exceeded with probability ALPHA under the null
+    t_null: np.ndarray  # sorted |T| draws
+    dm: np.ndarray  # the draws' mean differences and standard errors, in sigma units
+    se: np.ndarray
+    sd_bias_ours: float  # E[s_ours / sigma], E[s_paper / sigma] for the selection
+    sd_bias_paper: float
+
+    def p_value(self, t: float) -> float:
+        over = self.t_null.size - np.searchsorted(self.t_null, abs(t), side="left")
+        return float((over + 1) / (self.t_null.size + 1))
+
+    def power(self, shift: float) -> float:
+        """P(|T| > crit) when our seeds are shifted by ``shift`` sigma."""
+        return float(np.mean(np.abs((self.dm + shift) / self.se) > self.crit))
+
+    @cached_property
+    def mdd_sigma(self) -> float:
+        """The smallest shift, in sigma units, detected with probability ``POWER``."""
+        lo, hi = 0.0, 1.0
+        while self.power(hi) < POWER:
+            lo, hi = hi, hi * 2
+        for _ in range(30):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if self.power(mid) < POWER else (lo, mid)
+        return hi
+
+
+@cache
+def null_model(n_ours: int, k_ours: int, n_paper: int, k_paper: int,
+               draws: int = NULL_DRAWS, alpha: float = ALPHA) -> NullModel:
+    rng = np.random.default_rng(20261218 + 1009 * n_ours + 101 * k_ours + 11 * n_paper + k_paper)
+    o = top_k(rng.standard_normal((draws, n_ours)), k_ours)
+    p = top_k(rng.standard_normal((draws, n_paper)), k_paper)
+    so, sp = o.std(axis=1, ddof=1), p.std(axis=1, ddof=1)
+    dm = o.mean(axis=1) - p.mean(axis=1)
+    se = np.sqrt(so ** 2 / o.shape[1] + sp ** 2 / p.shape[1])
+    t = np.sort(np.abs(dm / se))
+    crit = float(np.quantile(t, 1 - alpha))
+    return NullModel(crit, t, dm, se, float(so.mean()), float(sp.mean()))
+
+
+@dataclass(frozen=True)
+class CellTest:
+    diff: float  # m_ours - m_paper, both as selected
+    lo: float
+    hi: float
+    p: float
+    mdd: float  # minimum detectable difference at POWER, in return units
+    sigma: float  # the seed-to-seed sigma the MDD is scaled by
+
+
+def compare_cell(ours: np.ndarray, paper_mean: float, paper_std: float, n_paper: int,
+                 k_paper: int, k_ours: int | None) -> CellTest | None:
+    """Our per-seed means against a published mean ± std of the best ``k_paper`` of
+    ``n_paper`` seeds; ours summarised by the best ``k_ours`` (None: all). None when we
+    have fewer than ``MIN_SEEDS`` seeds (or fewer than the selection needs)."""
+    x = np.asarray(ours, float)
+    x = x[~np.isnan(x)]
+    n = x.size
+    k = n if k_ours is None else k_ours
+    if n < MIN_SEEDS or k < 2 or k > n:
+        return None
+    sel = top_k(x, k)
+    mo, so = float(sel.mean()), float(sel.std(ddof=1))
+    nm = null_model(n, k, n_paper, k_paper)
+    se = float(np.sqrt(so ** 2 / k + paper_std ** 2 / k_paper))
+    diff = mo - paper_mean
+    t = diff / se if se > 0 else (0.0 if diff == 0 else np.inf)
+    # sigma from every seed of ours and the paper's std corrected for its selection
+    s_ours = float(x.std(ddof=1))
+    s_paper = paper_std / nm.sd_bias_paper
+    sigma = float(np.sqrt(((n - 1) * s_ours ** 2 + (n_paper - 1) * s_paper ** 2)
+                          / (n + n_paper - 2)))
+    return CellTest(diff, diff - nm.crit * se, diff + nm.crit * se, nm.p_value(t),
+                    nm.mdd_sigma * sigma, sigma)
+
+
+def holm(p: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
+    """Holm's step-down rejections (family-wise error <= alpha) for p-values ``p``."""
+    p = np.asarray(p, float)
+    order = np.argsort(p)
+    reject = np.zeros(p.size, bool)
+    for rank, i in enumerate(order):
+        if p[i] > alpha / (p.size - rank):
+            break
+        reject[i] = True
+    return reject
+
+
+def benjamini_hochberg(p: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
+    """Benjamini-Hochberg rejections (false-discovery rate <= alpha)."""
+    p = np.asarray(p, float)
+    if p.size == 0:
+        return np.zeros(0, bool)
+    order = np.argsort(p)
+    ok = p[order] <= alpha * np.arange(1, p.size + 1) / p.size
+    reject = np.zeros(p.size, bool)
+    if ok.any():
+        reject[order[: np.flatnonzero(ok).max() + 1]] = True
+    return reject

@@ -94,11 +94,11 @@ def _golden(path: Path, got: str) -> None:
 
 
 def test_markdown_golden():
-    _golden(GOLDEN_MD, render(golden_df(), "markdown"))
+    _golden(GOLDEN_MD, render(golden_df(), "markdown", made_on=False))
 
 
 def test_latex_golden():
-    _golden(GOLDEN_TEX, render(golden_df(), "latex"))
+    _golden(GOLDEN_TEX, render(golden_df(), "latex", made_on=False))
 
 
 def test_paper_layout():
@@ -131,7 +131,7 @@ def test_one_table_per_key_and_modality_table():
                                        "fetch_slide_failure_2mods_k3"]
     (v,) = build_tables(df.assign(variant="fast"))  # not the paper's table: not its label
     assert v.label == "fetch_slide_fast_failure_2mods"
-    abl = pd.concat([rows("fetch/Slide-v4", m, s, "failure", [1.0], lambda lv, e, m=m: 1.0,
+    abl = pd.concat([rows("fetch/Slide-v4", m, s, "failure", [0.99], lambda lv, e, m=m: 1.0,
                           modality=mod) for m in ("concat", "metricmm") for s in (0, 1)
                      for mod in ("any", "rgb", "depth", "points")])
     sev, t = build_tables(abl)  # the "any" rows also make a (one-level) severity table
@@ -141,7 +141,22 @@ def test_one_table_per_key_and_modality_table():
                                "point cloud only"]
     older = abl[abl["modality"] == "any"].drop(columns="modality")  # no modality column
     (t2,) = build_tables(older)
-    assert t2.kind == "severity" and t2.columns[-1] == 1.0
+    assert t2.kind == "severity" and t2.columns[-1] == 0.99
+    at_one = abl.assign(level=1.0)  # the caption's "1" is not the paper's ablation
+    assert "ablation" not in {t.label for t in build_tables(at_one)}
+
+
+def test_the_ablation_is_at_0_99_as_the_papers_text_says():
+    """Its "all modalities" column equals the fetch_slide_failure_1mods 0.99 cells for all
+    7 models, and the failure tables keep the paper's columns (no level 1)."""
+    p = published()
+    abl = p[(p["table"] == "ablation") & (p["modality"] == "any")].set_index("model")
+    f1 = p[(p["table"] == "fetch_slide_failure_1mods") & (p["level"] == 0.99)].set_index(
+        "model")
+    assert len(abl) == 7 and set(abl["level"]) == {0.99}
+    assert (abl["mean"] == f1.loc[abl.index, "mean"]).all()
+    assert (abl["std"] == f1.loc[abl.index, "std"]).all()
+    assert 1.0 not in set(p["level"])
 
 
 # -- the published comparison ------------------------------------------------------------
@@ -156,70 +171,163 @@ def test_published_csv_is_package_data_with_mmbench_names():
 
 def test_comparison_marks_a_known_disagreement():
     """Paper, fetch_slide_failure_2mods @0.1: MetricMM 9.26 ± 0.21, ConCat 7.01 ± 1.64.
-    Ours: MetricMM at 9.25 (agrees), ConCat at 1.0 ± ~0.01 over 3 seeds (disagrees)."""
+    Ours: MetricMM at 9.25 (no difference), ConCat at 1.0 ± ~0.01 over 3 seeds (differs)."""
     frames = []
     for s in range(3):
         frames.append(rows("fetch/Slide-v4", "metricmm", s, "failure", [0.1],
                            lambda lv, e, s=s: 9.25 + 0.1 * (s - 1), mods=2))
         frames.append(rows("fetch/Slide-v4", "concat", s, "failure", [0.1],
                            lambda lv, e, s=s: 1.0 + 0.01 * (s - 1), mods=2))
-    md = render(pd.concat(frames), "markdown", compare_with="published")
+    df = pd.concat(frames)
+    md = render(df, "markdown", compare_with="published")
     lines = [ln for ln in md.splitlines() if ln.startswith("| fetch_slide_failure_2mods")]
-    assert lines == [
-        "| fetch_slide_failure_2mods | ConCat | 0.1 | 1.00 ± 0.01 (3) | 7.01 ± 1.64 (5) "
-        "| -3.66 | **DISAGREE** |",
-        "| fetch_slide_failure_2mods | MetricMM | 0.1 | 9.25 ± 0.10 (3) | 9.26 ± 0.21 (5) "
-        "| -0.05 | agree |",
-    ]
-    assert "2 cells compared over 1 published tables: 1 agree, 1 disagree" in md
+    assert len(lines) == 2
+    concat, ours = (ln.split(" | ") for ln in lines)
+    assert concat[3:5] == ["1.00 ± 0.01 (3)", "7.01 ± 1.64 (3 of 5)"]
+    assert concat[-1] == "**DIFFERS** |" and ours[-1] == "no difference detected |"
+    assert concat[5].startswith("-6.01 [") and ours[5].startswith("-0.01 [")
+    assert "selection top3" in md
+    assert "Overall: inconsistent in 1 cell" in md
+    assert "2 of 2 cells judged: 1 with p < 0.05 where 0.1 are expected by chance" in md
+    md_all = render(df, "markdown", compare_with="published", selection="all")
+    assert "7.01 ± 1.64 (5)" in md_all and "selection all" in md_all
+    two = render(df[df["seed"] < 2], "markdown", compare_with="published")
+    assert "not judged (fewer than 3 seeds" in two and "n/a (n < 3)" in two
+
+
+def _published_results(shift: float = 0.0, seeds: int = 5, rng_seed: int = 0,
+                       table: str | None = None) -> pd.DataFrame:
+    """A results folder built from the published numbers: per cell, 5 seeds drawn as the
+    authors' top-3-of-5 summary implies (sigma = published std / E[s of the best 3 of 5]),
+    centred so that their best 3 have the published mean on average; ``shift`` moves
+    MetricMM on fetch_slide_failure_2mods; ``table``: that table's cells only."""
+    pub = published()
+    pub = pub[pub["table"] != "ablation"] if table is None else pub[pub["table"] == table]
+    rng = np.random.default_rng(rng_seed)
+    frames = []
+    for r in pub.itertuples():
+        sigma = _true_sigma(r.std)
+        x = r.mean - TOP3_MEAN * sigma + sigma * rng.standard_normal(seeds)
+        if r.table == "fetch_slide_failure_2mods" and r.model == "metricmm":
+            x = x + shift
+        frames.append(pd.DataFrame({
+            "task": r.task, "variant": "", "model": r.model, "seed": range(seeds),
+            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
+            "level": r.level, "episode": 0, "return": x, "modality": r.modality}))
+    return pd.concat(frames, ignore_index=True)
+
+
+#: E[mean of the best 3 of 5 standard normals]
+TOP3_MEAN = float(np.mean(S.top_k(np.random.default_rng(9).standard_normal((200_000, 5)), 3)))
+
+
+def _true_sigma(published_std: float) -> float:
+    return max(published_std, 1e-3) / S.null_model(5, 3, 5, 3).sd_bias_paper
+
+
+def test_results_built_from_the_published_numbers_are_consistent_with_them():
+    """Our seeds drawn around the published cells (the paper's side fixed at its numbers):
+    no cell flagged after BH, and few raw p < 0.05 (fewer than 5%: only our side varies)."""
+    c = build(_published_results(), "published").comparison
+    assert len(c) == 1092 and int(c["differs"].sum()) == 0
+    assert float((c["p"] < S.ALPHA).mean()) < 0.05
+    assert "Overall: underpowered" in render(_published_results(), "markdown",
+                                             compare_with="published")
+
+
+def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states(
+        monkeypatch):
+    """-2.0 injected into MetricMM on Slide failure-2mods (5 seeds, top3 selection). Both
+    sides random, as the test assumes: the paper's cells re-drawn (5 seeds, best 3 kept)
+    around the truths behind the published numbers, 60 synthetic experiments. Each cell
+    is found (p < 0.05) about as often as the power its MDD implies at that shift, and the
+    report's MDD sits near the true one."""
+    import mmbench.report.published as P
+
+    table, shift, reps = "fetch_slide_failure_2mods", -2.0, 60
+    real = published()
+    target = real[(real["table"] == table) & (real["model"] == "metricmm")].set_index("level")
+    nm = S.null_model(5, 3, 5, 3)
+    predicted = {lv: nm.power(abs(shift) / _true_sigma(sd)) for lv, sd in target["std"].items()}
+    found = {lv: 0 for lv in target.index}
+    mdds: dict[float, list[float]] = {lv: [] for lv in target.index}
+    rng = np.random.default_rng(42)
+    for i in range(reps):
+        paper = real[real["table"] == table].copy()
+        sig = paper["std"].map(_true_sigma).to_numpy()
+        draws = S.top_k((paper["mean"].to_numpy() - TOP3_MEAN * sig)[:, None]
+                        + sig[:, None] * rng.standard_normal((len(paper), 5)), 3)
+        paper["mean"], paper["std"] = draws.mean(axis=1), draws.std(axis=1, ddof=1)
+        monkeypatch.setattr(P, "published", lambda paper=paper: paper)
+        c = build(_published_results(shift, rng_seed=100 + i, table=table),
+                  "published").comparison
+        t = c[c["model"] == "metricmm"].set_index("level")
+        for lv in target.index:
+            found[lv] += bool(t.loc[lv, "p"] < S.ALPHA)
+            mdds[lv].append(t.loc[lv, "mdd"])
+    for lv in target.index:
+        assert abs(found[lv] / reps - predicted[lv]) < 0.17, (lv, found[lv], predicted[lv])
+        true_mdd = nm.mdd_sigma * _true_sigma(target.loc[lv, "std"])
+        assert 0.6 * true_mdd < np.median(mdds[lv]) < 1.4 * true_mdd
+    assert predicted[0.1] > 0.8  # the one cell sharp enough for a shift of 2
 
 
 # -- statistics ----------------------------------------------------------------------------
 
-def test_bootstrap_ci_is_reproducible_for_a_seed():
-    x = np.random.default_rng(3).normal(size=(5, 4))
-    assert S.iqm_ci(x, seed=7) == S.iqm_ci(x, seed=7)
-    assert S.iqm_ci(x, seed=7) != S.iqm_ci(x, seed=8)
-    a = render(golden_df(), "markdown", seed=11)
-    assert a == render(golden_df(), "markdown", seed=11)
-    assert a != render(golden_df(), "markdown", seed=12)
-
-
-def test_bootstrap_ci_covers_the_true_value_at_about_the_nominal_rate():
-    """IQM of a symmetric distribution = its mean: 300 synthetic (20 seeds x 3 strata)
-    experiments, stratified-bootstrap 95% CIs; the percentile bootstrap runs a little under
-    nominal at small n, so accept 0.88-0.99."""
-    rng = np.random.default_rng(0)
-    mu = np.array([1.0, 1.0, 1.0])
-    hits = 0
-    trials = 300
-    for i in range(trials):
-        x = rng.normal(mu, [1.0, 2.0, 0.5], size=(20, 3))
-        _, lo, hi = S.iqm_ci(x, reps=1000, seed=i)
-        hits += lo <= 1.0 <= hi
-    assert 0.88 <= hits / trials <= 0.99
+def test_the_report_is_deterministic():
+    assert render(golden_df(), "markdown") == render(golden_df(), "markdown")
 
 
 def test_normalised_auc_and_paired_difference():
-    lv = np.array([0.0, 0.5, 1.0])
-    assert S.normalised_auc(lv, np.array([10.0, 10.0, 10.0]), 10.0) == pytest.approx(1.0)
-    assert S.normalised_auc(lv, np.array([10.0, 5.0, 0.0]), 10.0) == pytest.approx(0.5)
-    # negative returns: losing as much again is as bad as halving a positive one
-    assert S.normalised_auc(lv, np.array([-10.0, -15.0, -20.0]), -10.0) == pytest.approx(0.5)
-    r = build(golden_df(), seed=0, reps=500)
+    df = pd.concat([golden_df(), golden_df().query("seed == 1").assign(seed=2)])
+    r = build(df)
     st = r.stats["fetch_slide_failure_2mods"]
     # concat - metricmm per level: (6 - 8 lv) - (9 - 4 lv) = -3 - 4 lv, no seed noise
     d, lo, hi = st["concat"].delta
     assert d == pytest.approx(np.mean([-3 - 4 * x for x in LEVELS]))
     assert lo == pytest.approx(d) and hi == pytest.approx(d)  # paired: seed effects cancel
-    assert st["metricmm"].auc[0] > st["concat"].auc[0]
+    assert st["concat"].delta.n == 3 and st["concat"].delta.method == "Student t"
+    assert st["metricmm"].auc.point > st["concat"].auc.point
+    two = build(golden_df()).stats["fetch_slide_failure_2mods"]
+    assert not two["concat"].delta.has_ci  # 2 seeds: no interval
+    assert "n = 2: too few seeds for an interval" in render(golden_df(), "markdown")
+
+
+def _claims_df(seeds: int, gap: float) -> pd.DataFrame:
+    """pendulum-av, MetricMM flat at -150, ConCat dropping with the level; a seed effect and
+    noise per (seed, level)."""
+    rng = np.random.default_rng(seeds)
+    frames = []
+    for s in range(seeds):
+        for m, slope in (("metricmm", 0.1 * gap), ("concat", gap)):
+            b = rng.normal(0, 20)
+            noise = dict(zip(LEVELS, rng.normal(0, 10, len(LEVELS)), strict=True))
+            frames.append(rows("pendulum-av", m, s, "gaussian", LEVELS,
+                               lambda lv, e, b=b, sl=slope, nz=noise: -150 + b - sl * lv
+                               + nz[lv]))
+    return pd.concat(frames, ignore_index=True)
 
 
 def test_claims_summary():
     md = render(golden_df(), "markdown")
-    assert "MetricMM has the flattest severity curve (Results on MuJoCo (i)): holds — in 1 " \
-           "of 1 table" in md
-    assert "Its sensitivity is uniform across modalities (Table ablation): not testable" in md
+    assert "MetricMM has the flattest severity curve (the paper: Results on MuJoCo (i)): " \
+           "1 inconclusive (of 1 table)" in md
+    assert "on Fetch–Slide (table fetch_slide_failure_2mods): inconclusive at n = 2 seeds" in md
+    assert "Its sensitivity is uniform across modalities (the paper: Table ablation, " \
+           "Fetch–Slide): not testable" in md
+    assert "holds —" not in md and "holds partly" not in md
+    five = render(_claims_df(5, 400.0), "markdown")
+    assert "MetricMM has the flattest severity curve (the paper: Results on MuJoCo (i)): " \
+           "1 supported (of 1 table)" in five
+    assert "on pendulum-av (table pendulum-av_gaussian_1mods): supported — norm. AUC of " \
+           "MetricMM − ConCat" in five
+    assert "Its advantage grows with the level (the paper: Results on MuJoCo (iii) and " \
+           "Fetch): 1 supported" in five
+    flipped = render(_claims_df(5, -400.0), "markdown")
+    assert "grows with the level (the paper: Results on MuJoCo (iii) and Fetch): " \
+           "1 contradicted" in flipped
+    small = render(_claims_df(5, 2.0), "markdown")
+    assert "inconclusive at n = 5 seeds" in small
 
 
 # -- figures -------------------------------------------------------------------------------
@@ -339,7 +447,7 @@ def test_the_papers_27_tables_regenerate_from_results_with_its_numbers():
             "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
             "level": r.level, "episode": 0, "return": r.mean + r.std * z,
             "modality": r.modality}))
-    rep = build(pd.concat(frames, ignore_index=True), "published", reps=200)
+    rep = build(pd.concat(frames, ignore_index=True), "published", selection="all")
     labels = {t.label for t in rep.tables}
     assert set(pub["table"]) <= labels and len(set(pub["table"])) == 27
     for t in rep.tables:
@@ -351,5 +459,5 @@ def test_the_papers_27_tables_regenerate_from_results_with_its_numbers():
             if t.label != "ablation":
                 assert bool(best.loc[r.model, c]) == (str(r.bold) == "True"), r
     c = rep.comparison
-    assert len(c) == len(pub) and set(c["verdict"]) == {"agree"}
-    assert np.nanmax(np.abs(c["z"])) < 1e-6
+    assert len(c) == len(pub) and set(c["verdict"]) == {"no difference detected"}
+    assert np.nanmax(np.abs(c["diff"])) < 1e-6 and (c["p"] > 0.99).all()

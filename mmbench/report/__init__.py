@@ -24,7 +24,15 @@ from mmbench import stats as S
 from mmbench.report.claims import Claim, claims_latex, claims_markdown, evaluate_claims
 from mmbench.report.figures import figures
 from mmbench.report.load import Run, find_runs, load_results, normalise
-from mmbench.report.published import COMPARES, compare, comparison_latex, comparison_markdown
+from mmbench.report.published import (
+    COMPARES,
+    DEFAULT_SELECTION,
+    SELECTIONS,
+    check_selection,
+    compare,
+    comparison_latex,
+    comparison_markdown,
+)
 from mmbench.report.tables import (
     STATS_NOTE,
     ModelStats,
@@ -40,8 +48,9 @@ from mmbench.report.tables import (
 
 FORMATS = ("markdown", "latex", "html")
 
-__all__ = ["COMPARES", "FORMATS", "Report", "Table", "build", "build_tables", "figures",
-           "find_runs", "load_results", "render", "to_latex", "to_markdown"]
+__all__ = ["COMPARES", "DEFAULT_SELECTION", "FORMATS", "SELECTIONS", "Report", "Table",
+           "build", "build_tables", "figures", "find_runs", "load_results", "render",
+           "to_latex", "to_markdown"]
 
 
 @dataclass
@@ -51,28 +60,34 @@ class Report:
     stats: dict[str, dict[str, ModelStats]]
     comparison: pd.DataFrame | None
     claims: list[Claim]
-    seed: int
-    reps: int
+    selection: str
 
 
-def check_options(fmt: str, compare_with: str | None) -> None:
+def check_options(fmt: str, compare_with: str | None,
+                  selection: str = DEFAULT_SELECTION) -> None:
     if fmt not in FORMATS:
         raise ValueError(f"format '{fmt}'; valid choices: {', '.join(FORMATS)}")
     if compare_with is not None and compare_with not in COMPARES:
         raise ValueError(f"--compare '{compare_with}'; valid choices: {', '.join(COMPARES)}")
+    check_selection(selection)
 
 
-def build(df: pd.DataFrame, compare_with: str | None = None, seed: int = 0,
-          reps: int = S.REPS) -> Report:
+def build(df: pd.DataFrame, compare_with: str | None = None,
+          selection: str = DEFAULT_SELECTION) -> Report:
     df = normalise(df)
     tables = build_tables(df)  # no rows: no table (the CLI refuses an empty store first)
-    stats = {t.label: table_stats(t, seed, reps) for t in tables}
-    comp = compare(tables) if compare_with == "published" else None
-    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), seed, reps)
+    stats = {t.label: table_stats(t) for t in tables}
+    comp = compare(tables, selection) if compare_with == "published" else None
+    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), selection)
 
 
-def _markdown(r: Report) -> str:
-    parts = [STATS_NOTE.format(reps=r.reps, seed=r.seed) + "\n"]
+def _header_lines(h: dict[str, str]) -> list[str]:
+    return [f"{k}: {v}" for k, v in h.items()]
+
+
+def _markdown(r: Report, h: dict[str, str]) -> str:
+    parts = ["# mmbench report\n\n" + "\n".join(f"- **{k}**: {v}" for k, v in h.items())
+             + "\n", STATS_NOTE + "\n"]
     for t in r.tables:
         parts.append(to_markdown(t))
         s = stats_markdown(t, r.stats[t.label])
@@ -97,8 +112,10 @@ PREAMBLE = r"""\documentclass[10pt]{article}
 """
 
 
-def _latex(r: Report, standalone: bool) -> str:
-    parts = [tex(STATS_NOTE.format(reps=r.reps, seed=r.seed)) + "\n"]
+def _latex(r: Report, standalone: bool, h: dict[str, str]) -> str:
+    parts = ["\\section*{mmbench report}\n\\begin{itemize}\n"
+             + "\n".join(f"\\item \\textbf{{{tex(k)}}}: {tex(v)}" for k, v in h.items())
+             + "\n\\end{itemize}\n", tex(STATS_NOTE) + "\n"]
     for t in r.tables:
         parts.append(to_latex(t))
         s = stats_latex(t, r.stats[t.label])
@@ -152,30 +169,46 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
             h["trained on"] = ", ".join(sorted(devs))
     h["report made on"] = (f"{platform.platform()}, {platform.machine()}, Python "
                            f"{platform.python_version()}, mmbench {__version__}")
-    h["statistics"] = (f"mean ± std with ddof={S.DDOF}; bootstrap {r.reps} resamples, "
-                       f"seed {r.seed}")
+    n = df.groupby(["task", "variant", "model"])["seed"].nunique()
+    h["seeds per model"] = (f"n = {int(n.min())}" if n.min() == n.max()
+                            else f"n = {int(n.min())}-{int(n.max())}")
+    eps = df.groupby(["run_id", "corruption", "mods", "persist", "modality", "level"]).size()
+    h["episodes per seed and cell"] = (f"{int(eps.min())}" if eps.min() == eps.max()
+                                       else f"{int(eps.min())}-{int(eps.max())}")
+    steps = sorted(int(s) for s in df["checkpoint_step"].unique() if s >= 0)
+    if steps:
+        h["checkpoint training steps"] = (f"{steps[0]}" if len(steps) == 1
+                                          else f"{steps[0]}-{steps[-1]}")
+    h["statistics"] = (f"cells mean ± std (ddof={S.DDOF}) over seeds; intervals 95% over "
+                       f"whole seeds (t, jackknife-t), none below {S.MIN_SEEDS} seeds")
+    if r.comparison is not None:
+        h["published comparison"] = f"selection {r.selection}"
     return h
 
 
 def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None = None,
-           standalone: bool = False, seed: int = 0, reps: int = S.REPS,
+           standalone: bool = False, selection: str = DEFAULT_SELECTION,
            runs: Path | None = None, figures_dir: Path | None = None,
-           source: str | None = None) -> str:
-    """The whole report as text. HTML always carries the published comparison and every
-    figure (made in a temporary folder unless ``figures_dir`` is given)."""
-    check_options(fmt, compare_with)
+           source: str | None = None, made_on: bool = True) -> str:
+    """The whole report as text, each format opening with the same header (what was run;
+    ``made_on=False`` leaves out the machine line, for golden files). HTML always carries
+    the published comparison and every figure (made in a temporary folder unless
+    ``figures_dir`` is given)."""
+    check_options(fmt, compare_with, selection)
     if fmt == "html":
         compare_with = "published"
-    r = build(df, compare_with, seed, reps)
-    if fmt == "markdown":
-        return _markdown(r)
-    if fmt == "latex":
-        return _latex(r, standalone)
-    from mmbench.report.html import page
+    r = build(df, compare_with, selection)
     ids = set(r.df["run_id"].astype(str)) - {""}
     found = find_runs(runs, ids or None) if runs is not None else []
+    h = header(r, source, found)
+    if not made_on:
+        h.pop("report made on", None)
+    if fmt == "markdown":
+        return _markdown(r, h)
+    if fmt == "latex":
+        return _latex(r, standalone, h)
+    from mmbench.report.html import page
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
         paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None)
-        return page(r.tables, r.stats, r.comparison, r.claims, paths,
-                    header(r, source, found), seed, reps)
+        return page(r.tables, r.stats, r.comparison, r.claims, paths, h)

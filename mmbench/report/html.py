@@ -12,8 +12,16 @@ import pandas as pd
 
 from mmbench.report.claims import METHOD, Claim
 from mmbench.report.names import OURS_ORDER, display
-from mmbench.report.published import HEAD, NOTE, _rows, summary_line
-from mmbench.report.tables import STATS_NOTE, ModelStats, Table, best_mask, cell_parts, stats_rows
+from mmbench.report.published import HEAD, _rows, note, per_table, summary_line
+from mmbench.report.tables import (
+    STATS_NOTE,
+    ModelStats,
+    Table,
+    best_mask,
+    cell_parts,
+    stats_rows,
+    stats_title,
+)
 
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;
@@ -64,11 +72,11 @@ def _table(t: Table) -> str:
     return "".join(out)
 
 
-def _stats(t: Table, st: dict[str, ModelStats], seed: int, reps: int) -> str:
+def _stats(t: Table, st: dict[str, ModelStats]) -> str:
     head, rows = stats_rows(t, st)
     if not rows:
         return ""
-    out = [f"<table><caption><i>Beyond the paper ({_e(t.label)}).</i></caption><thead><tr>"]
+    out = [f"<table><caption><i>{_e(stats_title(t, st))}.</i></caption><thead><tr>"]
     out += [f"<th>{_e(h)}</th>" for h in head] + ["</tr></thead><tbody>"]
     for r in rows:
         out.append("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>")
@@ -82,19 +90,25 @@ def _comparison(c: pd.DataFrame | None) -> str:
     out = ['<h2 id="published">Compared with the published numbers</h2>',
            f"<p>{_e(summary_line(c))}</p>"]
     if not c.empty:
+        out.append("<ul>" + "".join(f"<li>{_e(label)}: <b>{_e(v)}</b> — {_e(n)}.</li>"
+                                    for label, n, v in per_table(c)) + "</ul>")
         out.append("<table><thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in HEAD)
                    + "</tr></thead><tbody>")
         for r in _rows(c):
-            cls = ' class="bad"' if r[-1] == "DISAGREE" else ""
+            cls = ' class="bad"' if r[-1] == "DIFFERS" else ""
             out.append("<tr>" + "".join(f"<td>{_e(x)}</td>" for x in r[:-1])
                        + f"<td{cls}>{_e(r[-1])}</td></tr>")
-        out.append(f'</tbody></table><p class="note">{_e(NOTE)}</p>')
+        out.append(f'</tbody></table><p class="note">{_e(note(c["selection"].iloc[0]))}</p>')
     return "".join(out)
 
 
 def _claims(claims: list[Claim]) -> str:
-    items = "".join("<li>" + _e(c.sentence()).replace(
-        f": {_e(c.verdict)}", f": <b>{_e(c.verdict)}</b>", 1) + "</li>" for c in claims)
+    items = ""
+    for c in claims:
+        first, *rest = c.lines()
+        sub = "".join(f"<li>{_e(x)}</li>" for x in rest)
+        items += ("<li>" + _e(first).replace(f": {_e(c.verdict)}", f": <b>{_e(c.verdict)}</b>",
+                                             1) + (f"<ul>{sub}</ul>" if sub else "") + "</li>")
     return (f'<h2 id="claims">The paper\'s claims in these numbers</h2><ul>{items}</ul>'
             f'<p class="note">{_e(METHOD)}</p>')
 
@@ -117,16 +131,16 @@ def _figures(paths: list[Path]) -> str:
 
 def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
          comparison: pd.DataFrame | None, claims: list[Claim], figure_paths: list[Path],
-         header: dict[str, str], seed: int, reps: int) -> str:
+         header: dict[str, str]) -> str:
     meta = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in header.items())
     body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
             '<nav><a href="#tables">Tables</a><a href="#published">Published comparison</a>'
             '<a href="#claims">Claims</a><a href="#figures">Figures</a></nav>',
             '<h2 id="tables">Tables</h2>',
-            f'<p class="note">{_e(STATS_NOTE.format(reps=reps, seed=seed))}</p>']
+            f'<p class="note">{_e(STATS_NOTE)}</p>']
     for t in tables:
         body.append(_table(t))
-        body.append(_stats(t, stats.get(t.label, {}), seed, reps))
+        body.append(_stats(t, stats.get(t.label, {})))
     body.append(_comparison(comparison))
     body.append(_claims(claims))
     body.append(_figures(figure_paths))

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import json
 import re
-import zlib
 from dataclasses import dataclass, field
+from functools import cache
+from importlib import resources
 
 import numpy as np
 import pandas as pd
@@ -39,6 +40,9 @@ KEYS = ["task", "variant", "corruption", "mods", "persist", "checkpoint"]
 PAPER_LEVELS = [0.1, 0.25, 0.5, 0.75, 0.9, 0.99]
 PAPER_MODELS = ["linearcomb", "concat", "curl", "gmc", "amdf", "coral", "metricmm"]
 PAPER_SETTINGS = [ANY, "rgb", "depth", "points"]
+#: the modality ablation's level: its text says 0.99 and its "all modalities" column equals
+#: the fetch_slide_failure_1mods 0.99 cells for all 7 models (only its caption says 1)
+ABLATION_LEVEL = 0.99
 
 
 @dataclass
@@ -58,6 +62,7 @@ class Table:
     versions: list[str] = field(default_factory=list)
     eval_seeds: list[int] = field(default_factory=list)
     seeds: list[int] = field(default_factory=list)
+    checkpoint_steps: list[int] = field(default_factory=list)  # training steps behind it
 
     @property
     def levels(self) -> list[float]:
@@ -83,7 +88,7 @@ class Table:
         if self.kind == "modality":
             if (k["task"] == "fetch/Slide-v4" and not k["variant"] and k["corruption"] == "failure"
                     and k["mods"] == 1 and k["persist"] == 1 and k["checkpoint"] == "best"
-                    and self.level == 1.0):
+                    and self.level == ABLATION_LEVEL):
                 return "ablation"  # the paper's label
             parts.append(f"modality_l{self.level:g}")
         return "_".join(parts).lower()
@@ -107,21 +112,32 @@ class Table:
                 f"on {task}{persist}, for increasing corruption probabilities.")
 
     @property
-    def footer(self) -> str:
+    def seed_text(self) -> str:
+        """How many seeds stand behind the cells: "n = 5 seeds" or "n = 2-3 seeds"."""
         ns = self.n.to_numpy(float)
         ns = ns[~np.isnan(ns) & (ns > 0)]
         lo, hi = (int(ns.min()), int(ns.max())) if ns.size else (0, 0)
-        seeds = f"{hi} seed{'s' if hi != 1 else ''}" if lo == hi else f"{lo}-{hi} seeds"
+        return f"n = {hi} seed{'s' if hi != 1 else ''}" if lo == hi else f"n = {lo}-{hi} seeds"
+
+    @property
+    def checkpoint_text(self) -> str:
+        steps = sorted(s for s in self.checkpoint_steps if s >= 0)
+        at = ("" if not steps else f" (training step {steps[0]})" if len(steps) == 1
+              else f" (training steps {steps[0]}-{steps[-1]})")
+        return f"{self.key['checkpoint']} checkpoint{at}"
+
+    @property
+    def footer(self) -> str:
         e0, e1 = self.episodes
         eps = f"{e1}" if e0 == e1 else f"{e0}-{e1}"
         params = "; ".join(_params(p) for p in self.params) or "none recorded"
         ev = ", ".join(str(e) for e in self.eval_seeds)
         ver = ", ".join(self.versions) or "unknown"
-        return (f"{seeds} per cell (seeds {', '.join(map(str, self.seeds))}), {eps} episodes "
-                f"per seed, {self.key['checkpoint']} checkpoint, evaluation seed {ev}. Cells: "
-                f"mean ± std (ddof={S.DDOF}) over seeds of the per-seed mean return; bold: best "
-                f"mean of the column; empty: not evaluated. Corruption parameters: {params}. "
-                f"mmbench {ver}.")
+        return (f"{self.seed_text} per cell (seeds {', '.join(map(str, self.seeds))}), {eps} "
+                f"episodes per seed, {self.checkpoint_text}, evaluation seed {ev}. Cells: "
+                f"mean ± std over seeds (sample std, ddof={S.DDOF}) of the per-seed mean "
+                f"return; bold: best mean of the column; empty: not evaluated. Corruption "
+                f"parameters: {params}. mmbench {ver}.")
 
 
 def _params(text: str) -> str:
@@ -156,7 +172,8 @@ def _make(key: dict, kind: str, g: pd.DataFrame, col: str, columns: list, models
                  sorted(g["corruption_params"].astype(str).unique().tolist()),
                  sorted(v for v in g["version"].astype(str).unique() if v),
                  sorted(int(e) for e in g["eval_seed"].unique()),
-                 sorted(int(s) for s in g["seed"].unique()))
+                 sorted(int(s) for s in g["seed"].unique()),
+                 sorted(int(s) for s in g["checkpoint_step"].unique()))
 
 
 def build_tables(df: pd.DataFrame, pad_paper: bool = True) -> list[Table]:
@@ -225,10 +242,15 @@ def _tex_cell(t: Table, m: str, c, best: bool) -> str:
 
 
 def tex(s: str) -> str:
-    """Escape plain text for LaTeX (keeps ±, Δ, dashes as math or ASCII)."""
-    out = (s.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("%", "\\%")
-           .replace("&", "\\&").replace("#", "\\#").replace("{", "\\{").replace("}", "\\}")
-           .replace("$", "\\$"))
+    """Escape plain text for LaTeX: the ten special characters, ``--`` (kept as two hyphens,
+    not an en dash: ``--persist``), backticks and quotes (no curly-quote ligatures), an
+    underscore a line may break after (long table labels), and ±, Δ, dashes and the like
+    as math or ASCII."""
+    special = {"\\": "\\textbackslash{}", "_": "\\_\\allowbreak{}", "%": "\\%", "&": "\\&",
+               "#": "\\#", "{": "\\{", "}": "\\}", "$": "\\$", "~": "\\textasciitilde{}",
+               "^": "\\textasciicircum{}", "`": "\\textasciigrave{}",
+               "<": "\\textless{}", ">": "\\textgreater{}", "|": "\\textbar{}"}
+    out = "".join(special.get(ch, ch) for ch in s).replace("--", "-{}-")
     return (out.replace("±", "$\\pm$").replace("Δ", "$\\Delta$").replace("–", "--")
             .replace("—", "---").replace("≥", "$\\geq$").replace("≤", "$\\leq$")
             .replace("σ", "$\\sigma$").replace("→", "$\\to$").replace("−", "$-$")
@@ -270,19 +292,24 @@ def to_latex(t: Table) -> str:
 
 @dataclass
 class ModelStats:
-    iqm: tuple[float, float, float]  # IQM over seeds x columns, stratified-bootstrap CI
-    auc: tuple[float, float, float]  # normalised AUC (severity tables with level 0)
-    delta: tuple[float, float, float]  # paired difference to MetricMM, mean over columns
-    delta_last: tuple[float, float, float]  # ... at the last column (highest level)
+    iqm: S.Interval  # IQM over seeds x columns, jackknife-t CI over whole seeds
+    auc: S.Interval  # normalised AUC (severity tables with level 0), Student t over seeds
+    delta: S.Interval  # paired difference to MetricMM, mean over columns, paired t
+    delta_last: S.Interval  # ... at the last column (highest level)
     spread: float  # modality tables: max - min of the mean over single-modality columns
+    auc_seeds: pd.Series | None = None  # per-seed normalised AUC (the claims pair them)
 
 
-def _seed(base: int, *parts: object) -> int:
-    return (base * 1_000_003 + zlib.crc32("|".join(map(str, parts)).encode())) % 2**32
+@cache
+def random_returns() -> dict[str, float]:
+    """A uniform-random policy's mean return per task (package data made by
+    ``scripts/random_returns.py``): the 0 of the normalised AUC."""
+    with resources.files("mmbench").joinpath("data/random_returns.json").open() as f:
+        return {k: float(v["mean"]) for k, v in json.load(f)["tasks"].items()}
 
 
-def _nan3() -> tuple[float, float, float]:
-    return (float("nan"),) * 3
+def _nan_iv(n: int = 0) -> S.Interval:
+    return S.Interval(float("nan"), float("nan"), float("nan"), n, "")
 
 
 PAIR_KEYS = ["seed", "column", "episode", "eval_seed"]
@@ -294,65 +321,69 @@ def paired_wide(t: Table) -> pd.DataFrame:
                               aggfunc="mean")
 
 
-def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None) -> pd.DataFrame:
-    """(seeds x columns) per-seed mean of ``model - MetricMM`` over the episodes both have
-    on the same evaluation stream (seed, column, episode, evaluation seed)."""
+def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None,
+                other: str = OURS) -> pd.DataFrame:
+    """(seeds x columns) per-seed mean of ``model - other`` (MetricMM by default) over the
+    episodes both have on the same evaluation stream (seed, column, episode, evaluation
+    seed)."""
     wide = paired_wide(t) if wide is None else wide
-    if model not in wide.columns or OURS not in wide.columns:
+    if model not in wide.columns or other not in wide.columns:
         return pd.DataFrame(columns=t.columns, dtype=float)
-    d = (wide[model] - wide[OURS]).dropna()
+    d = (wide[model] - wide[other]).dropna()
     if d.empty:
         return pd.DataFrame(columns=t.columns, dtype=float)
     return d.groupby(level=["seed", "column"]).mean().unstack("column").reindex(
         columns=t.columns)
 
 
-def table_stats(t: Table, seed: int = 0, reps: int = S.REPS) -> dict[str, ModelStats]:
+def per_seed_auc(t: Table, model: str) -> pd.Series | None:
+    """Each seed's normalised AUC (None when the table has no clean level, or the task no
+    stored random-policy return)."""
+    floor = random_returns().get(str(t.key["task"]))
+    if t.kind != "severity" or 0.0 not in t.columns or len(t.columns) < 2 or floor is None:
+        return None
+    # the levels any model of the table was evaluated at: one missing is a NaN AUC, not an
+    # area over fewer levels that would compare unlike with like
+    cols = t.mean.dropna(axis=1, how="all").columns
+    ps = t.per_seed.loc[model].reindex(columns=cols)
+    if 0.0 not in ps.columns or ps.shape[1] < 2:
+        return None
+    lv = np.array(ps.columns, float)
+    return pd.Series([S.normalised_auc(lv, r.to_numpy(float), r[0.0], floor)
+                      for _, r in ps.iterrows()], index=ps.index, dtype=float)
+
+
+def table_stats(t: Table) -> dict[str, ModelStats]:
     out = {}
     wide = paired_wide(t)
     for m in t.models:
         if m not in t.per_seed.index.get_level_values("model"):
             continue
-        ps = t.per_seed.loc[m]  # seeds x columns
-        iqm = S.iqm_ci(ps.to_numpy(float), reps=reps, seed=_seed(seed, t.label, m, "iqm"))
-        auc = _nan3()
-        if t.kind == "severity" and 0.0 in t.columns and len(t.columns) > 1:
-            lv = np.array(t.columns, float)
-            per = [S.normalised_auc(lv, r.to_numpy(float), r[0.0]) for _, r in ps.iterrows()]
-            auc = S.mean_ci(np.array(per), reps=reps, seed=_seed(seed, t.label, m, "auc"))
-        delta = delta_last = _nan3()
+        ps = t.per_seed.loc[m].dropna(axis=1, how="all")  # seeds x evaluated columns
+        iqm = S.iqm_t(ps.to_numpy(float))
+        aucs = per_seed_auc(t, m)
+        auc = _nan_iv() if aucs is None else S.mean_t(aucs.dropna().to_numpy(float))
+        delta = delta_last = _nan_iv()
         if m != OURS and OURS in t.models:
             d = paired_diff(t, m, wide)
             if not d.empty:
                 d = d.dropna(axis=1, how="all")
-                delta = S.paired_bootstrap(d.to_numpy(float), np.zeros(d.shape), reps=reps,
-                                           seed=_seed(seed, t.label, m, "delta"))
+                delta = S.mean_t(d.to_numpy(float))
                 if d.shape[1]:
-                    last = d.iloc[:, [-1]].to_numpy(float)
-                    delta_last = S.paired_bootstrap(last, np.zeros(last.shape), reps=reps,
-                                                    seed=_seed(seed, t.label, m, "last"))
+                    delta_last = S.mean_t(d.iloc[:, [-1]].to_numpy(float))
         spread = float("nan")
         if t.kind == "modality":
             single = [c for c in t.columns if c != ANY]
             vals = t.mean.loc[m, single].dropna()
             spread = float(vals.max() - vals.min()) if len(vals) >= 2 else float("nan")
-        out[m] = ModelStats(iqm, auc, delta, delta_last, spread)
+        out[m] = ModelStats(iqm, auc, delta, delta_last, spread, aucs)
     return out
-
-
-def _ci(v: tuple[float, float, float], nd: int = 2) -> str:
-    p, lo, hi = v
-    if np.isnan(p):
-        return "–"
-    if np.isnan(lo):
-        return f"{p:.{nd}f}"
-    return f"{p:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
 
 
 def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the statistics table under ``t`` (plain text cells)."""
     last = t.column_labels[-1] if t.columns else ""
-    head = ["Model", "IQM [95% CI]"]
+    head = ["Model", "n", "IQM [95% CI]"]
     if t.kind == "severity":
         head.append("norm. AUC [95% CI]")
     head.append("Δ to MetricMM [95% CI]")
@@ -365,12 +396,12 @@ def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[lis
         if m not in st:
             continue
         s = st[m]
-        r = [display(m), _ci(s.iqm)]
+        r = [display(m), str(s.iqm.n), s.iqm.text(why=False)]
         if t.kind == "severity":
-            r.append(_ci(s.auc, 3))
-        r.append("(reference)" if m == OURS else _ci(s.delta))
+            r.append(s.auc.text(3, why=False))
+        r.append("(reference)" if m == OURS else s.delta.text(why=False))
         if t.kind == "severity":
-            r.append("(reference)" if m == OURS else _ci(s.delta_last))
+            r.append("(reference)" if m == OURS else s.delta_last.text(why=False))
         else:
             r.append("–" if np.isnan(s.spread) else f"{s.spread:.2f}")
         rows.append(r)
@@ -378,21 +409,31 @@ def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[lis
 
 
 STATS_NOTE = (
-    "Under each result table, statistics beyond the paper. IQM: interquartile mean of the "
-    "per-seed means over seeds x columns, percentile "
-    "stratified-bootstrap 95% CI (seeds resampled within each column; Agarwal et al., 2021). "
-    "norm. AUC: area under the return relative to the model's own clean return "
-    "(1 + (R - R0)/|R0|), over the levels, divided by their span; 1 = flat, needs level 0. "
-    "Δ: paired difference to MetricMM (same seeds, episodes and corruption events), "
-    "mean over columns, bootstrap 95% CI over seeds. {reps} resamples, seed {seed}; with "
-    "few seeds a bootstrap CI is rough (2 seeds give 3 distinct resamples).")
+    "Under each result table, statistics beyond the paper; n: seeds, each seed one trained "
+    f"agent and the unit of every interval (all its levels and columns together). Below "
+    f"{S.MIN_SEEDS} seeds no interval is given. IQM: interquartile mean of the per-seed means "
+    "over seeds x columns, 95% jackknife-t CI (leave one seed out, Student t with n - 1 "
+    "degrees of freedom). norm. AUC: area under the return rescaled so that a uniform-random "
+    "policy's return on the task is 0 and the model's own clean return 1 (stored per task, "
+    "scripts/random_returns.py), over the levels, divided by their span; 1 = flat, needs "
+    "level 0; 95% Student-t CI over seeds. Δ: paired difference to MetricMM (same seeds, "
+    "episodes and corruption events), per seed first, then the mean over seeds with a 95% "
+    "paired Student-t CI. Coverage of these intervals on simulated experiments with a seed "
+    "effect: python bench/coverage.py.")
+
+
+def stats_title(t: Table, st: dict[str, ModelStats]) -> str:
+    few = [m for m, s in st.items() if s.iqm.n < S.MIN_SEEDS]
+    why = (f"; {'all models' if len(few) == len(st) else ', '.join(map(display, few))}: "
+           f"fewer than {S.MIN_SEEDS} seeds, point estimates only, no interval" if few else "")
+    return f"Beyond the paper ({t.label}, {t.seed_text}{why})"
 
 
 def stats_markdown(t: Table, st: dict[str, ModelStats]) -> str:
     head, rows = stats_rows(t, st)
     if not rows:
         return ""
-    lines = [f"*Beyond the paper ({t.label}).*", "", "| " + " | ".join(head) + " |",
+    lines = [f"*{stats_title(t, st)}.*", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
@@ -403,7 +444,8 @@ def stats_latex(t: Table, st: dict[str, ModelStats]) -> str:
     if not rows:
         return ""
     lines = ["\\begin{table}[t]", "\\centering", "\\small",
-             f"\\caption{{Beyond the paper: statistics of Table~\\ref{{tab:{t.label}}}.}}",
+             f"\\caption{{{tex(stats_title(t, st))}: statistics of "
+             f"Table~\\ref{{tab:{t.label}}}.}}",
              f"\\label{{tab:{t.label}_stats}}",
              f"\\begin{{tabular}}{{l{'c' * (len(head) - 1)}}}", "\\toprule",
              " & ".join(tex(h) for h in head) + " \\\\", "\\midrule"]

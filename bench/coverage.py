@@ -8,6 +8,9 @@ seeds for the IQM); "before" re-implements, here only, the intervals the report 
 resampled independently within each level). "BCa" is scipy's BCa bootstrap over whole seeds
 (the index trick), measured and rejected for the IQM.
 
+It ends with the published comparison's false-positive rate for an identical method under
+each way of summarising ours against each way the published cells may have been made.
+
     python bench/coverage.py [--experiments 4000] [--before-experiments 1000]
 """
 
@@ -65,6 +68,23 @@ def bca(y: np.ndarray, d: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]
     return {"IQM": (lo, hi)}
 
 
+def selection_rates(trials: int = 4000) -> None:
+    """How often an identical method is flagged (p < 0.05) by ``stats.compare_cell``."""
+    rng = np.random.default_rng(6)
+    print("\n| ours summarised as | published cells made from | flagged (nominal 5%) |")
+    print("|---|---|---|")
+    for ours_sel, k_ours, k_paper, made in (("all 5 seeds", None, 5, 3),
+                                            ("best 3 of 5 (top3)", 3, 3, 3),
+                                            ("all 5 seeds", None, 5, None)):
+        paper = S.top_k(rng.normal(0, 1, (trials, 5)), made)
+        ours = rng.normal(0, 1, (trials, 5))
+        f = np.mean([S.compare_cell(ours[i], paper[i].mean(), paper[i].std(ddof=1), 5,
+                                    k_paper, k_ours).p < S.ALPHA for i in range(trials)])
+        src = "all 5 seeds" if made is None else f"the best {made} of 5"
+        print(f"| {ours_sel} | {src} | {100 * f:.1f}% (MC error "
+              f"{100 * monte_carlo_error(f, trials):.1f}) |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--experiments", type=int, default=4000)
@@ -90,6 +110,7 @@ def main() -> None:
         if n >= S.MIN_SEEDS:
             c = coverage(n, a.before_experiments, seed=2, methods=bca)["IQM"]
             print(f"| IQM, BCa over whole seeds (scipy) | {n} | | {100 * c:.1f}% | rejected |")
+    selection_rates()
 
 
 if __name__ == "__main__":

@@ -105,7 +105,8 @@ def severity_figures(tables: list[Table], out: Path, pdf: bool = True) -> list[P
                      f"{family_display(str(k['corruption']))}, {k['mods']} mod."
                      + (f", K={k['persist']}" if k["persist"] != 1 else ""))
         ax.legend(ncol=2)
-        paths += _save(fig, out, t.label, pdf)
+        fig.text(0.01, 0.01, t.band_text, fontsize=5.5, color="#444", wrap=True)
+        paths += _save(fig, out, t.label, pdf, rect=(0, 0.05, 1, 1))
         plt.close(fig)
     return paths
 

@@ -113,19 +113,20 @@ def _claims(claims: list[Claim]) -> str:
             f'<p class="note">{_e(METHOD)}</p>')
 
 
-def _figures(paths: list[Path]) -> str:
+def _figures(paths: list[Path], tables: list[Table]) -> str:
     pngs = [p for p in paths if p.suffix == ".png"]
     if not pngs:
         return ('<h2 id="figures">Figures</h2><p>No figure: the results hold no severity '
                 "curve (fewer than two levels) and no run folder was given.</p>")
     out = ['<h2 id="figures">Figures</h2>']
+    band = {t.label: f" — {t.band_text}." for t in tables if t.kind == "severity"}
     for p in pngs:
         data = base64.b64encode(p.read_bytes()).decode("ascii")
         wide = p.stem == "mujoco_grid" or p.stem.startswith(("persistence_",
                                                              "pendulum_stochastic_"))
         out.append(f'<figure{" class=wide" if wide else ""}><img alt="{_e(p.stem)}" '
                    f'src="data:image/png;base64,{data}">'
-                   f"<figcaption>{_e(p.stem)}</figcaption></figure>")
+                   f"<figcaption>{_e(p.stem)}{_e(band.get(p.stem, ''))}</figcaption></figure>")
     return "".join(out)
 
 
@@ -143,7 +144,7 @@ def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
         body.append(_stats(t, stats.get(t.label, {})))
     body.append(_comparison(comparison))
     body.append(_claims(claims))
-    body.append(_figures(figure_paths))
+    body.append(_figures(figure_paths, tables))
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             f"<title>mmbench report</title><style>{CSS}</style></head><body>"

@@ -127,6 +127,14 @@ class Table:
         return f"{self.key['checkpoint']} checkpoint{at}"
 
     @property
+    def band_text(self) -> str:
+        """What a figure of this table draws: for its caption."""
+        e0, e1 = self.episodes
+        eps = f"{e1}" if e0 == e1 else f"{e0}-{e1}"
+        return (f"line: mean, band: ± 1 std (ddof={S.DDOF}) over {self.seed_text} of the "
+                f"per-seed mean return; {eps} episodes per seed; {self.checkpoint_text}")
+
+    @property
     def footer(self) -> str:
         e0, e1 = self.episodes
         eps = f"{e1}" if e0 == e1 else f"{e0}-{e1}"

@@ -2,7 +2,9 @@
 
 Dynamics, actions, rewards, terminations and start distribution are Gymnasium's own env
 (default keyword arguments). The observation is ``{"rgb": (3, H, W), "depth": (1, H, W)}``,
-both uint8, from one render pass of the same camera:
+both uint8, of the same camera and instant (preset ``fast``: one render pass gives both;
+``paper``, 4x MSAA: RGB from the multisampled pass, depth from a second, single-sampled one,
+since a multisampled depth buffer reads one sub-sample):
 
 - camera: the model's ``track`` camera (it follows the body's centre of mass from the side)
   where the model has one. Gymnasium 1.4's own default is a free camera that does not

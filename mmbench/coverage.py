@@ -87,3 +87,47 @@ def coverage(n: int, experiments: int = 4000, seed: int = 0, design: Design | No
 def monte_carlo_error(p: float, experiments: int) -> float:
     """Standard error of a simulated coverage ``p`` from ``experiments`` draws."""
     return float(np.sqrt(p * (1 - p) / experiments))
+
+
+# -- a synthetic world built from the published numbers ----------------------------------------
+
+#: E[mean of the best 3 of 5 standard normals]
+TOP3_MEAN = float(np.mean(S.top_k(np.random.default_rng(9).standard_normal((200_000, 5)), 3)))
+
+
+def true_sigma(published_std: float) -> float:
+    """The seed-to-seed sigma a published best-3-of-5 std implies."""
+    return max(float(published_std), 1e-3) / S.null_model(5, 3, 5, 3).sd_bias_paper
+
+
+def published_world(pub, shift: float = 0.0, target: tuple[str, str] | None = None,
+                    seeds: int = 5, rng_seed: int = 0):
+    """Result rows drawn from the truths behind published cells ``pub`` (a frame as
+    ``report.published.published()`` gives): per cell ``seeds`` seeds ~ N(mu, sigma), with
+    sigma from the published std and mu such that the best 3 of 5 average to the published
+    mean, as the authors' summary implies; ``shift`` added to ``target`` = (table, model)."""
+    import pandas as pd
+
+    rng = np.random.default_rng(rng_seed)
+    frames = []
+    for r in pub.itertuples():
+        sigma = true_sigma(r.std)
+        x = r.mean - TOP3_MEAN * sigma + sigma * rng.standard_normal(seeds)
+        if target is not None and (r.table, r.model) == target:
+            x = x + shift
+        frames.append(pd.DataFrame({
+            "task": r.task, "variant": "", "model": r.model, "seed": range(seeds),
+            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
+            "level": r.level, "episode": 0, "return": x, "modality": r.modality}))
+    return pd.concat(frames, ignore_index=True)
+
+
+def redraw_published(pub, rng: np.random.Generator):
+    """The published cells re-drawn from their truths (5 seeds, best 3 kept), so that both
+    sides of a comparison are random, as its null distribution assumes."""
+    paper = pub.copy()
+    sig = paper["std"].map(true_sigma).to_numpy()
+    draws = S.top_k((paper["mean"].to_numpy() - TOP3_MEAN * sig)[:, None]
+                    + sig[:, None] * rng.standard_normal((len(paper), 5)), 3)
+    paper["mean"], paper["std"] = draws.mean(axis=1), draws.std(axis=1, ddof=1)
+    return paper

@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from mmbench import stats as S
 from mmbench.cli import app
+from mmbench.coverage import published_world, redraw_published, true_sigma
 from mmbench.report import build, build_tables, figures, render
 from mmbench.report.published import published
 from mmbench.store import COLUMNS, cell_name, write_cell
@@ -197,32 +198,12 @@ def test_comparison_marks_a_known_disagreement():
 
 def _published_results(shift: float = 0.0, seeds: int = 5, rng_seed: int = 0,
                        table: str | None = None) -> pd.DataFrame:
-    """A results folder built from the published numbers: per cell, 5 seeds drawn as the
-    authors' top-3-of-5 summary implies (sigma = published std / E[s of the best 3 of 5]),
-    centred so that their best 3 have the published mean on average; ``shift`` moves
-    MetricMM on fetch_slide_failure_2mods; ``table``: that table's cells only."""
+    """Results built from the published numbers (``coverage.published_world``), ``shift``
+    on MetricMM in fetch_slide_failure_2mods; ``table``: that table's cells only."""
     pub = published()
     pub = pub[pub["table"] != "ablation"] if table is None else pub[pub["table"] == table]
-    rng = np.random.default_rng(rng_seed)
-    frames = []
-    for r in pub.itertuples():
-        sigma = _true_sigma(r.std)
-        x = r.mean - TOP3_MEAN * sigma + sigma * rng.standard_normal(seeds)
-        if r.table == "fetch_slide_failure_2mods" and r.model == "metricmm":
-            x = x + shift
-        frames.append(pd.DataFrame({
-            "task": r.task, "variant": "", "model": r.model, "seed": range(seeds),
-            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
-            "level": r.level, "episode": 0, "return": x, "modality": r.modality}))
-    return pd.concat(frames, ignore_index=True)
-
-
-#: E[mean of the best 3 of 5 standard normals]
-TOP3_MEAN = float(np.mean(S.top_k(np.random.default_rng(9).standard_normal((200_000, 5)), 3)))
-
-
-def _true_sigma(published_std: float) -> float:
-    return max(published_std, 1e-3) / S.null_model(5, 3, 5, 3).sd_bias_paper
+    return published_world(pub, shift, ("fetch_slide_failure_2mods", "metricmm"), seeds,
+                           rng_seed)
 
 
 def test_results_built_from_the_published_numbers_are_consistent_with_them():
@@ -248,16 +229,12 @@ def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states
     real = published()
     target = real[(real["table"] == table) & (real["model"] == "metricmm")].set_index("level")
     nm = S.null_model(5, 3, 5, 3)
-    predicted = {lv: nm.power(abs(shift) / _true_sigma(sd)) for lv, sd in target["std"].items()}
+    predicted = {lv: nm.power(abs(shift) / true_sigma(sd)) for lv, sd in target["std"].items()}
     found = {lv: 0 for lv in target.index}
     mdds: dict[float, list[float]] = {lv: [] for lv in target.index}
     rng = np.random.default_rng(42)
     for i in range(reps):
-        paper = real[real["table"] == table].copy()
-        sig = paper["std"].map(_true_sigma).to_numpy()
-        draws = S.top_k((paper["mean"].to_numpy() - TOP3_MEAN * sig)[:, None]
-                        + sig[:, None] * rng.standard_normal((len(paper), 5)), 3)
-        paper["mean"], paper["std"] = draws.mean(axis=1), draws.std(axis=1, ddof=1)
+        paper = redraw_published(real[real["table"] == table], rng)
         monkeypatch.setattr(P, "published", lambda paper=paper: paper)
         c = build(_published_results(shift, rng_seed=100 + i, table=table),
                   "published").comparison
@@ -267,7 +244,7 @@ def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states
             mdds[lv].append(t.loc[lv, "mdd"])
     for lv in target.index:
         assert abs(found[lv] / reps - predicted[lv]) < 0.17, (lv, found[lv], predicted[lv])
-        true_mdd = nm.mdd_sigma * _true_sigma(target.loc[lv, "std"])
+        true_mdd = nm.mdd_sigma * true_sigma(target.loc[lv, "std"])
         assert 0.6 * true_mdd < np.median(mdds[lv]) < 1.4 * true_mdd
     assert predicted[0.1] > 0.8  # the one cell sharp enough for a shift of 2
 
@@ -461,3 +438,14 @@ def test_the_papers_27_tables_regenerate_from_results_with_its_numbers():
     c = rep.comparison
     assert len(c) == len(pub) and set(c["verdict"]) == {"no difference detected"}
     assert np.nanmax(np.abs(c["diff"])) < 1e-6 and (c["p"] > 0.99).all()
+
+
+def test_latex_escaper_keeps_what_a_reader_typed():
+    from mmbench.report.tables import tex
+
+    assert tex("--persist 3") == "-{}-persist 3"  # not an en dash
+    assert tex("`mmbench`") == "\\textasciigrave{}mmbench\\textasciigrave{}"
+    assert tex("a_b 5% & #1 ~x^2") == ("a\\_\\allowbreak{}b 5\\% \\& \\#1 "
+                                       "\\textasciitilde{}x\\textasciicircum{}2")
+    assert tex("{x} $y$ \\") == "\\{x\\} \\$y\\$ \\textbackslash{}"
+    assert tex("± Δ – —") == "$\\pm$ $\\Delta$ -- ---"

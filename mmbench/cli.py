@@ -5,16 +5,50 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from typer.core import TyperGroup
 
 from mmbench.progress import progress_bar
 from mmbench.protocol import PAPER_LEVELS
 from mmbench.registry import UnknownName
 
+# typer vendors click; its exception classes, found from the ones typer exports
+UsageError = typer.BadParameter.__mro__[1]
+ClickException = typer.BadParameter.__mro__[2]
+
+
+class OneLineErrors(TyperGroup):
+    """Usage errors (an unknown option, a value that is not an integer) as the project's
+    one line naming the option, exit 2, instead of click's usage box."""
+
+    def main(self, args: Any = None, prog_name: str | None = None, complete_var: Any = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except UsageError as e:
+            if type(e).__name__ == "NoArgsIsHelpError":  # a bare command: its help, shown
+                sys.exit(e.exit_code)
+            where = f"{e.ctx.command_path}: " if e.ctx else ""
+            hint = f" (see '{e.ctx.command_path} --help')" if e.ctx else ""
+            typer.echo(f"error: {where}{e.format_message()}{hint}".replace("\n", " "),
+                       err=True)
+            sys.exit(2)
+        except typer.Abort:
+            typer.echo("error: aborted", err=True)
+            sys.exit(1)
+        except ClickException as e:
+            typer.echo(f"error: {e.format_message()}", err=True)
+            sys.exit(e.exit_code)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  cls=OneLineErrors,
                   help="mmbench: robust multimodal state estimation benchmarks for RL.")
 corruptions_app = typer.Typer(no_args_is_help=True, help="Inspect corruption families.")
 app.add_typer(corruptions_app, name="corruptions")
@@ -44,7 +78,7 @@ class _Guard:
 
 
 def _levels(text: str) -> list[float]:
-    """``--levels``: distinct numbers in [0, 1], comma-separated, at least one."""
+    """``--levels``: distinct finite numbers in [0, 1], comma-separated, at least one."""
     try:
         levels = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
@@ -58,6 +92,24 @@ def _levels(text: str) -> list[float]:
         twice = sorted({x for x in levels if levels.count(x) > 1})
         fail(f"--levels '{text}' repeats {', '.join(f'{x:g}' for x in twice)}")
     return levels
+
+
+def _created_folders(path: Path) -> list[Path]:
+    """The folders ``path.mkdir(parents=True)`` would create, deepest first."""
+    missing, p = [], path.absolute()
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    return missing
+
+
+def _remove_if_empty(folders: list[Path]) -> None:
+    """Undo the folders a failed command created, where nothing else was put in them."""
+    for f in folders:
+        try:
+            f.rmdir()
+        except OSError:
+            return
 
 
 @app.command("list")
@@ -129,7 +181,8 @@ def train(
     """Train one (task, model, seed) run end to end with SAC (or one per ``--seeds``)."""
     import tomllib
 
-    from mmbench.config import parse_sets, resolve
+    from mmbench.config import check_option, parse_sets, resolve
+    from mmbench.io import check_output, read_text, remove_dead_temporaries
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS
     from mmbench.train import run_id, run_status
@@ -138,14 +191,16 @@ def train(
     with _Guard():
         TASKS.entry(task)
         MODELS.entry(model)
-        if steps is not None and steps <= 0:
-            raise ValueError(f"--steps {steps}: must be positive")
+        check_option("--seed", seed)
+        if steps is not None:
+            check_option("--steps", steps)
+        seed_list = [seed] if seeds is None else _seeds(seeds)
         file_over = {}
         if config is not None:
-            if not config.exists():
+            if not config.is_file():
                 raise FileNotFoundError(f"config file '{config}' not found")
             try:
-                file_over = tomllib.loads(config.read_text())
+                file_over = tomllib.loads(read_text(config))
             except tomllib.TOMLDecodeError as e:
                 raise ValueError(f"{config}: not valid TOML ({e})") from None
         cli = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
@@ -154,33 +209,41 @@ def train(
         cfg = resolve(file_over, parse_sets(set_ or []), cli)
         from mmbench.agent import pick_device
         pick_device(cfg["train"]["device"])
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {out}: is a file, not a folder")
-        seed_list = [seed] if seeds is None else _seeds(seeds)
+        check_output(out, "--out")
         cfgs = [{**cfg, "seed": s} for s in seed_list]
         for c in cfgs:  # a damaged or foreign run folder: refuse now
-            run_status(out / run_id(c), c)
-        if seeds is None:
-            console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
-            run_dirs = [do_train(cfg, out, progress=progress)]
-        else:
-            from mmbench.seedstack import train_seeds
-            console.print(f"training [bold]{len(cfgs)}[/] seeds -> {out}")
-            run_dirs = train_seeds(cfg, seed_list, out, progress=progress, stack=stack)
+            run_status(out / run_id(c), c, verify=True)
+        for c in cfgs:  # what killed attempts left (their processes are gone)
+            remove_dead_temporaries(out / run_id(c))
+        created = _created_folders(out)
+        try:
+            if seeds is None:
+                console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
+                run_dirs = [do_train(cfg, out, progress=progress)]
+            else:
+                from mmbench.seedstack import train_seeds
+                console.print(f"training [bold]{len(cfgs)}[/] seeds -> {out}")
+                run_dirs = train_seeds(cfg, seed_list, out, progress=progress, stack=stack)
+        except BaseException:
+            _remove_if_empty(created)
+            raise
     for run_dir in run_dirs:
         console.print(f"run folder: {run_dir}")
 
 
 def _seeds(text: str) -> list[int]:
-    """``--seeds``: distinct non-negative integers, comma-separated, at least one."""
+    """``--seeds``: distinct integers in the seed range, comma-separated, at least one."""
+    from mmbench.config import SEED_MAX, ConfigError, check_seeds
     try:
         seeds = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         seeds = []
-    if not seeds or min(seeds) < 0:
-        fail(f"--seeds '{text}' is not a comma-separated list of non-negative integers")
-    if len(set(seeds)) != len(seeds):
-        fail(f"--seeds '{text}' repeats a seed")
+    if not seeds:
+        fail(f"--seeds '{text}' is not a comma-separated list of integers in [0, {SEED_MAX}]")
+    try:
+        return check_seeds("--seeds", seeds)
+    except ConfigError as e:
+        fail(str(e))
     return seeds
 
 
@@ -203,7 +266,7 @@ def evaluate(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from mmbench.config import parse_sets
+    from mmbench.config import check_corruption_table, check_option, parse_sets
     from mmbench.corruptions import CORRUPTIONS
     from mmbench.evaluate import (
         EnvPool,
@@ -214,15 +277,27 @@ def evaluate(
         load_run,
         summary,
     )
+    from mmbench.io import check_output
+    from mmbench.tasks import task_suite
 
     lv = _levels(levels)
     with _Guard():
-        if episodes < 1:
-            raise ValueError(f"--episodes {episodes}: must be >= 1")
+        check_option("--episodes", episodes)
+        check_option("--persist", persist)
+        check_option("--eval-seed", eval_seed)
+        check_option("--mods", mods)
         if corruption != "all":
             CORRUPTIONS.entry(corruption)
-        over = parse_sets(set_ or []).get("corruption")
+        sets = parse_sets(set_ or [])
+        other = sorted(set(sets) - {"corruption"})
+        if other:
+            raise ValueError(f"--set {other[0]}...: evaluate takes corruption.<family>.<key> "
+                             "only (training keys are the run's own)")
+        over = sets.get("corruption")
         metas = [load_run(r) for r in runs]
+        if over is not None:
+            for meta in metas:  # each key and value, against the run's task suite
+                check_corruption_table(task_suite(meta["config"]["task"]["name"]), over)
         plan = []
         for r, meta in zip(runs, metas, strict=True):
             fams = families_for(meta, mods) if corruption == "all" else [corruption]
@@ -236,6 +311,7 @@ def evaluate(
                 check_request(meta, f, mods, lv, persist, checkpoint, modality)
                 checkpoint_path(r, checkpoint)
                 plan.append((r, f))
+        check_output(results, "--results")
         total = len(plan) * len(lv) * episodes
         # the task's envs stay open from cell to cell (a GL context each on MuJoCo, Fetch)
         with progress_bar(console=console) as bar, EnvPool() as pool:
@@ -275,6 +351,7 @@ def report(
         = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
+    from mmbench.io import atomic_write_text, check_output, remove_dead_temporaries
     from mmbench.report import check_options, load_results, render
     from mmbench.report import figures as make_figures
 
@@ -282,19 +359,38 @@ def report(
         check_options(format, compare, published_selection)
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
+        if out is not None:
+            check_output(out, "--out", "file")
+        if figures is not None:
+            check_output(figures, "--figures")
+            if out is not None and out.absolute() == figures.absolute():
+                raise ValueError(f"--out {out} and --figures {figures}: the same path")
         df = load_results(results)
         text = render(df, format, compare_with=compare, standalone=standalone,
                       selection=published_selection, runs=runs, source=str(results),
                       figures_dir=figures if format == "html" else None)
+        # figures and page each go to a temporary name and are renamed: a failed write
+        # leaves the previous report whole; what killed attempts left is removed
+        created = (_created_folders(out.parent) if out is not None else []) + (
+            _created_folders(figures) if figures is not None else [])
+        try:
+            if out is not None:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                remove_dead_temporaries(out.parent)
+                atomic_write_text(out, text)
+            if figures is not None and format != "html":
+                remove_dead_temporaries(figures)
+                paths = make_figures(df, figures, runs)
+            elif figures is not None:
+                paths = sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
+        except BaseException:
+            _remove_if_empty(sorted(created, key=lambda f: -len(f.parts)))
+            raise
     if out is None:
         sys.stdout.write(text)
     else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
         console.print(f"report: {out}")
     if figures is not None:
-        paths = (sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
-                 if format == "html" else make_figures(df, figures, runs))
         for p in paths:
             console.print(f"figure: {p}", highlight=False)
 
@@ -313,11 +409,12 @@ def run(
 ) -> None:
     """Run a whole suite: train, evaluate, report (skipping what is done, resuming what
     was interrupted; two runners of one suite share the work)."""
+    from mmbench.config import check_option
     from mmbench.suite import SuiteFailed, dry_run_text, run_suite
 
     with _Guard():
-        if jobs is not None and jobs < 1:
-            raise ValueError(f"--jobs {jobs}: must be >= 1")
+        if jobs is not None:
+            check_option("--jobs", jobs)
         if dry_run:
             sys.stdout.write(dry_run_text(suite))
             return
@@ -349,13 +446,21 @@ def preview(
     set_: Annotated[list[str] | None, typer.Option("--set", help="task.params.k=v")] = None,
 ) -> None:
     """One grid image: image modalities x (clean + each family that applies)."""
-    from mmbench.config import parse_sets
+    from mmbench.config import TASK_PARAMS, _check_params, check_option, parse_sets
     from mmbench.corruptions.preview import preview as do_preview
-    from mmbench.tasks import TASKS
+    from mmbench.io import check_output
+    from mmbench.tasks import TASKS, task_parameters
 
     with _Guard():
         TASKS.entry(task)
-        params = parse_sets(set_ or []).get("task", {}).get("params", {})
+        check_option("--seed", seed)
+        sets = parse_sets(set_ or [])
+        params = sets.get("task", {}).get("params", {}) if isinstance(sets.get("task"),
+                                                                        dict) else None
+        if params is None or set(sets) - {"task"} or set(sets.get("task", {})) - {"params"}:
+            raise ValueError("--set: corruptions preview takes task.params.<key>=<value> only")
+        _check_params("task.params", params, task_parameters(task), TASK_PARAMS)
+        check_output(out, "--out", "file")
         path = do_preview(task, out, seed=seed, task_params=params)
     console.print(f"preview: {path}")
 

@@ -18,6 +18,7 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -26,6 +27,13 @@ from typing import Any
 from mmbench.protocol import FRAME_STACK
 
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence and torch.manual_seed both take [0, 2**32)
+#: upper bounds where a value would run until killed or exhaust the machine: a run of 10**9
+#: environment steps is years of CPU; 10**30 (a typo) is refused before any step
+STEPS_MAX = 10**9
+EPISODES_MAX = 10**6
+PERSIST_MAX = 10**6
+#: the bound of an integer key that declares none (no count of ours exceeds it)
+INT_MAX = 2**31 - 1
 
 
 class ConfigError(ValueError):
@@ -34,7 +42,9 @@ class ConfigError(ValueError):
 
 def opt(default: Any, doc: str, *, ge: float | None = None, gt: float | None = None,
         le: float | None = None, choices: tuple[str, ...] | None = None) -> Any:
-    """A config field: its default, its one-line documentation and its valid range."""
+    """A config field: its default, its one-line documentation and its valid range. Every
+    number is finite (NaN and infinity are refused: no key takes them) and every integer
+    is at most ``le`` (``INT_MAX`` when it declares none)."""
     meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "choices": choices}
     if isinstance(default, dict):
         return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
@@ -45,13 +55,14 @@ def opt(default: Any, doc: str, *, ge: float | None = None, gt: float | None = N
 class TaskConfig:
     name: str = opt("pendulum-av", "registered task (`mmbench list`)")
     params: dict = opt({}, "keyword arguments of the task, checked against its signature")
-    frame_stack: int = opt(FRAME_STACK, "frames stacked per modality", ge=1)
+    frame_stack: int = opt(FRAME_STACK, "frames stacked per modality", ge=1, le=64)
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     name: str = opt("metricmm", "registered fusion model (`mmbench list`)")
-    latent_dim: int = opt(64, "size of every modality latent and of the fused features", ge=1)
+    latent_dim: int = opt(64, "size of every modality latent and of the fused features", ge=1,
+                          le=2**16)
     lr: float = opt(3e-4, "Adam learning rate of the encoders and the fusion", gt=0)
     #: model-specific tables, ``model.<model name>.<key>`` (checked against its defaults)
     tables: dict = field(default_factory=dict, metadata={"doc": "", "internal": True})
@@ -65,24 +76,29 @@ class SACConfig:
     lr_critic: float = opt(1e-3, "Adam learning rate of the critics (paper: 1e-3)", gt=0)
     lr_alpha: float = opt(3e-4, "Adam learning rate of the temperature", gt=0)
     alpha_init: float = opt(0.1, "initial entropy temperature (paper: 0.1)", gt=0)
-    hidden: int = opt(256, "width of the actor and critic MLPs", ge=1)
-    layers: int = opt(3, "hidden layers of the actor and critic MLPs", ge=1)
+    hidden: int = opt(256, "width of the actor and critic MLPs", ge=1, le=2**16)
+    layers: int = opt(3, "hidden layers of the actor and critic MLPs", ge=1, le=64)
     critic_input: str = opt("state", "critic sees the true state (authors' protocol) or the "
                             "fused latent (trains the encoders through the TD loss)",
                             choices=("state", "latent"))
-    batch_size: int = opt(256, "transitions per update", ge=1)
+    batch_size: int = opt(256, "transitions per update", ge=1, le=2**20)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = opt(200_000, "environment steps of the run", ge=1)
-    buffer_size: int = opt(100_000, "replay capacity in transitions", ge=1)
-    learning_starts: int = opt(1000, "uniform random actions before the first update", ge=0)
-    envs: int = opt(1, "copies of the task collecting side by side (paper: 2 workers)", ge=1)
-    update_every: int = opt(1, "environment steps between update rounds", ge=1)
-    updates_per_round: int = opt(1, "SAC updates per round", ge=0)
-    eval_every: int = opt(10_000, "environment steps between clean validations", ge=1)
-    eval_episodes: int = opt(5, "clean validation episodes (best checkpoint)", ge=1)
+    steps: int = opt(200_000, "environment steps of the run", ge=1, le=STEPS_MAX)
+    buffer_size: int = opt(100_000, "replay capacity in transitions (checked against the "
+                            "memory available before it is allocated)", ge=1, le=STEPS_MAX)
+    learning_starts: int = opt(1000, "uniform random actions before the first update", ge=0,
+                               le=STEPS_MAX)
+    envs: int = opt(1, "copies of the task collecting side by side (paper: 2 workers)", ge=1,
+                    le=256)
+    update_every: int = opt(1, "environment steps between update rounds", ge=1, le=STEPS_MAX)
+    updates_per_round: int = opt(1, "SAC updates per round", ge=0, le=10_000)
+    eval_every: int = opt(10_000, "environment steps between clean validations", ge=1,
+                          le=STEPS_MAX)
+    eval_episodes: int = opt(5, "clean validation episodes (best checkpoint)", ge=1,
+                             le=EPISODES_MAX)
     device: str = opt("auto", "where networks run", choices=("auto", "cpu", "cuda"))
     channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
@@ -93,7 +109,7 @@ class TrainConfig:
                              "false: runs before 2026-12-17)")
     compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
                         "10-60 s at the first update; equal to rounding)")
-    threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0)
+    threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0, le=4096)
     keep_memory: bool = opt(True, "keep freed memory in the process, not handed back to the "
                             "OS each update (glibc; fewer page faults; not hashed)")
     corruption: dict = opt({}, "corruption while collecting: family, level, mods, persist, "
@@ -195,22 +211,133 @@ def _type_name(t: Any) -> str:
             dict: "a table"}.get(t, str(t))
 
 
+def _bound(b: float) -> str:
+    return str(b) if isinstance(b, int) else f"{b:g}"
+
+
 def check_value(key: str, value: Any, t: Any, meta: dict[str, Any] | None = None) -> None:
-    """Raise ``ConfigError`` unless ``value`` is of type ``t`` and within ``meta``'s range."""
+    """Raise ``ConfigError`` unless ``value`` is of type ``t`` and within ``meta``'s range.
+
+    Numbers are finite (NaN and infinity pass every comparison or none, and would reach a
+    network or a loop bound), integers at most ``meta["le"]`` or ``INT_MAX``."""
     meta = meta or {}
     ok = {int: isinstance(value, int) and not isinstance(value, bool),
           float: isinstance(value, (int, float)) and not isinstance(value, bool),
           bool: isinstance(value, bool), str: isinstance(value, str),
           dict: isinstance(value, dict)}.get(t, True)
     if not ok:
-        raise ConfigError(f"{key}: {value!r} is not {_type_name(t)}")
+        what = "a list" if isinstance(value, list) else "a table" if isinstance(value, dict) \
+            else ""
+        raise ConfigError(f"{key}: {value!r} is not {_type_name(t)}"
+                          + (f" (it is {what}; give one value)" if what and t is not dict
+                             else ""))
+    if t is float and isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key}: {value!r} is not a finite number")
     if meta.get("choices") and value not in meta["choices"]:
         raise ConfigError(f"{key}: {value!r} is not one of {', '.join(meta['choices'])}")
     for bound, test, word in (("ge", lambda v, b: v >= b, ">="), ("gt", lambda v, b: v > b, ">"),
                               ("le", lambda v, b: v <= b, "<=")):
         b = meta.get(bound)
+        if bound == "le" and b is None and t is int:
+            b = INT_MAX
         if b is not None and not test(value, b):
-            raise ConfigError(f"{key}: {value!r} must be {word} {b:g}")
+            raise ConfigError(f"{key}: {value!r} must be {word} {_bound(b)}")
+
+
+def check_numbers(key: str, value: Any, meta: dict[str, Any], scalar: bool = True,
+                  t: type = float) -> None:
+    """A number, or (``scalar=False``) a number or a non-empty list of them, each in
+    ``meta``'s range."""
+    if isinstance(value, list) and not scalar:
+        if not value:
+            raise ConfigError(f"{key}: empty list; give a number or a list of numbers")
+        for i, v in enumerate(value):
+            check_value(f"{key}[{i}]", v, t, meta)
+        return
+    check_value(key, value, t, meta)
+
+
+def check_seeds(key: str, seeds: Any) -> list[int]:
+    """Training seeds (``--seeds``, ``suite.seeds``): integers in [0, SEED_MAX], each once."""
+    if not isinstance(seeds, list) or not seeds:
+        raise ConfigError(f"{key}: {seeds!r} is not a non-empty list of seeds")
+    for s in seeds:
+        check_value(key, s, int, OPTIONS["--seed"])
+    twice = sorted({s for s in seeds if seeds.count(s) > 1})
+    if twice:
+        raise ConfigError(f"{key}: {seeds!r} repeats {', '.join(map(str, twice))}; each seed "
+                          "once")
+    return list(seeds)
+
+
+def check_levels(key: str, levels: Any) -> list[float]:
+    """Corruption levels (``--levels``, ``evaluate.levels``): finite numbers in [0, 1], each
+    once (a repeated level would be one cell's rows twice)."""
+    if not isinstance(levels, list) or not levels:
+        raise ConfigError(f"{key}: {levels!r} is not a non-empty list of numbers in [0, 1]")
+    for x in levels:
+        check_value(key, x, float, {"ge": 0, "le": 1})
+    twice = sorted({float(x) for x in levels if levels.count(x) > 1})
+    if twice:
+        raise ConfigError(f"{key}: {levels!r} repeats {', '.join(f'{x:g}' for x in twice)}; "
+                          "each level once")
+    return [float(x) for x in levels]
+
+
+#: every integer option of the command line, with its range (``check_option``)
+OPTIONS: dict[str, dict[str, Any]] = {
+    "--seed": {"ge": 0, "le": SEED_MAX},
+    "--seeds": {"ge": 0, "le": SEED_MAX},
+    "--eval-seed": {"ge": 0, "le": SEED_MAX},
+    "--steps": {"ge": 1, "le": STEPS_MAX},
+    "--episodes": {"ge": 1, "le": EPISODES_MAX},
+    "--persist": {"ge": 1, "le": PERSIST_MAX},
+    "--mods": {"ge": 1, "le": 64},
+    "--jobs": {"ge": 1, "le": 1024},
+}
+
+
+def check_option(name: str, value: int) -> int:
+    """A command-line integer in its declared range (``OPTIONS``)."""
+    check_value(name, value, int, OPTIONS[name])
+    return value
+
+
+#: ranges of task parameters (``task.params.<key>``), for whichever task takes the key;
+#: ``choices`` names a module attribute (read when checking: the task modules are heavy)
+TASK_PARAMS: dict[str, dict[str, Any]] = {
+    "image_size": {"ge": 16, "le": 1024},
+    "sigma": {"ge": 0},  # the pendulum's process noise (a standard deviation)
+    "max_steps": {"ge": 1, "le": 10**6},
+    "points": {"ge": 1, "le": 10**6},
+    "d0_floor": {"gt": 0},
+    "quality": {"choices": "mmbench.render:QUALITIES"},
+    "reward": {"choices": "mmbench.tasks.fetch:REWARDS"},
+    "points_select": {"choices": "mmbench.tasks.fetch:POINTS_SELECT"},
+    "depth_range": {"ge": 0, "pair": True},  # [near, far], 0 <= near < far (metres)
+}
+
+#: ranges of corruption parameters (``corruption.<family>.<key>``); ``list``: a number or
+#: a list of numbers (per dimension)
+CORRUPTION_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    "gaussian": {"sigma": {"ge": 0}, "sigma_points": {"ge": 0},
+                 "sigma_vector": {"ge": 0, "list": True}, "mean_vector": {"list": True}},
+    "salt_pepper": {"ratio": {"ge": 0, "le": 1}},
+    "patches": {"area": {"ge": 0, "le": 1}, "aspect": {"gt": 0, "list": True},
+                "value": {"ge": 0, "le": 255}},
+    "puzzle": {"grid": {"ge": 1, "le": 64}},
+    "hallucination": {"capacity": {"ge": 1, "le": 10**7},
+                      "warmup_episodes": {"ge": 1, "le": 10**5},
+                      "warmup_max_steps": {"ge": 1, "le": 10**6}},
+}
+
+
+def _choices(spec: Any) -> tuple[str, ...]:
+    if isinstance(spec, str) and ":" in spec:
+        import importlib
+        mod, name = spec.split(":")
+        return tuple(getattr(importlib.import_module(mod), name))
+    return tuple(spec)
 
 
 def _check_section(cls: type, values: dict[str, Any], path: str) -> None:
@@ -230,27 +357,63 @@ def _check_section(cls: type, values: dict[str, Any], path: str) -> None:
         check_value(key, v, hints[k], dict(fields[k].metadata))
 
 
-def _check_params(key: str, given: dict[str, Any], defaults: dict[str, Any]) -> None:
-    """Keys of a free-form table against the defaults its owner declares, types by default."""
+def _check_params(key: str, given: dict[str, Any], defaults: dict[str, Any],
+                  ranges: dict[str, dict[str, Any]] | None = None) -> None:
+    """Keys of a free-form table against the defaults its owner declares (types by default)
+    and the ranges declared here (``TASK_PARAMS``, ``CORRUPTION_PARAMS``)."""
+    if not isinstance(given, dict):
+        raise ConfigError(f"{key}: {given!r} is not a table")
+    ranges = ranges or {}
     for k, v in given.items():
         if k not in defaults:
             raise _unknown(f"{key}.{k}", list(defaults), "parameter")
-        d = defaults[k]
-        if d is not None and type(d) in (int, float, bool, str):
-            check_value(f"{key}.{k}", v, type(d))
+        d, r, name = defaults[k], dict(ranges.get(k, {})), f"{key}.{k}"
+        if "choices" in r:
+            r["choices"] = _choices(r["choices"])
+        if r.pop("pair", False):
+            if not (isinstance(v, list) and len(v) == 2):
+                raise ConfigError(f"{name}: {v!r} is not a list of two numbers [near, far]")
+            check_numbers(name, v, r, scalar=False)
+            if not v[0] < v[1]:
+                raise ConfigError(f"{name}: {v!r}: near must be < far")
+        elif r.pop("list", False):
+            t = int if isinstance(d, int) and not isinstance(d, bool) else float
+            check_numbers(name, v, r, scalar=False, t=t)
+        elif d is not None and type(d) in (int, float, bool, str):
+            check_value(name, v, type(d), r)
         elif isinstance(d, (list, tuple)) and not isinstance(v, (list, tuple)):
-            raise ConfigError(f"{key}.{k}: {v!r} is not a list")
+            raise ConfigError(f"{name}: {v!r} is not a list")
+        elif isinstance(v, float):
+            check_value(name, v, float, r)
+
+
+def check_corruption_table(suite: str, table: Any) -> None:
+    """``corruption.<family>.<key>`` overrides against the family's parameters (those of
+    the task suite ``suite``) and their declared ranges."""
+    from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
+
+    if not isinstance(table, dict):
+        raise ConfigError(f"corruption: {table!r} is not a table")
+    for family, over in table.items():
+        CORRUPTIONS.entry(family)
+        if not isinstance(over, dict):
+            raise ConfigError(f"corruption.{family}: {over!r} is not a table")
+        defaults = PARAMS.get(suite, {}).get(family)
+        if defaults is None:
+            params_for(suite, family, {family: over})
+        else:
+            _check_params(f"corruption.{family}", over, defaults,
+                          CORRUPTION_PARAMS.get(family))
 
 
 def check_names(cfg: dict[str, Any]) -> None:
     """The registered names and the free-form tables they own."""
-    from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS, task_parameters, task_suite
 
     task = cfg["task"]["name"]
     TASKS.entry(task)
-    _check_params("task.params", cfg["task"]["params"], task_parameters(task))
+    _check_params("task.params", cfg["task"]["params"], task_parameters(task), TASK_PARAMS)
     MODELS.entry(cfg["model"]["name"])
     for name, table in cfg["model"].items():
         if isinstance(table, dict):
@@ -260,16 +423,7 @@ def check_names(cfg: dict[str, Any]) -> None:
             _check_params(f"model.{name}", table, MODELS.get(name).defaults)
     from mmbench.corruptions.training import settings
     settings(cfg)  # train.corruption
-    suite = task_suite(task)
-    for family, over in cfg["corruption"].items():
-        CORRUPTIONS.entry(family)
-        if not isinstance(over, dict):
-            raise ConfigError(f"corruption.{family}: {over!r} is not a table")
-        table = PARAMS.get(suite, {}).get(family)
-        if table is None:
-            params_for(suite, family, {family: over})
-        else:
-            _check_params(f"corruption.{family}", over, table)
+    check_corruption_table(task_suite(task), cfg["corruption"])
 
 
 def validate(cfg: dict[str, Any]) -> Config:

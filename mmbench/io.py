@@ -3,43 +3,202 @@ lock per folder.
 
 Atomic writes: a reader sees the old file or the new one, never half of one.
 
-Every file mmbench writes into a run or results folder goes through ``atomic_write``: the
-content goes to a uniquely named temporary file beside the target (two processes never
-share one), is flushed, and is renamed over the target; on any error the temporary file
-is removed and the target is left as it was.
+Every file mmbench writes (run and results folders, reports and their figures) goes
+through ``atomic_write``: the content goes to a uniquely named temporary file beside the
+target (two processes never share one), is flushed, and is renamed over the target; on any
+error the temporary file is removed and the target is left as it was. A temporary name
+carries its writer's pid and host, so a later process removes those of writers that died
+(``remove_dead_temporaries``) and never those of a live one.
+
+Output paths are checked before any work (``check_output``): a folder that is a file, a
+path through a file, a name too long or a folder that cannot be written is one line naming
+the path, instead of a fault after hours of work.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
+import shutil
+import socket
+import tempfile
 import uuid
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+#: 8 hex digits of this machine's name, in every temporary name (pids are per machine)
+HOST_TAG = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
 
 def temp_path(path: Path) -> Path:
-    """A unique hidden name beside ``path`` (same folder: the rename stays atomic)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    """A unique hidden name beside ``path`` (same folder: the rename stays atomic):
+    ``.<name>.<pid>.<host tag><random>.tmp``."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{HOST_TAG}{uuid.uuid4().hex[:8]}.tmp")
+
+
+def temp_dir(folder: Path, prefix: str) -> Path:
+    """A new hidden folder in ``folder`` named like ``temp_path``'s files (pid, host)."""
+    return Path(tempfile.mkdtemp(prefix=f".{prefix}-{os.getpid()}-{HOST_TAG}-", dir=folder))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _dead_writer(name: str) -> bool:
+    """Whether a temporary name is one of ours whose writing process is gone: same host
+    tag (or an old name without one) and no such pid."""
+    import re
+    m = (re.fullmatch(r"\..+\.(\d+)\.([0-9a-f]{8})?[0-9a-f]{8}\.tmp", name)
+         or re.fullmatch(r".+\.parquet\.(\d+)\.tmp", name)  # an old failure record's
+         or re.fullmatch(r"\.[a-z]+-(\d+)-([0-9a-f]{8})-.+", name))
+    if m is None:
+        return False
+    host = m.group(2) if m.re.groups >= 2 else None
+    if host is not None and host != HOST_TAG:
+        return False  # another machine's writer: its pid means nothing here
+    return not _pid_alive(int(m.group(1)))
+
+
+def remove_dead_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files and folders that writers which died (SIGKILL, power
+    loss) left in ``folder``; those of live processes stay. Returns what was removed."""
+    folder = Path(folder)
+    removed = []
+    try:
+        entries = list(folder.iterdir()) if folder.is_dir() else []
+    except OSError:
+        return removed
+    for p in entries:
+        if not _dead_writer(p.name):
+            continue
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            removed.append(p)
+        except OSError:
+            pass  # gone meanwhile, or not ours to remove
+    return removed
+
+
+def _as_os_error(e: BaseException, path: Path) -> OSError | None:
+    """A write failure as an ``OSError`` naming the target ``path``: the OS's own error, or
+    torch's ``RuntimeError`` from its C++ writer (``inline_container.cc``), which carries
+    no errno (a full disk is told by the free space left)."""
+    if isinstance(e, OSError) and e.errno is not None:
+        return OSError(e.errno, f"cannot write it: {e.strerror}", str(path))
+    if isinstance(e, RuntimeError) and ("inline_container" in str(e)
+                                        or "PytorchStreamWriter" in str(e)):
+        try:
+            full = shutil.disk_usage(path.parent).free < 1 << 20
+        except OSError:
+            full = False
+        if full:
+            return OSError(errno.ENOSPC, "cannot write it: No space left on device", str(path))
+        return OSError(errno.EIO, f"cannot write it: {str(e).splitlines()[0][:120]}", str(path))
+    return None
 
 
 def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
-    """Call ``write(tmp)`` to fill a temporary file, then move it onto ``path``."""
+    """Call ``write(tmp)`` to fill a temporary file, then move it onto ``path``. A failure
+    (a full disk, a read-only folder) is an ``OSError`` naming ``path``; the temporary file
+    is removed and the previous ``path`` is left as it was."""
     path = Path(path)
     tmp = temp_path(path)
     try:
         write(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException as e:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        err = _as_os_error(e, path)
+        if err is not None:
+            raise err from None
         raise
     return path
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
     return atomic_write(path, lambda p: p.write_text(text))
+
+
+def read_text(path: Path) -> str:
+    """A text file mmbench reads (a config, a suite); not UTF-8 is one line naming it."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset "
+                         f"{e.start}); give a TOML file") from None
+
+
+#: the longest file name of most file systems (ext4, xfs, tmpfs, btrfs)
+NAME_MAX = 255
+
+
+def check_output(path: Path, what: str, kind: str = "folder") -> Path:
+    """Refuse an output path that cannot be written, before any work: ``kind`` is
+    ``folder`` (made when missing) or ``file`` (its folder made when missing). A file where
+    a folder is meant or the reverse, a path through a file, a name too long or a folder
+    that cannot be written (permission, read-only file system, full) is a ``ValueError``
+    naming the path and what failed."""
+    path = Path(path)
+    for part in path.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise ValueError(f"{what} {path}: the name '{part[:24]}...' is longer than "
+                             f"{NAME_MAX} bytes (File name too long)")
+    if path.exists():
+        if kind == "folder" and not path.is_dir():
+            raise ValueError(f"{what} {path}: is a file, not a folder")
+        if kind == "file" and path.is_dir():
+            raise ValueError(f"{what} {path}: is a folder, not a file")
+    probe = path if kind == "folder" else path.parent
+    here = probe.absolute()
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    if not here.is_dir():
+        raise ValueError(f"{what} {path}: {here} is a file, not a folder (Not a directory)")
+    try:  # the one test that is right for root, ACLs, read-only mounts and full disks
+        fd, name = tempfile.mkstemp(prefix=".mmbench-probe-", dir=here)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot write in {here} ({e.strerror})") from None
+    return path
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (``MemAvailable``), None if unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of a file (a finished run's checkpoints are checked against it)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def load_torch(path: Path, map_location: Any = None) -> Any:
@@ -70,8 +229,8 @@ def check_torch_file(path: Path) -> Path:
 def load_json(path: Path) -> Any:
     path = Path(path)
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: truncated or corrupt JSON ({e})") from None
 
 

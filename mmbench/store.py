@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from mmbench.io import atomic_write
+from mmbench.io import atomic_write, remove_dead_temporaries
 
 COLUMNS = {
     "task": "string", "variant": "string", "model": "string", "seed": "int64",
@@ -46,6 +46,7 @@ def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     if missing:
         raise ValueError(f"result rows lack columns: {sorted(missing)}")
     df = df[list(COLUMNS)].astype(COLUMNS)
+    remove_dead_temporaries(results)  # what writers killed mid-cell left
     return atomic_write(results / name, lambda p: df.to_parquet(p, index=False))
 
 

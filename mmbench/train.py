@@ -32,7 +32,16 @@ from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, as_config, config_hash, describe, refusal_of_another_config
 from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
-from mmbench.io import atomic_write, atomic_write_text, folder_lock, load_json, load_torch
+from mmbench.io import (
+    atomic_write,
+    atomic_write_text,
+    available_memory,
+    file_digest,
+    folder_lock,
+    load_json,
+    load_torch,
+    remove_dead_temporaries,
+)
 from mmbench.memory import keep_freed_memory
 from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET
@@ -51,19 +60,58 @@ def run_id(cfg: dict[str, Any] | Config) -> str:
     return f"{task}__{c.model.name}__seed{c.seed}"
 
 
+CHECKPOINTS = ("checkpoint_final.pt", "checkpoint_best.pt")
+
+
+def damage(run_dir: Path, full: bool = False) -> str | None:
+    """What is wrong with a finished run's checkpoints, None when they are whole. Each is
+    checked against the size and sha256 that ``config.json`` recorded when the run finished
+    (``full``: the digest too; else the size and the archive's directory, which a
+    truncation removes); runs finished before checksums are checked as torch archives."""
+    import zipfile
+    try:
+        sums = load_json(run_dir / "config.json").get("checksums", {})
+    except (OSError, ValueError):
+        sums = {}
+    for name in CHECKPOINTS:
+        p = run_dir / name
+        if not p.exists():
+            return f"{p} is missing"
+        rec = sums.get(name)
+        if rec is not None and p.stat().st_size != rec.get("size"):
+            return f"{p} is {p.stat().st_size} bytes, {rec.get('size')} when the run finished"
+        if not zipfile.is_zipfile(p):
+            return f"{p} is truncated or corrupt (not a complete torch archive)"
+        if full and rec is not None and file_digest(p) != rec.get("sha256"):
+            return f"{p} differs from the checksum recorded when the run finished"
+    return None
+
+
 def is_finished(run_dir: Path) -> bool:
-    return (run_dir / "checkpoint_final.pt").exists() and (run_dir / "config.json").exists()
+    """A run is finished when its final checkpoint and config exist and its checkpoints
+    are whole (``damage``): a damaged run is not done, and training it refuses by name."""
+    if not ((run_dir / "checkpoint_final.pt").exists() and (run_dir / "config.json").exists()):
+        return False
+    return damage(run_dir) is None
 
 
-def run_status(run_dir: Path, cfg: dict[str, Any] | Config) -> str:
-    """``new``, ``resume`` or ``finished``; a folder holding another config is an error."""
+def run_status(run_dir: Path, cfg: dict[str, Any] | Config, verify: bool = False) -> str:
+    """``new``, ``resume`` or ``finished``; a folder holding another config, or a finished
+    run whose checkpoints are damaged (``verify``: checked against their sha256), is an
+    error naming the file."""
     path = run_dir / "config.json"
     if not path.exists():
         return "new"
     meta = load_json(path)
     if meta.get("config_hash") != config_hash(cfg):
         raise ValueError(f"{refusal_of_another_config(run_dir, meta, cfg)}; use another --out")
-    return "finished" if is_finished(run_dir) else "resume"
+    if not (run_dir / "checkpoint_final.pt").exists():
+        return "resume"
+    bad = damage(run_dir, full=verify)
+    if bad is not None:
+        raise ValueError(f"finished run {run_dir} is damaged: {bad}; delete the folder to "
+                         "train it again")
+    return "finished"
 
 
 class Every:
@@ -136,6 +184,7 @@ class Trainer:
         space = self.envs[0].observation_space
         a_dim = int(self.envs[0].action_space.shape[0])
         state_dim = contract(self.envs[0]).state_dim
+        check_replay_memory(c.train.buffer_size, space, a_dim, state_dim)
         self.replays = [FrameReplay(-(-c.train.buffer_size // n), space, a_dim, state_dim,
                                     np.random.default_rng(ss)) for ss in streams]
         self.step, self.episode, self.best = 0, 0, -math.inf
@@ -313,8 +362,19 @@ class Trainer:
         if not (self.run_dir / "checkpoint_best.pt").exists():
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
+        self.write_checksums()
         self.resume_path.unlink(missing_ok=True)
         self.close()
+
+    def write_checksums(self) -> None:
+        """Size and sha256 of each checkpoint into ``config.json`` (not hashed), so a
+        finished run is verified, not assumed (``damage``)."""
+        path = self.run_dir / "config.json"
+        meta = load_json(path)
+        meta["checksums"] = {name: {"size": (self.run_dir / name).stat().st_size,
+                                    "sha256": file_digest(self.run_dir / name)}
+                             for name in CHECKPOINTS}
+        atomic_write_text(path, json.dumps(meta, indent=2, default=str))
 
     def close(self) -> None:
         for e in (*self.envs, *self.val_envs):
@@ -339,6 +399,7 @@ class Trainer:
         kind = cpu_kind()
         if kind not in cpus:
             cpus.append(kind)
+        remove_dead_temporaries(self.run_dir)  # what killed attempts left
         meta = {"config": self.cfg.raw, "config_hash": config_hash(self.cfg),
                 "version": __version__, "run_id": run_id(self.cfg),
                 "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,
@@ -397,6 +458,20 @@ class Trainer:
         self.agent.rng.set_state(state["torch_rng"])
         self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
         self.rows = state["rows"]
+
+
+def check_replay_memory(capacity: int, space: Any, action_dim: int, state_dim: int) -> None:
+    """Refuse a replay that would not fit in the memory available, before allocating it
+    (numpy's zeros would fail with petabytes, or the OS would kill the run mid-way)."""
+    from mmbench.replay import storage_dtype
+    per = sum(int(np.prod(sp.shape[1:])) * storage_dtype(sp).itemsize
+              for sp in space.spaces.values())
+    per += 4 * (action_dim + 2 + state_dim) + 8 + 1
+    need = int(capacity) * per
+    avail = available_memory()
+    if avail is not None and need > avail:
+        raise ValueError(f"train.buffer_size: {capacity} transitions need {need:,} bytes "
+                         f"({per:,} each), more than the {avail:,} bytes of memory available")
 
 
 def _after_earlier_event_files(tb: Path) -> None:

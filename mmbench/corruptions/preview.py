@@ -123,7 +123,8 @@ def preview(task_name: str, out: Path, seed: int = 0, task_params: dict[str, Any
                                 transform=axes[r, c].transAxes)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, format="png")
+    from mmbench.io import atomic_write
+    atomic_write(out, lambda p: fig.savefig(p, format="png"))
     env.close()
     if echo is not None:
         echo("\n".join(lines + [f"wrote {out}"]))

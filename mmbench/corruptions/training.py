@@ -39,13 +39,12 @@ def settings(cfg: dict[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown config key '{key}.{unknown[0]}'; valid keys: "
                          f"{', '.join(DEFAULTS)}")
-    for k in ("mods", "persist"):
-        v = tc[k]
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{key}.{k}: {v!r} must be an integer >= 1")
-    lv = tc["level"]
-    if not isinstance(lv, int | float) or isinstance(lv, bool) or not 0.0 <= lv <= 1.0:
-        raise ValueError(f"{key}.level: {lv!r} must be a number in [0, 1]")
+    from mmbench.config import PERSIST_MAX, check_value
+    for k in ("family", "replay"):  # a list here would reach a dict lookup (unhashable)
+        check_value(f"{key}.{k}", tc[k], str)
+    check_value(f"{key}.mods", tc["mods"], int, {"ge": 1, "le": 64})
+    check_value(f"{key}.persist", tc["persist"], int, {"ge": 1, "le": PERSIST_MAX})
+    check_value(f"{key}.level", tc["level"], float, {"ge": 0, "le": 1})
     if tc["replay"] not in REPLAY:
         raise ValueError(f"{key}.replay: {tc['replay']!r}; valid choices: {', '.join(REPLAY)}")
     if tc["family"]:

@@ -72,9 +72,10 @@ def _save(fig, out: Path, name: str, pdf: bool, rect: tuple | None = None, dpi: 
     """PNG, and PDF unless ``pdf`` is off (the HTML page embeds only the PNGs)."""
     fig.tight_layout(rect=rect) if rect else fig.tight_layout()
     paths = [out / f"{name}.png"] + ([out / f"{name}.pdf"] if pdf else [])
-    fig.savefig(paths[0], dpi=dpi)
+    from mmbench.io import atomic_write  # a temporary name, renamed: never half a figure
+    atomic_write(paths[0], lambda p: fig.savefig(p, dpi=dpi, format="png"))
     if pdf:
-        fig.savefig(paths[1])
+        atomic_write(paths[1], lambda p: fig.savefig(p, format="pdf"))
     return paths
 
 

@@ -27,7 +27,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mmbench.config import deep_update, resolve
+from mmbench.config import (
+    EPISODES_MAX,
+    PERSIST_MAX,
+    SEED_MAX,
+    ConfigError,
+    check_levels,
+    check_seeds,
+    deep_update,
+    resolve,
+)
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
 from mmbench.registry import Registry, UnknownName
 
@@ -101,9 +110,12 @@ def _read(path: Path, key: str, origin: Path | None) -> dict[str, Any]:
         where = origin or path
         raise SuiteError(where, key, f"no such file '{path}'" if origin else "no such file")
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise SuiteError(path, "", f"TOML syntax error: {e}") from None
+    except UnicodeDecodeError as e:
+        raise SuiteError(path, "", f"not UTF-8 text (byte 0x{e.object[e.start]:02x} at "
+                         f"offset {e.start}); a suite is a TOML file") from None
 
 
 def read_spec(path: Path, _stack: tuple[Path, ...] = (), _origin: Path | None = None
@@ -168,10 +180,21 @@ def _list(path: Path, key: str, value: Any, typ: type) -> list[Any]:
     return [typ(v) for v in value]
 
 
-def _positive_int(path: Path, key: str, value: Any, minimum: int = 1) -> int:
+def _positive_int(path: Path, key: str, value: Any, minimum: int = 1,
+                  maximum: int = 1024) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
         raise SuiteError(path, key, f"{value!r}: must be an integer >= {minimum}")
+    if value > maximum:
+        raise SuiteError(path, key, f"{value!r}: must be an integer <= {maximum}")
     return value
+
+
+def _checked(path: Path, fn: Any, *args: Any) -> Any:
+    """A check of ``mmbench.config`` as a ``SuiteError`` naming the file."""
+    try:
+        return fn(*args)
+    except ConfigError as e:
+        raise SuiteError(path, "", str(e)) from None
 
 
 def task_modalities(task: str) -> dict[str, str]:
@@ -202,18 +225,16 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     mods = _list(path, f"{key}.mods", ev["mods"], int)
     persist = _list(path, f"{key}.persist", ev["persist"], int)
     for m in mods:
-        _positive_int(path, f"{key}.mods", m)
+        _positive_int(path, f"{key}.mods", m, maximum=64)
     for k in persist:
-        _positive_int(path, f"{key}.persist", k)
-    levels = _list(path, f"{key}.levels", ev["levels"], float)
-    bad = [x for x in levels if not 0.0 <= x <= 1.0]
-    if bad:
-        raise SuiteError(path, f"{key}.levels", f"{bad[0]} outside [0, 1]")
-    episodes = _positive_int(path, f"{key}.episodes", ev["episodes"])
+        _positive_int(path, f"{key}.persist", k, maximum=PERSIST_MAX)
+    _list(path, f"{key}.levels", ev["levels"], float)
+    levels = _checked(path, check_levels, f"{key}.levels", ev["levels"])
+    episodes = _positive_int(path, f"{key}.episodes", ev["episodes"], maximum=EPISODES_MAX)
     if ev["checkpoint"] not in CHECKPOINTS:
         raise SuiteError(path, f"{key}.checkpoint", f"'{ev['checkpoint']}'; valid choices: "
                          f"{', '.join(CHECKPOINTS)}")
-    seed = _positive_int(path, f"{key}.eval_seed", ev["eval_seed"], 0)
+    seed = _positive_int(path, f"{key}.eval_seed", ev["eval_seed"], 0, maximum=SEED_MAX)
     mraw = ev["modality"]
     modality = _list(path, f"{key}.modality", [mraw] if isinstance(mraw, str) else mraw, str)
     if any(mod != "any" for mod in modality) and mods != [1]:
@@ -275,7 +296,8 @@ def load_suite(path: Path | str) -> Suite:
     name = str(s.get("name", path.stem))
     tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
     models = _names(path, "suite.models", s["models"], MODELS)
-    seeds = _list(path, "suite.seeds", s.get("seeds", [0]), int)
+    _list(path, "suite.seeds", s.get("seeds", [0]), int)
+    seeds = _checked(path, check_seeds, "suite.seeds", s.get("seeds", [0]))
     jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
     base = {k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}
     variants = spec.get("variants", [{"name": ""}])
@@ -318,8 +340,12 @@ def load_suite(path: Path | str) -> Suite:
     gpr = s.get("gpus_per_run", 1.0)
     gpc = s.get("gpus_per_cell", 0.25)
     for k, v in (("gpus_per_run", gpr), ("gpus_per_cell", gpc)):
-        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v:
-            raise SuiteError(path, f"suite.{k}", f"{v!r}: must be a number > 0 (e.g. 0.25)")
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v <= 1024:
+            raise SuiteError(path, f"suite.{k}", f"{v!r}: must be a finite number in (0, "
+                             "1024] (e.g. 0.25)")
+    for k in ("out", "results", "report", "name", "description"):
+        if k in s and not isinstance(s[k], str):
+            raise SuiteError(path, f"suite.{k}", f"{s[k]!r} is not a string")
     stack = s.get("stack_seeds", False)
     if not isinstance(stack, bool):
         raise SuiteError(path, "suite.stack_seeds", f"{stack!r}: valid choices: true, false")

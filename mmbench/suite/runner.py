@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mmbench.io import check_output, remove_dead_temporaries, temp_dir
 from mmbench.suite.loader import Suite, SuiteError, load_suite, task_modalities
 from mmbench.suite.units import (
     Claim,
@@ -230,7 +230,9 @@ def write_report(plan: Plan, console) -> Path:
                 if not files:
                     raise FileNotFoundError("no evaluated cells to report")
                 df = pd.concat([read_results(f) for f in files], ignore_index=True)
-                tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=report.parent))
+                remove_dead_temporaries(report.parent)  # what killed attempts left
+                remove_dead_temporaries(report.with_suffix(""))
+                tmp = temp_dir(report.parent, "report")
                 try:
                     (tmp / "r.md").write_text(render(df, "markdown"))
                     (tmp / "r.tex").write_text(render(df, "latex"))
@@ -265,6 +267,13 @@ def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = 
     from mmbench.suite.backends import make_backend
     console = console or Console()
     suite = load_suite(path)
+    for what, p, kind in (("suite.out", suite.out, "folder"),
+                          ("suite.results", suite.results, "folder"),
+                          ("suite.report", suite.report, "file")):
+        try:  # writable, a folder where one is meant: before any unit runs
+            check_output(p, what, kind)
+        except ValueError as e:
+            raise SuiteError(path, "", str(e)) from None
     plan = plan_suite(suite)
     for u in plan.train:  # a folder holding another config: refused before any work
         u.state()

@@ -30,6 +30,7 @@ from typing import Any
 
 from mmbench import __version__
 from mmbench.config import config_hash, refusal_of_another_config
+from mmbench.io import atomic_write_text, remove_dead_temporaries
 
 LOCKS = ".locks"
 FAILED_TAIL = 12  # lines of a failure kept for ``mmbench status``
@@ -372,6 +373,8 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
     out: dict[str, Any] = {"name": unit.name, "kind": unit.kind}
     # a seed group is claimed, failed and cleared as each of its runs
     parts = unit.members if isinstance(unit, SeedGroup) else [unit]
+    for folder in {p.lock.parent for p in parts}:  # records killed writers left
+        remove_dead_temporaries(folder)
     with ExitStack() as stack:
         for part in parts:
             claim = stack.enter_context(Claim(part.lock))
@@ -386,9 +389,10 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
             for part in parts:
                 rec = {"key": part.key, "error": f"{type(e).__name__}: {e}", "tail": tail,
                        **holder_info()}
-                tmp = failed_path(part).with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(json.dumps(rec))
-                os.replace(tmp, failed_path(part))
+                try:  # a full disk may refuse the record too: then the error stands alone
+                    atomic_write_text(failed_path(part), json.dumps(rec))
+                except OSError:
+                    pass
             return {**out, "outcome": "failed", "error": rec["error"]}
         for part in parts:
             failed_path(part).unlink(missing_ok=True)

@@ -56,12 +56,12 @@ def _faults(case: Case, base: Path) -> list[Path] | None:
         for p, data in keep:  # the earlier report stays, then the disk is filled
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_bytes(data)
-        with open(folder / ".filler", "wb") as fh:
-            try:
+        try:  # unbuffered: the last short write fails here, not at close
+            with open(folder / ".filler", "wb", buffering=0) as fh:
                 while True:
                     fh.write(b"\0" * 4096)
-            except OSError:
-                pass
+        except OSError:
+            pass
         return [folder]
     if not (_mount(["--bind", str(folder), str(folder)])
             and _mount(["-o", "remount,bind,ro", str(folder)])):
@@ -75,7 +75,7 @@ def _py(code: Path) -> list[str]:
 
 
 def run_case(case: Case, made: tuple[Path, Path], code: Path, timeout: float) -> dict:
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as tmp:
         base = Path(tmp)
         fields = prepare(base, *made)
         apply_setup(case, base, fields)
@@ -84,36 +84,44 @@ def run_case(case: Case, made: tuple[Path, Path], code: Path, timeout: float) ->
             return {"id": case.id, "exit": "skipped (no mount here)", "line": "", "left": ""}
         before = snapshot(base)
         try:
-            p = subprocess.run([*_py(code), *argv_of(case, fields)], cwd=base,
-                               capture_output=True, text=True, timeout=timeout,
-                               env={**os.environ, "MMBENCH_NO_RICH_WRAP": "1"})
-            rc, out = str(p.returncode), (p.stderr.strip() or p.stdout.strip())
-            tb = "Traceback" in p.stderr
-            if tb:
-                last = [x for x in p.stderr.strip().splitlines() if x.strip()][-1]
-                out = f"Traceback ... {last}"
-            lines = [x for x in (p.stderr + p.stdout).splitlines() if x.strip()]
-        except subprocess.TimeoutExpired:
-            rc, out, lines = f"killed at {timeout:g} s (still running)", "", []
-        after = snapshot(base)
-        for m in mounts:
-            subprocess.run(["umount", "-l", str(m)], capture_output=True)
-        created, modified, removed = changes(before, after)
-        created = [c for c in created if not c.endswith(".filler")]
-        first = out.splitlines()[0] if out else ""
-        left = []
-        if created:
-            left.append(f"created {len(created)}: {', '.join(created[:3])}"
-                        + (" ..." if len(created) > 3 else ""))
-        if modified:
-            left.append(f"modified: {', '.join(modified[:3])}")
-        if removed:
-            left.append(f"removed: {', '.join(removed[:3])}")
-        temps = [c for c in created if c.endswith(".tmp") or "/.report-" in c]
-        if temps:
-            left.append(f"temporaries: {', '.join(temps[:2])}")
-        return {"id": case.id, "exit": rc, "line": first[:160].replace("|", "\\|"),
-                "lines": len(lines), "left": "; ".join(left) or "nothing"}
+            return _run(case, base, fields, code, timeout, before)
+        finally:
+            for m in mounts:
+                subprocess.run(["umount", "-l", str(m)], capture_output=True)
+
+
+def _run(case: Case, base: Path, fields: dict[str, str], code: Path, timeout: float,
+         before: dict) -> dict:
+    """Run the command, compare the workspace before and after: the table's row."""
+    try:
+        p = subprocess.run([*_py(code), *argv_of(case, fields)], cwd=base,
+                           capture_output=True, text=True, timeout=timeout,
+                           env={**os.environ, "MMBENCH_NO_RICH_WRAP": "1"})
+        rc, out = str(p.returncode), (p.stderr.strip() or p.stdout.strip())
+        tb = "Traceback" in p.stderr
+        if tb:
+            last = [x for x in p.stderr.strip().splitlines() if x.strip()][-1]
+            out = f"Traceback ... {last}"
+        lines = [x for x in (p.stderr + p.stdout).splitlines() if x.strip()]
+    except subprocess.TimeoutExpired:
+        rc, out, lines = f"killed at {timeout:g} s (still running)", "", []
+    after = snapshot(base)
+    created, modified, removed = changes(before, after)
+    created = [c for c in created if not c.endswith(".filler")]
+    first = out.splitlines()[0] if out else ""
+    left = []
+    if created:
+        left.append(f"created {len(created)}: {', '.join(created[:3])}"
+                    + (" ..." if len(created) > 3 else ""))
+    if modified:
+        left.append(f"modified: {', '.join(modified[:3])}")
+    if removed:
+        left.append(f"removed: {', '.join(removed[:3])}")
+    temps = [c for c in created if c.endswith(".tmp") or "/.report-" in c]
+    if temps:
+        left.append(f"temporaries: {', '.join(temps[:2])}")
+    return {"id": case.id, "exit": rc, "line": first[:160].replace("|", "\\|"),
+            "lines": len(lines), "left": "; ".join(left) or "nothing"}
 
 
 def make_fixtures(code: Path, where: Path) -> tuple[Path, Path]:

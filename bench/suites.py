@@ -1,6 +1,7 @@
 """Each shipped suite's size and estimated cost, from the plan and ``costs.json``.
 
-    python bench/suites.py                  # the README's table (Markdown)
+    python bench/suites.py                  # the README's table (Markdown), and the
+                                            # paper grid's total (shared runs once)
     python bench/suites.py --write-headers  # refresh each suite file's "# Size:" and
                                             # "# Cost:" header lines (or its SIZE-COST mark)
 
@@ -82,6 +83,29 @@ def write_headers(paths: list[Path]) -> None:
         print(f"{p.name}: {' '.join(header(f))}")
 
 
+#: the paper's experiments at its protocol (the CPU siblings are smoke runs of these)
+PAPER_GRID = ["mujoco.toml", "mujoco-2mods.toml", "mujoco-persistent.toml",
+              "noisy-training.toml", "fetch.toml", "pendulum-ablation-paper.toml",
+              "pendulum-stochastic-paper.toml"]
+
+
+def grid_total(paths: list[Path]) -> str:
+    """Hours of the whole paper grid, each training run and each evaluation cell once
+    (suites that share ``out`` share their runs)."""
+    train, cells = {}, {}
+    for p in paths:
+        plan = plan_suite(load_suite(p))
+        for u in plan.train:
+            train[str(u.run_dir)] = u
+        for c in plan.cells:
+            cells[(str(c.run.run_dir), c.corruption, c.mods, c.persist, c.modality,
+                   c.checkpoint, c.eval_seed, tuple(c.levels))] = c
+    tr, ev = estimate_plan(list(train.values())), estimate_plan(list(cells.values()))
+    return (f"| paper grid ({len(paths)} suites, shared runs once) | | {len(train)} | | "
+            f"{len(cells)} | | {hours((tr.hours.get('cpu'), ev.hours.get('cpu')))} | "
+            f"{hours((tr.hours.get('cuda'), ev.hours.get('cuda')))} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--write-headers", action="store_true")
@@ -97,6 +121,7 @@ def main() -> None:
         f = facts(p)
         print(f"| `{f['file']}` | `{f['out']}` | {f['runs']} | {f['steps']} | {f['cells']} | "
               f"{f['episodes']:,} | {hours(f['cpu'])} | {hours(f['gpu'])} |")
+    print(grid_total([ROOT / "suites" / n for n in PAPER_GRID]))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ fi
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
 stamp=.venv/.mmbench-setup
-want=$(sha256sum pyproject.toml | cut -c1-16)
+want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -28,6 +28,7 @@ echo "setup: creating .venv (torch 2.13.0 CPU build, mmbench, its test tools and
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 # torch first and pinned: an unpinned torch would pull a multi-GB CUDA build
 .venv/bin/python -m pip install -q "torch==2.13.0"
-# the [ray] extra too: the suite tests run the Ray backend against a local instance
-.venv/bin/python -m pip install -q -e ".[dev,ray]"
+# the [ray] extra too: the suite tests run the Ray backend against a local instance; and
+# [bench] (Stable-Baselines3, 0.2 MB): the device check's dry run times it beside mmbench
+.venv/bin/python -m pip install -q -e ".[dev,ray,bench]"
 echo "$want" > "$stamp"

@@ -13,12 +13,14 @@ model/task (by pixels x batch) and marked ``~``; with none, the estimate says un
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-COSTS = Path(__file__).with_name("costs.json")
+#: the cost table; ``MMBENCH_COSTS`` points at another (the device check writes a copy)
+COSTS = Path(os.environ.get("MMBENCH_COSTS") or Path(__file__).with_name("costs.json"))
 ACT_BATCH = 10  # the episode runner's envs per forward pass
 EP_LEN_DEFAULT = {"pendulum": 200, "mujoco": 1000}
 

@@ -14,7 +14,7 @@ before) shrank the intervals to about 55% coverage where they said 95%
 * ``iqm_t`` — the interquartile mean of the (seeds x columns) matrix with a jackknife-t
   interval: leave one *seed* out, the jackknife standard error, Student t with n - 1
   degrees of freedom. scipy's BCa bootstrap over whole seeds (``scipy.stats.bootstrap``,
-  the index trick) was measured first and covers 69% / 83% / 91% at 3 / 5 / 10 seeds
+  the index trick) was measured first and covers 71% / 83% / 91% at 3 / 5 / 10 seeds
   (``bench/coverage.py``); neither scipy nor rliable offers a studentized interval over
   clustered rows, so these few vectorised lines are written here.
 * ``seed_bootstrap`` — a percentile bootstrap that resamples whole seeds, within each task

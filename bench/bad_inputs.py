@@ -49,6 +49,7 @@ def _faults(case: Case, base: Path) -> list[Path] | None:
         return []
     kind, _, rel = case.fault.partition(":")
     folder = base / rel
+    folder.mkdir(exist_ok=True)  # a suite's results folder, made here to be mounted
     if kind == "full":
         keep = [(p, p.read_bytes()) for p in folder.rglob("*") if p.is_file()]
         if not _mount(["-t", "tmpfs", "-o", "size=256k", "tmpfs", str(folder)]):

@@ -332,6 +332,30 @@ CORRUPTION_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+#: physical ranges of model-table keys (``model.<name>.<key>``), by the key's name, so a
+#: model file declares only its defaults: loss weights ``w_*`` >= 0, temperatures and the
+#: IDW ``delta`` > 0, a momentum in [0, 1], layer widths and counts >= 1, paddings and
+#: noise scales >= 0. A plugin's key of another name gets finiteness and the integer bound.
+MODEL_KEY_RANGES: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("w_", {"ge": 0}), ("temperature", {"gt": 0}), ("delta", {"gt": 0}),
+    ("momentum", {"ge": 0, "le": 1}), ("_hidden", {"ge": 1}), ("_layers", {"ge": 1}),
+    ("pad", {"ge": 0}), ("_std", {"ge": 0}),
+)
+
+
+def model_ranges(defaults: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The ranges of a model's table keys, from their names (``MODEL_KEY_RANGES``)."""
+    out = {}
+    for k, d in defaults.items():
+        if isinstance(d, bool) or not isinstance(d, (int, float)):
+            continue
+        for pat, r in MODEL_KEY_RANGES:
+            if k.startswith(pat) if pat.endswith("_") else (k.endswith(pat) or k == pat):
+                out[k] = r
+                break
+    return out
+
+
 def _choices(spec: Any) -> tuple[str, ...]:
     if isinstance(spec, str) and ":" in spec:
         import importlib
@@ -420,7 +444,8 @@ def check_names(cfg: dict[str, Any]) -> None:
             if name not in MODELS:
                 raise _unknown(f"model.{name}", [f.name for f in _public_fields(ModelConfig)]
                                + MODELS.names(), "config key")
-            _check_params(f"model.{name}", table, MODELS.get(name).defaults)
+            defaults = MODELS.get(name).defaults
+            _check_params(f"model.{name}", table, defaults, model_ranges(defaults))
     from mmbench.corruptions.training import settings
     settings(cfg)  # train.corruption
     check_corruption_table(task_suite(task), cfg["corruption"])

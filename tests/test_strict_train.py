@@ -212,7 +212,8 @@ def test_run_status_and_finished_need_both_files(tmp_path):
     run = tmp_path / T.run_id(c)
     assert T.run_status(run, c) == "new"
     run.mkdir()
-    (run / "checkpoint_final.pt").write_bytes(b"")
+    for name in T.CHECKPOINTS:  # whole (if empty) torch archives: a finished run is verified
+        torch.save({}, run / name)
     assert not T.is_finished(run) and T.run_status(run, c) == "new"
     (run / "config.json").write_text(json.dumps({"config_hash": T.config_hash(c)}))
     assert T.is_finished(run) and T.run_status(run, c) == "finished"

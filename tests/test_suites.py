@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from mmbench.cli import app
@@ -203,7 +204,8 @@ def test_a_run_finished_by_another_code_version_is_stale(tmp_path):
     u.run_dir.mkdir(parents=True)
     (u.run_dir / "config.json").write_text(json.dumps(
         {"config_hash": config_hash(u.cfg), "version": "0.0.0-old"}))
-    (u.run_dir / "checkpoint_final.pt").write_bytes(b"")
+    for name in ("checkpoint_final.pt", "checkpoint_best.pt"):  # whole torch archives
+        torch.save({}, u.run_dir / name)
     assert u.state() == "stale"
     status = CliRunner().invoke(app, ["status", str(p)]).output
     assert "another code version: redone" in status

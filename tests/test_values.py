@@ -349,3 +349,22 @@ def test_name_too_long_is_refused_before_work(tmp_path):
     lines, errors = _error_lines(res.output)
     assert res.exit_code == 2 and len(lines) == 1 and "File name too long" in errors[0]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_model_tables_have_physical_ranges():
+    """Loss weights, temperatures, widths: a negative weight or a zero temperature is one
+    line naming the key, before any folder."""
+    from mmbench.config import ConfigError, model_ranges, resolve
+    from mmbench.models import MODELS
+
+    r = model_ranges(MODELS.get("metricmm").defaults)
+    assert r["w_inv"] == {"ge": 0} and r["delta"] == {"gt": 0}
+    assert r["transition_hidden"] == {"ge": 1} and "norm" not in r
+    assert model_ranges(MODELS.get("curl").defaults)["momentum"] == {"ge": 0, "le": 1}
+    for bad, key in ((("metricmm", "w_inv", -1.0)), "model.metricmm.w_inv"), \
+            ((("curl", "temperature", 0.0)), "model.curl.temperature"), \
+            ((("coral", "decoder_layers", 0)), "model.coral.decoder_layers"):
+        model, k, v = bad
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            resolve({"model": {"name": model, model: {k: v}}})
+    resolve({"model": {"name": "metricmm", "metricmm": {"w_inv": 0.0}}})  # 0: the ablation

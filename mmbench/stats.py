@@ -6,8 +6,8 @@ its columns) as one observation. Resampling levels apart (the stratified bootstr
 before) shrank the intervals to about 55% coverage where they said 95%
 (``bench/coverage.py`` prints the table).
 
-* ``mean_std`` — the mean and the sample standard deviation (``DDOF = 1``) of per-seed means:
-  the paper's cells ("mean and standard deviation over 5 seeds").
+* ``DDOF = 1``: the tables' std over seeds is the sample std (the paper's cells say "mean
+  and standard deviation over 5 seeds" without the ddof).
 * ``mean_t`` / ``paired_t`` — Student-t intervals over seeds for a mean of per-seed values and
   for a paired difference (per-seed difference averaged over the columns first). Exact for
   normal seed effects at any n, which no bootstrap is at 3-5 seeds.
@@ -89,15 +89,6 @@ class Interval:
 
 def _none(n: int = 0, method: str = "") -> Interval:
     return Interval(float("nan"), float("nan"), float("nan"), n, method)
-
-
-def mean_std(x: np.ndarray, ddof: int = DDOF) -> tuple[float, float]:
-    """Mean and std of per-seed means; the std of one seed is 0 (nothing to spread)."""
-    x = np.asarray(x, float)
-    x = x[~np.isnan(x)]
-    if x.size == 0:
-        return float("nan"), float("nan")
-    return float(x.mean()), float(x.std(ddof=ddof)) if x.size > ddof else 0.0
 
 
 def t_quantile(n: int, alpha: float = ALPHA) -> float:
@@ -239,14 +230,6 @@ def normalised_auc(levels: np.ndarray, curve: np.ndarray, clean: float, floor: f
         return float("nan")
     span = lv.max() - lv.min()
     return float(np.sum((r[1:] + r[:-1]) / 2 * np.diff(lv)) / span)
-
-
-def spearman(x: np.ndarray, y: np.ndarray) -> float:
-    """Spearman rank correlation (NaN when either side is constant or too short)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    if x.size < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
-        return float("nan")
-    return float(_st.spearmanr(x, y).statistic)
 
 
 # -- ours against a published cell -------------------------------------------------------------

@@ -1,0 +1,115 @@
+"""The result row, declared once: every Parquet column of a cell, its type and its meaning.
+
+The evaluator builds its rows through ``row``, the store checks what it writes with
+``conform``, and the documentation's results page is ``markdown_table``: a column added
+here reaches all three, and a frame that lacks one or carries another is refused rather
+than written with a hole or a stray field that a report would later misread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import pandas as pd
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    dtype: str  # pandas/arrow dtype name
+    doc: str  # one line
+
+
+#: in Parquet column order (a cell's file lists them so)
+COLUMNS: tuple[Column, ...] = (
+    Column("task", "string", "registered task the run was trained on (`mmbench list`)"),
+    Column("variant", "string", "a suite's name for a task variant; empty for the plain task"),
+    Column("model", "string", "registered fusion model of the run"),
+    Column("seed", "int64", "training seed of the run"),
+    Column("checkpoint", "string", "checkpoint evaluated: `best` (on validation) or `final`"),
+    Column("checkpoint_step", "int64", "environment step the checkpoint was saved at "
+           "(-1 when the checkpoint does not say)"),
+    Column("corruption", "string", "corruption family of the cell"),
+    Column("mods", "int64", "modalities corrupted at once at each corrupted step"),
+    Column("persist", "int64", "steps a corruption event holds once started (`--persist`)"),
+    Column("modality", "string", "the one modality corrupted, or `any`: `mods` of them "
+           "drawn uniformly (files written before the column read back as `any`)"),
+    Column("level", "float64", "probability that a corruption event starts at a step "
+           "with none running"),
+    Column("episode", "int64", "evaluation episode index: the same start state and "
+           "corruption stream for every model and seed"),
+    Column("return", "float64", "undiscounted return of the episode"),
+    Column("length", "int64", "steps the episode lasted"),
+    Column("corrupted_steps", "string", "JSON object: corrupted steps per modality"),
+    Column("corrupted_rate", "float64", "realised fraction of corrupted chances: corrupted "
+           "steps over `mods` x `length` (the first observation is never corrupted)"),
+    Column("eval_seed", "int64", "evaluation seed the start states and streams derive from"),
+    Column("run_id", "string", "run folder name: task, variant, model and seed"),
+    Column("config_hash", "string", "hash of the run's resolved config"),
+    Column("task_params", "string", "JSON object: every parameter that defines the task, "
+           "its defaults included"),
+    Column("corruption_params", "string", "JSON object: the family's parameters after "
+           "the run's and the command line's overrides"),
+    Column("version", "string", "mmbench version that trained the run"),
+)
+
+NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
+DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
+
+
+def markdown_table() -> str:
+    """The schema as the documentation shows it, so the page cannot drift from the code."""
+    lines = ["| name | type | meaning |", "| --- | --- | --- |"]
+    lines += [f"| `{c.name}` | {c.dtype} | {c.doc.replace('|', chr(92) + '|')} |"
+              for c in COLUMNS]
+    return "\n".join(lines) + "\n"
+
+
+def _check_names(names: Any, what: str) -> None:
+    missing = sorted(set(NAMES) - set(names))
+    extra = sorted(set(names) - set(NAMES))
+    if missing or extra:
+        parts = ([f"lack columns: {missing}"] if missing else []) + (
+            [f"carry columns outside the schema: {extra}"] if extra else [])
+        raise ValueError(f"{what} {'; '.join(parts)} (schema: mmbench/results.py)")
+
+
+def row(**values: Any) -> dict[str, Any]:
+    """One result row, in column order; a missing or unknown column is an error here, at
+    the writer, not later in a report."""
+    _check_names(values, "a result row would")
+    return {n: values[n] for n in NAMES}
+
+
+def _cast(s: pd.Series, dtype: str) -> pd.Series:
+    """``s`` as ``dtype``, refusing what the cast would change or invent: text in a number
+    column, a fraction in an integer column, a number or a gap in a text column."""
+    name = s.name
+    if s.empty:
+        return s.astype(dtype)
+    if dtype == "string":
+        if not all(isinstance(v, str) for v in s.tolist()):
+            raise TypeError(f"result column '{name}' holds values that are not text")
+        return s.astype("string")
+    if not pd.api.types.is_numeric_dtype(s) or pd.api.types.is_bool_dtype(s):
+        raise TypeError(f"result column '{name}' is {s.dtype}, not a number ({dtype})")
+    out = s.astype(dtype)
+    if dtype.startswith("int") and pd.api.types.is_float_dtype(s) and not (out == s).all():
+        raise ValueError(f"result column '{name}' holds non-integer values ({dtype})")
+    return out
+
+
+def conform(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` in the schema's column order and dtypes, with a fresh index (none written)."""
+    _check_names(df.columns, "result rows")
+    out = pd.DataFrame({n: _cast(df[n], DTYPES[n]) for n in NAMES})
+    return out.reset_index(drop=True)
+
+
+def frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """Rows made by ``row`` as one conformed frame (an empty list gives the empty schema)."""
+    return conform(pd.DataFrame(rows, columns=list(NAMES)))
+
+
+__all__ = ["COLUMNS", "DTYPES", "NAMES", "Column", "conform", "frame", "markdown_table", "row"]

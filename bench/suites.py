@@ -1,6 +1,6 @@
 """Each shipped suite's size and estimated cost, from the plan and ``costs.json``.
 
-    python bench/suites.py                  # the README's table (Markdown), and the
+    python bench/suites.py                  # docs/suites.md's table (Markdown), and the
                                             # paper grid's total (shared runs once)
     python bench/suites.py --write-headers  # refresh each suite file's "# Size:" and
                                             # "# Cost:" header lines (or its SIZE-COST mark)

@@ -28,7 +28,8 @@ echo "setup: creating .venv (torch 2.13.0 CPU build, mmbench, its test tools and
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 # torch first and pinned: an unpinned torch would pull a multi-GB CUDA build
 .venv/bin/python -m pip install -q "torch==2.13.0"
-# the [ray] extra too: the suite tests run the Ray backend against a local instance; and
-# [bench] (Stable-Baselines3, 0.2 MB): the device check's dry run times it beside mmbench
-.venv/bin/python -m pip install -q -e ".[dev,ray,bench]"
+# the [ray] extra too: the suite tests run the Ray backend against a local instance;
+# [bench] (Stable-Baselines3, 0.2 MB): the device check's dry run times it beside mmbench;
+# and [docs] (MkDocs + Material): tests/test_docs.py builds the documentation site
+.venv/bin/python -m pip install -q -e ".[dev,ray,bench,docs]"
 echo "$want" > "$stamp"

@@ -7,18 +7,22 @@ every model and seed (paired comparisons): both are functions of (evaluation see
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from mmbench import results as schema
+from mmbench import store
 from mmbench.agent import build_agent, pick_device, run_episodes
+from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import ANY, CorruptionWrapper, target_candidates
 from mmbench.io import check_torch_file, load_json, load_torch
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
-from mmbench.store import cell_name, write_cell
+from mmbench.store import cell_name
 from mmbench.tasks import make_env, task_suite
 
 
@@ -84,33 +88,38 @@ def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str,
     return make_bank(make, eval_seed, params)
 
 
+def _task_key(task: TaskConfig, background: bool) -> str:
+    """What tells one task's envs from another's (the parameters are read-only mappings)."""
+    parts = [task.name, dict(task.params), task.frame_stack, bool(background)]
+    return json.dumps(parts, sort_keys=True,
+                      default=lambda v: dict(v) if isinstance(v, Mapping) else str(v))
+
+
 class EnvPool:
     """Clean task envs kept open across the evaluation cells of one process.
 
-    ``evaluate_run`` builds ``batch`` envs per cell and closes them at its end; on MuJoCo
+    An ``Evaluator`` builds ``batch`` envs per cell and closes them at its end; on MuJoCo
     and Fetch each holds a GL context that costs far more to build than an env costs to
-    reset (10 Hopper envs at 32x32: ~1.3-1.8 s on the 2-vCPU box, ~half of a 10-episode,
-    2-level cell of the 300-step test run; see ``bench/evaluate.py --breakdown``, results/
-    throughput-eval-bf16.md). Given ``pool=``, ``evaluate_run`` takes its envs from here
-    and leaves them open for the next cell of the same task, as it already reuses them
-    across levels and episode batches: every episode starts from ``reset(seed=...)``, so
-    its returns do not depend on what the env ran before.
+    reset (see ``bench/evaluate.py --breakdown``). Given ``pool=``, the Evaluator takes its
+    envs from here and leaves them open for the next cell of the same task, as it already
+    reuses them across levels and episode batches: every episode starts from
+    ``reset(seed=...)``, so its returns do not depend on what the env ran before.
 
     Holds the envs of one (task config, background mask) at a time: asking for another
     closes the held ones. ``close()``, or the end of a ``with`` block, closes them all::
 
         with EnvPool() as pool:
             for run in runs:
-                evaluate_run(run, "gaussian", pool=pool)
+                Evaluator(run, pool=pool).evaluate(Cell("gaussian"))
     """
 
     def __init__(self) -> None:
         self._key: str | None = None
         self._envs: list[Any] = []
 
-    def take(self, task: dict[str, Any], background: bool, n: int) -> list[Any]:
+    def take(self, task: TaskConfig, background: bool, n: int) -> list[Any]:
         """``n`` envs of the task (built as ``make_env(task, background)``), reused."""
-        key = json.dumps([task, bool(background)], sort_keys=True, default=str)
+        key = _task_key(task, background)
         if key != self._key:
             self.close()
             self._key = key
@@ -130,6 +139,161 @@ class EnvPool:
         self.close()
 
 
+@dataclass(frozen=True)
+class Cell:
+    """What one cell asks of a run: the options that change from cell to cell (those that
+    stay the same for every cell of a run are the ``Evaluator``'s)."""
+
+    corruption: str = "gaussian"
+    mods: int = 1
+    levels: tuple[float, ...] = PAPER_LEVELS
+    episodes: int = 50
+    persist: int = 1
+    #: the one modality to corrupt (the modality ablation); ``any``: ``mods`` drawn uniformly
+    modality: str = ANY
+    #: ``corruption.<family>.<key>`` values; None: the run's own
+    overrides: dict[str, Any] | None = field(default=None, hash=False)
+
+    @property
+    def target(self) -> str | None:
+        return None if self.modality in (None, ANY) else str(self.modality)
+
+
+class Evaluator:
+    """The evaluation of one trained run, a cell at a time, in the steps the Trainer has
+    for training: ``load`` reads the run once; each cell is ``check``-ed before any work,
+    then gets its ``schedule`` (corruption parameters, bank), ``build_envs``,
+    ``load_agent``, ``rollout`` and ``write_cell``. Every episode index has the same start
+    state and corruption stream for every model and seed, so cells pair across runs.
+
+    ``pool``: take the envs from it and leave them open (see ``EnvPool``); without one
+    they are built per cell and closed at its end. ``on_episode`` is called after each
+    episode (a progress bar)."""
+
+    def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
+                 device: str | None = None, batch: int = 10, results: Path = Path("results"),
+                 pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None):
+        self.run_dir = Path(run_dir)
+        self.checkpoint = checkpoint
+        self.eval_seed = eval_seed
+        self.batch = batch
+        self.results = Path(results)
+        self.pool = pool
+        self.on_episode = on_episode
+        self.load(device)
+
+    def load(self, device: str | None = None) -> None:
+        """The run's meta data and typed config; the checkpoint is read at the first cell,
+        once its request has been checked."""
+        self.meta = load_run(self.run_dir)
+        self.cfg = typed(self.meta["config"])
+        self.device = pick_device(device or self.cfg.train.device)
+        self._state: dict[str, Any] | None = None
+
+    def evaluate(self, cell: Cell) -> pd.DataFrame:
+        """Evaluate one cell, write it to the results store and return its rows."""
+        self.check(cell)
+        params, bank = self.schedule(cell)
+        envs = self.build_envs(cell, params, bank)
+        agent = self.load_agent(envs[0])
+        # every parameter that defines the task (its defaults included, e.g. Fetch's point
+        # count and crop box), with the run's own settings on top
+        task_params = {**envs[0].unwrapped.task_params, **self.cfg.task.params}
+        rolled = self.rollout(cell, envs, agent)
+        return self.write_cell(cell, self.rows(cell, rolled, params, task_params))
+
+    def check(self, cell: Cell) -> None:
+        """Refuse a bad request, or a run without the checkpoint, before any work."""
+        check_request(self.meta, cell.corruption, cell.mods, [float(x) for x in cell.levels],
+                      cell.persist, self.checkpoint, cell.target)
+        checkpoint_path(self.run_dir, self.checkpoint)
+
+    def schedule(self, cell: Cell) -> tuple[dict[str, Any], Any]:
+        """The cell's corruption parameters (the suite's table under the cell's overrides,
+        else the run's) and, for a family that replays observations, its bank."""
+        suite = task_suite(self.cfg.task.name)
+        params = params_for(suite, cell.corruption, cell.overrides or self.cfg.corruption)
+        masks = CORRUPTIONS.get(cell.corruption).needs_background
+        bank = _bank_for(cell.corruption, lambda: make_env(self.cfg.task, masks),
+                         self.eval_seed, params)
+        return params, bank
+
+    def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any) -> list[Any]:
+        """``batch`` envs (fewer for fewer episodes) under the cell's corruption schedule."""
+        masks = CORRUPTIONS.get(cell.corruption).needs_background
+        n = min(self.batch, cell.episodes)
+        bare = (self.pool.take(self.cfg.task, masks, n) if self.pool is not None
+                else [make_env(self.cfg.task, masks) for _ in range(n)])
+        return [CorruptionWrapper(e, cell.corruption, float(cell.levels[0]), cell.mods,
+                                  cell.persist, params, seed=self.eval_seed, bank=bank,
+                                  modality=cell.target) for e in bare]
+
+    def load_agent(self, env: Any) -> Any:
+        """The run's agent with the checkpoint's weights, shaped by ``env``'s spaces (no
+        extra env to build)."""
+        agent = build_agent(self.cfg, env, self.device, train=False)
+        agent.load_state_dict(self.checkpoint_state()["agent"])
+        return agent
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        """The checkpoint, read once for all the cells of this evaluator."""
+        if self._state is None:
+            path = checkpoint_path(self.run_dir, self.checkpoint)
+            self._state = load_torch(path, map_location=self.device)
+        return self._state
+
+    def rollout(self, cell: Cell, envs: list[Any], agent: Any) -> list[tuple[float, dict]]:
+        """(level, episode result) of every level in turn, on the same envs."""
+        failed = True
+        try:
+            rolled = []
+            for level in (float(x) for x in cell.levels):
+                for e in envs:
+                    e.set_level(level)
+                rolled += [(level, r) for r in run_episodes(agent, envs, cell.episodes,
+                                                             self.eval_seed,
+                                                             on_episode=self.on_episode)]
+            failed = False
+        finally:
+            if self.pool is None:
+                for e in envs:
+                    e.close()
+            elif failed:  # envs left mid-episode by an error: not handed to the next cell
+                self.pool.close()
+        return rolled
+
+    def rows(self, cell: Cell, rolled: list[tuple[float, dict]], params: dict[str, Any],
+             task_params: dict[str, Any]) -> list[dict[str, Any]]:
+        """One result row per (level, episode), built through the schema."""
+        cfg, meta = self.cfg, self.meta
+        fixed = {"task": cfg.task.name, "variant": cfg.variant, "model": cfg.model.name,
+                 "seed": int(cfg.seed), "checkpoint": self.checkpoint,
+                 "checkpoint_step": int(self.checkpoint_state().get("step", -1)),
+                 "corruption": cell.corruption, "mods": cell.mods, "persist": cell.persist,
+                 "modality": cell.target or ANY, "eval_seed": self.eval_seed,
+                 "run_id": meta["run_id"], "config_hash": meta["config_hash"],
+                 "task_params": json.dumps(task_params, sort_keys=True, default=str),
+                 "corruption_params": json.dumps(params, sort_keys=True),
+                 "version": meta["version"]}
+        out = []
+        for level, r in rolled:
+            n_corrupt = sum(r["corrupted"].values())
+            episode = {"level": level, "episode": r["episode"], "return": r["return"],
+                       "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
+                       # every step but the first observation can be corrupted: length chances
+                       "corrupted_rate": n_corrupt / max(1, cell.mods * r["length"])}
+            out.append(schema.row(**fixed, **episode))
+        return out
+
+    def write_cell(self, cell: Cell, rows: list[dict[str, Any]]) -> pd.DataFrame:
+        """The cell's rows as one schema-conformed frame, written under its cell name."""
+        df = schema.frame(rows)
+        name = cell_name(self.meta["run_id"], cell.corruption, cell.mods, cell.persist,
+                         self.checkpoint, self.eval_seed, cell.target)
+        store.write_cell(self.results, name, df)
+        return df
+
+
 def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                  levels: list[float] | tuple[float, ...] = PAPER_LEVELS, episodes: int = 50,
                  persist: int = 1, checkpoint: str = "best", results: Path = Path("results"),
@@ -137,80 +301,10 @@ def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
                  device: str | None = None, batch: int = 10,
                  on_episode: Callable[[], None] | None = None,
                  modality: str | None = None, pool: EnvPool | None = None) -> pd.DataFrame:
-    """Evaluate one cell and write it to the results store. ``modality``: corrupt only
-    that modality (the modality ablation); None or ``any``: ``mods`` drawn uniformly.
-    ``pool``: take the envs from it and leave them open (see ``EnvPool``); without one
-    they are built here and closed at the end."""
-    run_dir = Path(run_dir)
-    meta = load_run(run_dir)
-    levels = [float(x) for x in levels]
-    modality = None if modality in (None, ANY) else str(modality)
-    check_request(meta, corruption, mods, levels, persist, checkpoint, modality)
-    ckpt_path = checkpoint_path(run_dir, checkpoint)
-    cfg = meta["config"]
-    dev = pick_device(device or cfg["train"]["device"])
-    suite = task_suite(cfg["task"]["name"])
-    params = params_for(suite, corruption,
-                        corruption_overrides or cfg.get("corruption", {}))
-    masks = CORRUPTIONS.get(corruption).needs_background
-    bank = _bank_for(corruption, lambda: make_env(cfg["task"], masks), eval_seed, params)
-
-    rows: list[dict[str, Any]] = []
-    n_envs = min(batch, episodes)
-    bare = (pool.take(cfg["task"], masks, n_envs) if pool is not None
-            else [make_env(cfg["task"], masks) for _ in range(n_envs)])
-    envs = [CorruptionWrapper(e, corruption, levels[0], mods, persist, params, seed=eval_seed,
-                              bank=bank, modality=modality) for e in bare]
-    agent = build_agent(cfg, envs[0], dev, train=False)  # the spaces: no extra env to build
-    # every parameter that defines the task (its defaults included, e.g. Fetch's point
-    # count and crop box), with the run's own settings on top
-    task_params = {**envs[0].unwrapped.task_params, **cfg["task"]["params"]}
-    ckpt = load_torch(ckpt_path, map_location=dev)
-    agent.load_state_dict(ckpt["agent"])
-    failed = True
-    try:
-        rolled = []
-        for level in levels:
-            for e in envs:
-                e.set_level(level)
-            rolled += [(level, r) for r in run_episodes(agent, envs, episodes, eval_seed,
-                                                         on_episode=on_episode)]
-        failed = False
-    finally:
-        if pool is None:
-            for e in envs:
-                e.close()
-        elif failed:  # envs left mid-episode by an error: not handed to the next cell
-            pool.close()
-    for level, r in rolled:
-        n_corrupt = sum(r["corrupted"].values())
-        rows.append({
-            "level": level, "episode": r["episode"], "return": r["return"],
-            "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
-            # every step but the first observation can be corrupted: length chances
-            "corrupted_rate": n_corrupt / max(1, mods * r["length"]),
-        })
-    df = pd.DataFrame(rows)
-    df["task"] = cfg["task"]["name"]
-    df["variant"] = cfg.get("variant", "")
-    df["model"] = cfg["model"]["name"]
-    df["seed"] = int(cfg["seed"])
-    df["checkpoint"] = checkpoint
-    df["checkpoint_step"] = int(ckpt.get("step", -1))
-    df["corruption"] = corruption
-    df["mods"] = mods
-    df["persist"] = persist
-    df["modality"] = modality or ANY
-    df["eval_seed"] = eval_seed
-    df["run_id"] = meta["run_id"]
-    df["config_hash"] = meta["config_hash"]
-    df["task_params"] = json.dumps(task_params, sort_keys=True, default=str)
-    df["corruption_params"] = json.dumps(params, sort_keys=True)
-    df["version"] = meta["version"]
-    name = cell_name(meta["run_id"], corruption, mods, persist, checkpoint, eval_seed,
-                     modality)
-    write_cell(Path(results), name, df)
-    return df
+    """One cell of one run, as callers made it before the ``Evaluator`` (which it is)."""
+    ev = Evaluator(run_dir, checkpoint, eval_seed, device, batch, results, pool, on_episode)
+    return ev.evaluate(Cell(corruption, mods, tuple(levels), episodes, persist,
+                            modality or ANY, corruption_overrides))
 
 
 def summary(df: pd.DataFrame) -> pd.DataFrame:
@@ -218,5 +312,5 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
-__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "EnvPool", "checkpoint_path", "evaluate_run",
-           "families_for", "summary"]
+__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "Cell", "EnvPool", "Evaluator", "checkpoint_path",
+           "evaluate_run", "families_for", "summary"]

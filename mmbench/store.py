@@ -15,18 +15,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from mmbench import results as schema
 from mmbench.io import atomic_write, remove_dead_temporaries
 
-COLUMNS = {
-    "task": "string", "variant": "string", "model": "string", "seed": "int64",
-    "checkpoint": "string", "checkpoint_step": "int64", "corruption": "string",
-    "mods": "int64", "persist": "int64", "modality": "string", "level": "float64",
-    "episode": "int64",
-    "return": "float64", "length": "int64", "corrupted_steps": "string",
-    "corrupted_rate": "float64", "eval_seed": "int64", "run_id": "string",
-    "config_hash": "string", "task_params": "string", "corruption_params": "string",
-    "version": "string",
-}
+#: column name -> dtype, in file order (declared with their meanings in ``mmbench.results``)
+COLUMNS: dict[str, str] = dict(schema.DTYPES)
 
 
 def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint: str,
@@ -39,13 +32,12 @@ def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint:
 
 
 def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
-    results.mkdir(parents=True, exist_ok=True)
+    """Write one cell checked against the schema: a missing or extra column, or a value
+    its column's type cannot hold exactly, is refused before any file is touched."""
     if "modality" not in df.columns:  # writers from before targeted corruption: uniform
         df = df.assign(modality="any")
-    missing = set(COLUMNS) - set(df.columns)
-    if missing:
-        raise ValueError(f"result rows lack columns: {sorted(missing)}")
-    df = df[list(COLUMNS)].astype(COLUMNS)
+    df = schema.conform(df)
+    results.mkdir(parents=True, exist_ok=True)
     remove_dead_temporaries(results)  # what writers killed mid-cell left
     return atomic_write(results / name, lambda p: df.to_parquet(p, index=False))
 

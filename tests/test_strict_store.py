@@ -18,13 +18,12 @@ def rows(n: int = 2, **kw) -> pd.DataFrame:
     return pd.DataFrame([result_row(**{"episode": i, **kw}) for i in range(n)])
 
 
-def test_columns_reordered_cast_and_extras_dropped(tmp_path):
+def test_columns_reordered_and_cast_exactly(tmp_path):
     df = rows(3)
     df = df[list(reversed(df.columns))]  # the wrong order
     df["seed"] = df["seed"].astype(float)  # 0.0: float where the schema says int
     df["level"] = 1  # int where the schema says float
     df["episode"] = df["episode"].astype(np.int32)
-    df["scratch"] = "not in the schema"
     path = write_cell(tmp_path, "c.parquet", df)
     assert path == tmp_path / "c.parquet"
     schema = pq.read_schema(path)
@@ -47,9 +46,18 @@ def test_a_filtered_frame_keeps_no_index(tmp_path):
     assert back.index.tolist() == [0, 1] and back["episode"].tolist() == [1, 3]
 
 
-def test_values_that_do_not_fit_the_schema_are_refused_and_nothing_written(tmp_path):
-    with pytest.raises((ValueError, TypeError)):
-        write_cell(tmp_path, "c.parquet", rows(1, seed="zero"))
+@pytest.mark.parametrize("bad", [{"seed": "zero"}, {"seed": 0.5}, {"level": "0.5"},
+                                 {"model": 3}, {"return": True}])
+def test_values_that_do_not_fit_the_schema_are_refused_and_nothing_written(tmp_path, bad):
+    with pytest.raises((ValueError, TypeError), match=next(iter(bad))):
+        write_cell(tmp_path / "r", "c.parquet", rows(1, **bad))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_column_outside_the_schema_is_refused_not_dropped(tmp_path):
+    df = rows(1).assign(scratch="not in the schema")
+    with pytest.raises(ValueError, match="outside the schema.*scratch"):
+        write_cell(tmp_path, "c.parquet", df)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from mmbench.resolve import override
 from mmbench.suite import load_suite
 from mmbench.suite.cost import (
     COSTS,
@@ -57,8 +58,7 @@ def main() -> None:
     seen: set[str] = set()
     for path in a.suites:
         for cfg in load_suite(path).runs:
-            cfg = json.loads(json.dumps(cfg))
-            cfg["train"]["device"] = a.device
+            cfg = override(cfg, {"train": {"device": a.device}})
             ek, uk, ak = env_key(cfg), update_key(cfg), act_key(cfg)
             if ek not in seen:
                 m["env"][ek] = round(measure_env(cfg), 6)

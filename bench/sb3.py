@@ -36,10 +36,11 @@ import torch
 from torch import nn
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import ConfigError, parse_sets, resolve
+from mmbench.config import ConfigError, parse_sets
 from mmbench.memory import keep_freed_memory
 from mmbench.models.encoders import make_encoder
 from mmbench.replay import FrameReplay
+from mmbench.resolve import resolve
 from mmbench.tasks import contract, make_env
 
 try:
@@ -80,20 +81,20 @@ def build_pair(size: int, batch: int, device: str, variants: list[list[str]], sh
     """SB3's agent, one mmbench agent per variant (``--set`` lists) and both replays,
     filled with the same ``n`` random transitions."""
     cfg = mmbench_config(size, batch, device, variants[0])
-    env = make_env(cfg["task"])
+    env = make_env(cfg.task)
     spec = contract(env)
     rb = FrameReplay(n + 10, env.observation_space, env.action_space.shape[0],
                      spec.state_dim, np.random.default_rng(0))
-    c = cfg["sac"]
+    c = cfg.sac
     sb3 = SB3SAC(
         "MultiInputPolicy", env, buffer_size=n + 10, batch_size=batch, learning_starts=0,
-        learning_rate=c["lr_critic"], tau=c["tau"], gamma=c["gamma"],
-        ent_coef=f"auto_{c['alpha_init']}", device=device, seed=0,
+        learning_rate=c.lr_critic, tau=c.tau, gamma=c.gamma,
+        ent_coef=f"auto_{c.alpha_init}", device=device, seed=0,
         policy_kwargs={"features_extractor_class": PaperExtractor,
                        "features_extractor_kwargs": {
-                           "kinds": spec.modalities, "latent_dim": cfg["model"]["latent_dim"],
+                           "kinds": spec.modalities, "latent_dim": cfg.model.latent_dim,
                            "channels_last": sb3_channels_last},
-                       "net_arch": [c["hidden"]] * c["layers"],
+                       "net_arch": [c.hidden] * c.layers,
                        "share_features_extractor": share})
     sb3.set_logger(configure(None, []))
     rng = np.random.default_rng(0)

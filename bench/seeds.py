@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mmbench.config import resolve
+from mmbench.resolve import resolve
 from mmbench.seedstack import StackedTrainers, collect_and_update
 from mmbench.train import Trainer
 
@@ -52,7 +52,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     variants: dict[str, tuple[list[Trainer], StackedTrainers | None]] = {}
     for n in sizes:
-        ts = [Trainer({**cfg, "seed": s}, tmp / f"n{n}", progress=False) for s in range(n)]
+        ts = [Trainer(cfg.with_seed(s), tmp / f"n{n}", progress=False) for s in range(n)]
         for t in ts:
             t.begin_episodes()
         stack = StackedTrainers(ts, progress=False) if n > 1 else None

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mmbench.config import Config, as_config
+from mmbench.config import Config
 from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.models import Batch, build_model
 from mmbench.protocol import EVAL_TAG
@@ -33,10 +33,8 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def build_agent(cfg: dict[str, Any] | Config, env: gym.Env, device: torch.device, *,
-                train: bool = True) -> SAC:
+def build_agent(c: Config, env: gym.Env, device: torch.device, *, train: bool = True) -> SAC:
     """The run's model under its SAC, shaped by the task's spaces and contract."""
-    c = as_config(cfg)
     spec = contract(env)
     model = build_model(c, env.observation_space, spec.modalities,
                         int(env.action_space.shape[0]), spec.state_dim)

@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 from typer.core import TyperGroup
 
+from mmbench.config import Config, typed
 from mmbench.progress import progress_bar
 from mmbench.protocol import PAPER_LEVELS
 from mmbench.registry import UnknownName
@@ -153,8 +154,10 @@ def config_cmd(
     typer.echo("model tables (model.<name>.<key>):")
     for name in models:
         entry = MODELS.entry(name)
+        docs = {k: d for k, _, d in describe(entry.obj.options_type)} \
+            if entry.obj.options_type else {}
         for key, default in {**entry.obj.defaults, **entry.meta.get("defaults", {})}.items():
-            show(f"model.{name}.{key}", default)
+            show(f"model.{name}.{key}", default, docs.get(key, ""))
     typer.echo("task parameters (task.params.<key>, for the task named by task.name):")
     for name in tasks:
         for key, default in task_parameters(name).items():
@@ -179,38 +182,15 @@ def train(
     progress: bool = True,
 ) -> None:
     """Train one (task, model, seed) run end to end with SAC (or one per ``--seeds``)."""
-    import tomllib
-
-    from mmbench.config import check_option, parse_sets, resolve
-    from mmbench.io import check_output, read_text, remove_dead_temporaries
-    from mmbench.models import MODELS
-    from mmbench.tasks import TASKS
+    from mmbench.io import check_output, remove_dead_temporaries
     from mmbench.train import run_id, run_status
     from mmbench.train import train as do_train
 
     with _Guard():
-        TASKS.entry(task)
-        MODELS.entry(model)
-        check_option("--seed", seed)
-        if steps is not None:
-            check_option("--steps", steps)
+        cfg = _train_config(task, model, seed, steps, set_, config)
         seed_list = [seed] if seeds is None else _seeds(seeds)
-        file_over = {}
-        if config is not None:
-            if not config.is_file():
-                raise FileNotFoundError(f"config file '{config}' not found")
-            try:
-                file_over = tomllib.loads(read_text(config))
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"{config}: not valid TOML ({e})") from None
-        cli = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
-        if steps is not None:
-            cli["train"] = {"steps": steps}
-        cfg = resolve(file_over, parse_sets(set_ or []), cli)
-        from mmbench.agent import pick_device
-        pick_device(cfg["train"]["device"])
         check_output(out, "--out")
-        cfgs = [{**cfg, "seed": s} for s in seed_list]
+        cfgs = [cfg.with_seed(s) for s in seed_list]
         for c in cfgs:  # a damaged or foreign run folder: refuse now
             run_status(out / run_id(c), c, verify=True)
         for c in cfgs:  # what killed attempts left (their processes are gone)
@@ -229,6 +209,37 @@ def train(
             raise
     for run_dir in run_dirs:
         console.print(f"run folder: {run_dir}")
+
+
+def _train_config(task: str, model: str, seed: int, steps: int | None,
+                  sets: list[str] | None, config: Path | None) -> Config:
+    """The run config of ``mmbench train``: defaults, the ``--config`` file, ``--set``
+    values, then the options, resolved and checked (the device included) before any
+    folder exists."""
+    import tomllib
+
+    from mmbench.agent import pick_device
+    from mmbench.config import check_option, parse_sets
+    from mmbench.io import read_text
+    from mmbench.resolve import resolve
+
+    check_option("--seed", seed)
+    if steps is not None:
+        check_option("--steps", steps)
+    file_over = {}
+    if config is not None:
+        if not config.is_file():
+            raise FileNotFoundError(f"config file '{config}' not found")
+        try:
+            file_over = tomllib.loads(read_text(config))
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{config}: not valid TOML ({e})") from None
+    cli: dict[str, Any] = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
+    if steps is not None:
+        cli["train"] = {"steps": steps}
+    cfg = resolve(file_over, parse_sets(sets or []), cli)
+    pick_device(cfg.train.device)
+    return cfg
 
 
 def _seeds(text: str) -> list[int]:
@@ -266,7 +277,7 @@ def evaluate(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from mmbench.config import check_corruption_table, check_option, parse_sets
+    from mmbench.config import check_option, parse_sets
     from mmbench.corruptions import CORRUPTIONS
     from mmbench.evaluate import (
         EnvPool,
@@ -278,6 +289,7 @@ def evaluate(
         summary,
     )
     from mmbench.io import check_output
+    from mmbench.resolve import check_corruption_table
     from mmbench.tasks import task_suite
 
     lv = _levels(levels)
@@ -297,7 +309,7 @@ def evaluate(
         metas = [load_run(r) for r in runs]
         if over is not None:
             for meta in metas:  # each key and value, against the run's task suite
-                check_corruption_table(task_suite(meta["config"]["task"]["name"]), over)
+                check_corruption_table(task_suite(typed(meta["config"]).task.name), over)
         plan = []
         for r, meta in zip(runs, metas, strict=True):
             fams = families_for(meta, mods) if corruption == "all" else [corruption]
@@ -351,48 +363,60 @@ def report(
         = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
-    from mmbench.io import atomic_write_text, check_output, remove_dead_temporaries
     from mmbench.report import check_options, load_results, render
-    from mmbench.report import figures as make_figures
 
     with _Guard():  # everything is checked and made before anything is written
         check_options(format, compare, published_selection)
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
-        if out is not None:
-            check_output(out, "--out", "file")
-        if figures is not None:
-            check_output(figures, "--figures")
-            if out is not None and out.absolute() == figures.absolute():
-                raise ValueError(f"--out {out} and --figures {figures}: the same path")
+        _check_report_outputs(out, figures)
         df = load_results(results)
         text = render(df, format, compare_with=compare, standalone=standalone,
                       selection=published_selection, runs=runs, source=str(results),
                       figures_dir=figures if format == "html" else None)
-        # figures and page each go to a temporary name and are renamed: a failed write
-        # leaves the previous report whole; what killed attempts left is removed
-        created = (_created_folders(out.parent) if out is not None else []) + (
-            _created_folders(figures) if figures is not None else [])
-        try:
-            if out is not None:
-                out.parent.mkdir(parents=True, exist_ok=True)
-                remove_dead_temporaries(out.parent)
-                atomic_write_text(out, text)
-            if figures is not None and format != "html":
-                remove_dead_temporaries(figures)
-                paths = make_figures(df, figures, runs)
-            elif figures is not None:
-                paths = sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
-        except BaseException:
-            _remove_if_empty(sorted(created, key=lambda f: -len(f.parts)))
-            raise
+        paths = _write_report(text, df, out, figures, runs, format)
     if out is None:
         sys.stdout.write(text)
     else:
         console.print(f"report: {out}")
+    for p in paths:
+        console.print(f"figure: {p}", highlight=False)
+
+
+def _check_report_outputs(out: Path | None, figures: Path | None) -> None:
+    from mmbench.io import check_output
+    if out is not None:
+        check_output(out, "--out", "file")
     if figures is not None:
-        for p in paths:
-            console.print(f"figure: {p}", highlight=False)
+        check_output(figures, "--figures")
+        if out is not None and out.absolute() == figures.absolute():
+            raise ValueError(f"--out {out} and --figures {figures}: the same path")
+
+
+def _write_report(text: str, df: Any, out: Path | None, figures: Path | None,
+                  runs: Path | None, format: str) -> list[Path]:
+    """The page and the figures, each to a temporary name then renamed, so a failed
+    write leaves the previous report whole; what killed attempts left is removed, and
+    the folders this call made are removed again when it fails. The figure paths."""
+    from mmbench.io import atomic_write_text, remove_dead_temporaries
+    from mmbench.report import figures as make_figures
+
+    created = (_created_folders(out.parent) if out is not None else []) + (
+        _created_folders(figures) if figures is not None else [])
+    try:
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            remove_dead_temporaries(out.parent)
+            atomic_write_text(out, text)
+        if figures is None:
+            return []
+        if format != "html":  # the HTML page made its own, beside it
+            remove_dead_temporaries(figures)
+            return make_figures(df, figures, runs)
+        return sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
+    except BaseException:
+        _remove_if_empty(sorted(created, key=lambda f: -len(f.parts)))
+        raise
 
 
 @app.command()
@@ -446,9 +470,10 @@ def preview(
     set_: Annotated[list[str] | None, typer.Option("--set", help="task.params.k=v")] = None,
 ) -> None:
     """One grid image: image modalities x (clean + each family that applies)."""
-    from mmbench.config import TASK_PARAMS, _check_params, check_option, parse_sets
+    from mmbench.config import check_option, parse_sets
     from mmbench.corruptions.preview import preview as do_preview
     from mmbench.io import check_output
+    from mmbench.resolve import TASK_PARAMS, check_params
     from mmbench.tasks import TASKS, task_parameters
 
     with _Guard():
@@ -459,7 +484,7 @@ def preview(
                                                                         dict) else None
         if params is None or set(sets) - {"task"} or set(sets.get("task", {})) - {"params"}:
             raise ValueError("--set: corruptions preview takes task.params.<key>=<value> only")
-        _check_params("task.params", params, task_parameters(task), TASK_PARAMS)
+        check_params("task.params", params, task_parameters(task), TASK_PARAMS)
         check_output(out, "--out", "file")
         path = do_preview(task, out, seed=seed, task_params=params)
     console.print(f"preview: {path}")

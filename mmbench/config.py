@@ -1,12 +1,14 @@
 """Configs are data, and this schema is their documentation.
 
 A run config is a nested dict (defaults below, overridden by suite TOML tables, ``--config``
-files and ``--set key=value``). ``resolve`` merges the layers and checks every key and
-value against the typed sections here before any work starts: a bad value names the key,
-the value and what is expected; an unknown key suggests the nearest valid one. The
-free-form tables are checked against what the named task, model or family declares.
-Code reads the typed view (``Config.sac.batch_size``); the dict is what is hashed and
-written to ``config.json``, so a run folder records exactly what was asked for.
+files and ``--set key=value``); ``mmbench.resolve`` merges the layers, checks every key and
+value against the typed sections here and against what the named task, model and family
+declare, and returns a ``Config``: the typed view every function reads
+(``cfg.sac.batch_size``), holding the validated dict (``cfg.raw``) that is hashed and written
+to ``config.json``, so a run folder records exactly what was asked for.
+
+This module is the floor below everything: it imports no registry. A field's range, its
+documentation and how it enters the run's hash are declared once, on the field (``opt``).
 
 ``mmbench config`` prints every key with its default and its line below.
 """
@@ -21,7 +23,9 @@ import json
 import math
 import tomllib
 import typing
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 from mmbench.protocol import FRAME_STACK
@@ -40,21 +44,51 @@ class ConfigError(ValueError):
     """A config key or value that is not valid; the message is one line for the user."""
 
 
+@dataclass(frozen=True)
+class HashRule:
+    """How a key enters the run's config hash. ``omit(value)``: the key is left out of the
+    hash (a value that changes how fast a run goes, not what it computes, or a key's
+    ``neutral`` value: what every run made before the key existed computed, so those run
+    folders keep their hash)."""
+
+    omit: Callable[[Any], bool]
+    neutral: Any = None
+    has_neutral: bool = False
+
+
+ALWAYS = HashRule(lambda v: False)
+NEVER = HashRule(lambda v: True)
+
+
+def unless(neutral: Any) -> HashRule:
+    """Hashed only when set away from ``neutral``."""
+    return HashRule(lambda v: v == neutral, neutral, True)
+
+
 def opt(default: Any, doc: str, *, ge: float | None = None, gt: float | None = None,
-        le: float | None = None, choices: tuple[str, ...] | None = None) -> Any:
-    """A config field: its default, its one-line documentation and its valid range. Every
-    number is finite (NaN and infinity are refused: no key takes them) and every integer
-    is at most ``le`` (``INT_MAX`` when it declares none)."""
-    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "choices": choices}
+        le: float | None = None, choices: tuple[str, ...] | None = None,
+        hash: HashRule = ALWAYS) -> Any:
+    """A config field: its default, its one-line documentation, its valid range and its
+    hash rule. Every number is finite (NaN and infinity are refused: no key takes them)
+    and every integer is at most ``le`` (``INT_MAX`` when it declares none)."""
+    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "choices": choices, "hash": hash}
     if isinstance(default, dict):
         return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
     return field(default=default, metadata=meta)
 
 
+def section(cls: type, *, sparse: bool = False, hash: HashRule = ALWAYS) -> Any:
+    """A typed sub-table. ``sparse``: its dict keeps only the keys a user set (the typed
+    view fills the defaults), so adding a key to it leaves every hash as it was."""
+    return field(default_factory=cls, metadata={"doc": "", "section": cls, "sparse": sparse,
+                                                "hash": hash})
+
+
 @dataclass(frozen=True)
 class TaskConfig:
     name: str = opt("pendulum-av", "registered task (`mmbench list`)")
-    params: dict = opt({}, "keyword arguments of the task, checked against its signature")
+    params: Mapping[str, Any] = opt({}, "keyword arguments of the task, checked against its "
+                                    "signature")
     frame_stack: int = opt(FRAME_STACK, "frames stacked per modality", ge=1, le=64)
 
 
@@ -64,8 +98,10 @@ class ModelConfig:
     latent_dim: int = opt(64, "size of every modality latent and of the fused features", ge=1,
                           le=2**16)
     lr: float = opt(3e-4, "Adam learning rate of the encoders and the fusion", gt=0)
-    #: model-specific tables, ``model.<model name>.<key>`` (checked against its defaults)
-    tables: dict = field(default_factory=dict, metadata={"doc": "", "internal": True})
+    #: model-specific tables, ``model.<model name>.<key>`` (checked against the model's
+    #: declared options: ``mmbench config --model NAME``)
+    tables: Mapping[str, Any] = field(default_factory=dict,
+                                      metadata={"doc": "", "internal": True})
 
 
 @dataclass(frozen=True)
@@ -84,6 +120,23 @@ class SACConfig:
     batch_size: int = opt(256, "transitions per update", ge=1, le=2**20)
 
 
+#: what the replay of a corrupted-collection run stores
+REPLAY = ("clean", "corrupted")
+
+
+@dataclass(frozen=True)
+class TrainCorruptionConfig:
+    """Corruption while collecting (the paper's Hopper study), with the evaluation's
+    semantics; the family's parameters come from the run's ``corruption`` table."""
+
+    family: str = opt("", "corruption family applied while collecting; empty: off")
+    level: float = opt(0.0, "per-step probability of a corruption event", ge=0, le=1)
+    mods: int = opt(1, "modalities corrupted at once", ge=1, le=64)
+    persist: int = opt(1, "an event holds this many consecutive steps", ge=1, le=PERSIST_MAX)
+    replay: str = opt("clean", "what the replay stores: the clean frames or what the agent "
+                      "saw", choices=REPLAY)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = opt(200_000, "environment steps of the run", ge=1, le=STEPS_MAX)
@@ -92,7 +145,7 @@ class TrainConfig:
     learning_starts: int = opt(1000, "uniform random actions before the first update", ge=0,
                                le=STEPS_MAX)
     envs: int = opt(1, "copies of the task collecting side by side (paper: 2 workers)", ge=1,
-                    le=256)
+                    le=256, hash=unless(1))
     update_every: int = opt(1, "environment steps between update rounds", ge=1, le=STEPS_MAX)
     updates_per_round: int = opt(1, "SAC updates per round", ge=0, le=10_000)
     eval_every: int = opt(10_000, "environment steps between clean validations", ge=1,
@@ -102,57 +155,84 @@ class TrainConfig:
     device: str = opt("auto", "where networks run", choices=("auto", "cpu", "cuda"))
     channels_last: bool = opt(True, "NHWC convolutions (faster on CPU)")
     bf16: bool = opt(False, "bf16 autocast in the update (AMX on CPU, tensor cores on GPU)")
-    adam: str = opt("fused", "Adam's kernels: fused (~2x faster optimiser steps) or foreach "
-                    "(runs before 2026-12-17; equal to rounding)", choices=("foreach", "fused"))
+    adam: str = opt("fused", "Adam's kernels: fused (fewer, larger optimiser kernels) or "
+                    "foreach (the kernels of older runs; equal to rounding)",
+                    choices=("foreach", "fused"), hash=unless("foreach"))
     next_no_grad: bool = opt(True, "models without a representation loss encode next_obs "
                              "without autograd (half the encoder backward; equal to rounding; "
-                             "false: runs before 2026-12-17)")
-    compile: bool = opt(False, "torch.compile the networks of the update (compiles for "
-                        "10-60 s at the first update; equal to rounding)")
-    threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0, le=4096)
+                             "false: the older runs' way)", hash=unless(False))
+    compile: bool = opt(False, "torch.compile the networks of the update (compiles at the "
+                        "first update; equal to rounding)", hash=unless(False))
+    threads: int = opt(0, "torch CPU threads, 0 = torch's default (not hashed)", ge=0, le=4096,
+                       hash=NEVER)
     keep_memory: bool = opt(True, "keep freed memory in the process, not handed back to the "
-                            "OS each update (glibc; fewer page faults; not hashed)")
-    corruption: dict = opt({}, "corruption while collecting: family, level, mods, persist, "
-                           "replay (clean|corrupted); off when no family (not hashed then)")
+                            "OS each update (glibc; fewer page faults; not hashed)", hash=NEVER)
+    corruption: TrainCorruptionConfig = section(
+        TrainCorruptionConfig, sparse=True, hash=HashRule(lambda v: not v.get("family")))
 
 
 @dataclass(frozen=True)
 class Config:
+    """The typed view of one validated run config. Frozen all the way down: the tables
+    are read-only mappings and ``raw`` hands out a fresh copy of the dict it was made
+    from (hashed, written to ``config.json``)."""
+
     seed: int = opt(0, "seed of every generator of the run", ge=0, le=SEED_MAX)
     variant: str = opt("", "a suite's name for a task variant; part of the run id")
-    task: TaskConfig = field(default_factory=TaskConfig, metadata={"doc": ""})
-    model: ModelConfig = field(default_factory=ModelConfig, metadata={"doc": ""})
-    sac: SACConfig = field(default_factory=SACConfig, metadata={"doc": ""})
-    train: TrainConfig = field(default_factory=TrainConfig, metadata={"doc": ""})
-    corruption: dict = opt({}, "per-family overrides of the task's corruption parameters")
-    #: the validated dict this view was made from (hashed, written to config.json)
-    raw: dict = field(default_factory=dict, compare=False, repr=False,
-                      metadata={"doc": "", "internal": True})
+    task: TaskConfig = section(TaskConfig)
+    model: ModelConfig = section(ModelConfig)
+    sac: SACConfig = section(SACConfig)
+    train: TrainConfig = section(TrainConfig)
+    corruption: Mapping[str, Any] = opt({}, "per-family overrides of the task's corruption "
+                                        "parameters")
+    #: the validated dict as canonical JSON (``raw``)
+    frozen_raw: str = field(default="{}", compare=False, repr=False,
+                            metadata={"doc": "", "internal": True})
+
+    @property
+    def raw(self) -> dict[str, Any]:
+        return json.loads(self.frozen_raw)
 
     @property
     def model_options(self) -> dict[str, Any]:
         """The table of the configured model (``model.<name>``), empty when absent."""
-        return dict(self.model.tables.get(self.model.name, {}))
+        return copy.deepcopy(dict(self.model.tables.get(self.model.name, {})))
+
+    def __reduce__(self) -> tuple[Any, ...]:  # read-only mappings do not pickle; the dict does
+        return typed, (self.raw,)
+
+    def with_seed(self, seed: int) -> Config:
+        """This config for another seed (seeds change nothing a resolver checks)."""
+        check_value("seed", seed, int, {"ge": 0, "le": SEED_MAX})
+        return typed({**self.raw, "seed": int(seed)})
 
 
-SECTIONS: dict[str, type] = {"task": TaskConfig, "model": ModelConfig, "sac": SACConfig,
-                             "train": TrainConfig}
+def _section(f: dataclasses.Field) -> type | None:
+    return f.metadata.get("section")
 
 
 def _public_fields(cls: type) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
 
 
+def _default(f: dataclasses.Field) -> Any:
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+
+
 def _defaults(cls: type) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in _public_fields(cls):
-        if f.name in SECTIONS:
-            out[f.name] = _defaults(SECTIONS[f.name])
-        elif f.default is not dataclasses.MISSING:
-            out[f.name] = f.default
+        sub = _section(f)
+        if sub is not None:
+            out[f.name] = {} if f.metadata["sparse"] else _defaults(sub)
         else:
-            out[f.name] = f.default_factory()  # type: ignore[misc]
+            out[f.name] = _default(f)
     return out
+
+
+def option_defaults(cls: type) -> dict[str, Any]:
+    """The defaults of a typed options section (a model's ``Options``) as a flat dict."""
+    return {f.name: _default(f) for f in dataclasses.fields(cls)}
 
 
 #: the defaults as the nested dict that overrides are merged onto
@@ -303,237 +383,104 @@ def check_option(name: str, value: int) -> int:
     return value
 
 
-#: ranges of task parameters (``task.params.<key>``), for whichever task takes the key;
-#: ``choices`` names a module attribute (read when checking: the task modules are heavy)
-TASK_PARAMS: dict[str, dict[str, Any]] = {
-    "image_size": {"ge": 16, "le": 1024},
-    "sigma": {"ge": 0},  # the pendulum's process noise (a standard deviation)
-    "max_steps": {"ge": 1, "le": 10**6},
-    "points": {"ge": 1, "le": 10**6},
-    "d0_floor": {"gt": 0},
-    "quality": {"choices": "mmbench.render:QUALITIES"},
-    "reward": {"choices": "mmbench.tasks.fetch:REWARDS"},
-    "points_select": {"choices": "mmbench.tasks.fetch:POINTS_SELECT"},
-    "depth_range": {"ge": 0, "pair": True},  # [near, far], 0 <= near < far (metres)
-}
-
-#: ranges of corruption parameters (``corruption.<family>.<key>``); ``list``: a number or
-#: a list of numbers (per dimension)
-CORRUPTION_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
-    "gaussian": {"sigma": {"ge": 0}, "sigma_points": {"ge": 0},
-                 "sigma_vector": {"ge": 0, "list": True}, "mean_vector": {"list": True}},
-    "salt_pepper": {"ratio": {"ge": 0, "le": 1}},
-    "patches": {"area": {"ge": 0, "le": 1}, "aspect": {"gt": 0, "list": True},
-                "value": {"ge": 0, "le": 255}},
-    "puzzle": {"grid": {"ge": 1, "le": 64}},
-    "hallucination": {"capacity": {"ge": 1, "le": 10**7},
-                      "warmup_episodes": {"ge": 1, "le": 10**5},
-                      "warmup_max_steps": {"ge": 1, "le": 10**6}},
-}
-
-
-#: physical ranges of model-table keys (``model.<name>.<key>``), by the key's name, so a
-#: model file declares only its defaults: loss weights ``w_*`` >= 0, temperatures and the
-#: IDW ``delta`` > 0, a momentum in [0, 1], layer widths and counts >= 1, paddings and
-#: noise scales >= 0. A plugin's key of another name gets finiteness and the integer bound.
-MODEL_KEY_RANGES: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("w_", {"ge": 0}), ("temperature", {"gt": 0}), ("delta", {"gt": 0}),
-    ("momentum", {"ge": 0, "le": 1}), ("_hidden", {"ge": 1}), ("_layers", {"ge": 1}),
-    ("pad", {"ge": 0}), ("_std", {"ge": 0}),
-)
-
-
-def model_ranges(defaults: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The ranges of a model's table keys, from their names (``MODEL_KEY_RANGES``)."""
-    out = {}
-    for k, d in defaults.items():
-        if isinstance(d, bool) or not isinstance(d, (int, float)):
-            continue
-        for pat, r in MODEL_KEY_RANGES:
-            if k.startswith(pat) if pat.endswith("_") else (k.endswith(pat) or k == pat):
-                out[k] = r
-                break
-    return out
-
-
-def _choices(spec: Any) -> tuple[str, ...]:
-    if isinstance(spec, str) and ":" in spec:
-        import importlib
-        mod, name = spec.split(":")
-        return tuple(getattr(importlib.import_module(mod), name))
-    return tuple(spec)
-
-
-def _check_section(cls: type, values: dict[str, Any], path: str) -> None:
+def check_section(cls: type, values: Any, path: str = "", what: str = "config key") -> None:
+    """``values`` against the typed section ``cls``: known keys, each of its field's type
+    and range. Model tables (``model.<name>``) are left to the resolver, which knows the
+    models."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{path.rstrip('.') or 'config'}: {values!r} is not a table")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in _public_fields(cls)}
     for k, v in values.items():
         key = f"{path}{k}"
         if k not in fields:
             if cls is ModelConfig and isinstance(v, dict):
-                continue  # a model-specific table, checked against the model's defaults
-            raise _unknown(key, list(fields))
-        if k in SECTIONS and cls is Config:
-            if not isinstance(v, dict):
-                raise ConfigError(f"{key}: {v!r} is not a table")
-            _check_section(SECTIONS[k], v, f"{key}.")
-            continue
-        check_value(key, v, hints[k], dict(fields[k].metadata))
-
-
-def _check_params(key: str, given: dict[str, Any], defaults: dict[str, Any],
-                  ranges: dict[str, dict[str, Any]] | None = None) -> None:
-    """Keys of a free-form table against the defaults its owner declares (types by default)
-    and the ranges declared here (``TASK_PARAMS``, ``CORRUPTION_PARAMS``)."""
-    if not isinstance(given, dict):
-        raise ConfigError(f"{key}: {given!r} is not a table")
-    ranges = ranges or {}
-    for k, v in given.items():
-        if k not in defaults:
-            raise _unknown(f"{key}.{k}", list(defaults), "parameter")
-        d, r, name = defaults[k], dict(ranges.get(k, {})), f"{key}.{k}"
-        if "choices" in r:
-            r["choices"] = _choices(r["choices"])
-        if r.pop("pair", False):
-            if not (isinstance(v, list) and len(v) == 2):
-                raise ConfigError(f"{name}: {v!r} is not a list of two numbers [near, far]")
-            check_numbers(name, v, r, scalar=False)
-            if not v[0] < v[1]:
-                raise ConfigError(f"{name}: {v!r}: near must be < far")
-        elif r.pop("list", False):
-            t = int if isinstance(d, int) and not isinstance(d, bool) else float
-            check_numbers(name, v, r, scalar=False, t=t)
-        elif d is not None and type(d) in (int, float, bool, str):
-            check_value(name, v, type(d), r)
-        elif isinstance(d, (list, tuple)) and not isinstance(v, (list, tuple)):
-            raise ConfigError(f"{name}: {v!r} is not a list")
-        elif isinstance(v, float):
-            check_value(name, v, float, r)
-
-
-def check_corruption_table(suite: str, table: Any) -> None:
-    """``corruption.<family>.<key>`` overrides against the family's parameters (those of
-    the task suite ``suite``) and their declared ranges."""
-    from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
-
-    if not isinstance(table, dict):
-        raise ConfigError(f"corruption: {table!r} is not a table")
-    for family, over in table.items():
-        CORRUPTIONS.entry(family)
-        if not isinstance(over, dict):
-            raise ConfigError(f"corruption.{family}: {over!r} is not a table")
-        defaults = PARAMS.get(suite, {}).get(family)
-        if defaults is None:
-            params_for(suite, family, {family: over})
-        else:
-            _check_params(f"corruption.{family}", over, defaults,
-                          CORRUPTION_PARAMS.get(family))
-
-
-def check_names(cfg: dict[str, Any]) -> None:
-    """The registered names and the free-form tables they own."""
-    from mmbench.models import MODELS
-    from mmbench.tasks import TASKS, task_parameters, task_suite
-
-    task = cfg["task"]["name"]
-    TASKS.entry(task)
-    _check_params("task.params", cfg["task"]["params"], task_parameters(task), TASK_PARAMS)
-    MODELS.entry(cfg["model"]["name"])
-    for name, table in cfg["model"].items():
-        if isinstance(table, dict):
-            if name not in MODELS:
-                raise _unknown(f"model.{name}", [f.name for f in _public_fields(ModelConfig)]
-                               + MODELS.names(), "config key")
-            defaults = MODELS.get(name).defaults
-            _check_params(f"model.{name}", table, defaults, model_ranges(defaults))
-    from mmbench.corruptions.training import settings
-    settings(cfg)  # train.corruption
-    check_corruption_table(task_suite(task), cfg["corruption"])
-
-
-def validate(cfg: dict[str, Any]) -> Config:
-    """Check a full config dict and return its typed view."""
-    _check_section(Config, cfg, "")
-    check_names(cfg)
-    return typed(cfg)
-
-
-def typed(cfg: dict[str, Any]) -> Config:
-    """The typed view of an already validated config dict (numbers as their field type)."""
-    def build(cls: type, values: dict[str, Any]) -> Any:
-        hints = typing.get_type_hints(cls)
-        kw = {}
-        for f in _public_fields(cls):
-            if f.name not in values:
                 continue
-            v = values[f.name]
-            if f.name in SECTIONS and cls is Config:
-                v = build(SECTIONS[f.name], v)
-            elif hints[f.name] is float:
-                v = float(v)
-            kw[f.name] = v
-        if cls is ModelConfig:
-            kw["tables"] = {k: v for k, v in values.items() if isinstance(v, dict)}
-        return cls(**kw)
+            raise _unknown(key, list(fields), what)
+        sub = _section(fields[k])
+        if sub is not None:
+            check_section(sub, v, f"{key}.")
+            continue
+        t = dict if hints[k] == Mapping[str, Any] else hints[k]
+        check_value(key, v, t, dict(fields[k].metadata))
 
-    out = build(Config, cfg)
-    object.__setattr__(out, "raw", cfg)
-    return out
+
+def _freeze(v: Any) -> Any:
+    return MappingProxyType(copy.deepcopy(v)) if isinstance(v, dict) else v
+
+
+def _build(cls: type, values: dict[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kw: dict[str, Any] = {}
+    for f in _public_fields(cls):
+        if f.name not in values:
+            continue
+        v, sub = values[f.name], _section(f)
+        kw[f.name] = _build(sub, v) if sub is not None else (
+            float(v) if hints[f.name] is float else _freeze(v))
+    if cls is ModelConfig:
+        kw["tables"] = MappingProxyType({k: copy.deepcopy(v) for k, v in values.items()
+                                         if isinstance(v, dict)})
+    return cls(**kw)
+
+
+def typed(raw: dict[str, Any]) -> Config:
+    """The typed view of an already validated config dict (a run folder's ``config.json``,
+    or what ``mmbench.resolve.resolve`` checked)."""
+    out = _build(Config, {k: v for k, v in raw.items()})
+    return dataclasses.replace(out, frozen_raw=json.dumps(raw, sort_keys=True))
 
 
 def as_config(cfg: dict[str, Any] | Config) -> Config:
     return cfg if isinstance(cfg, Config) else typed(cfg)
 
 
-def resolve(*overrides: dict[str, Any]) -> dict[str, Any]:
-    """Defaults, then each override in turn; the result is validated (``ConfigError``)."""
-    cfg = copy.deepcopy(DEFAULTS)
-    for o in overrides:
-        _check_section(Config, o, "")
-        cfg = deep_update(cfg, o)
-    validate(cfg)
-    return cfg
-
-
-def describe() -> list[tuple[str, Any, str]]:
-    """(dotted key, default, documentation) of every fixed config key."""
-    rows = []
-    for f in _public_fields(Config):
-        if f.name in SECTIONS:
-            for g in _public_fields(SECTIONS[f.name]):
-                rows.append((f"{f.name}.{g.name}", DEFAULTS[f.name][g.name], g.metadata["doc"]))
+def describe(cls: type | None = None, prefix: str = "") -> list[tuple[str, Any, str]]:
+    """(dotted key, default, documentation) of every fixed key of the typed section
+    ``cls`` (the whole run config when None), its sub-sections included."""
+    rows: list[tuple[str, Any, str]] = []
+    for f in _public_fields(cls or Config):
+        sub = _section(f)
+        if sub is not None:
+            rows += describe(sub, f"{prefix}{f.name}.")
         else:
-            rows.append((f.name, DEFAULTS[f.name], f.metadata["doc"]))
+            rows.append((f"{prefix}{f.name}", _default(f), f.metadata["doc"]))
     return rows
 
 
-#: keys that change how fast a run goes, not what it computes: left out of the hash
-NOT_HASHED = ("threads", "keep_memory")
-#: keys added after runs were made: hashed only when set away from this value (what every
-#: run before the key computed), so the run folders made before them keep their hash. The
-#: defaults of ``adam`` and ``next_no_grad`` moved off it (2026-12-17): a default run now
-#: hashes them, as it computes otherwise (to rounding) than a run made before
-HASHED_IF_NOT = {"envs": 1, "adam": "foreach", "compile": False, "next_no_grad": False}
+def _hash_rules(cls: type, prefix: str = "") -> dict[str, HashRule]:
+    """Every key's hash rule, by dotted key (declared on the fields with ``opt``)."""
+    out: dict[str, HashRule] = {}
+    for f in _public_fields(cls):
+        rule = f.metadata.get("hash", ALWAYS)
+        if rule is not ALWAYS:
+            out[f"{prefix}{f.name}"] = rule
+        if _section(f) is not None:
+            out.update(_hash_rules(_section(f), f"{prefix}{f.name}."))
+    return out
 
 
-def _hashed_view(cfg: dict[str, Any] | Config) -> dict[str, Any]:
-    """The part of a config that its hash covers."""
-    raw = cfg.raw if isinstance(cfg, Config) else cfg
+HASH_RULES: dict[str, HashRule] = _hash_rules(Config)
+
+
+def _hashed_view(raw: dict[str, Any]) -> dict[str, Any]:
+    """The part of a config dict that its hash covers (each key's ``HashRule``)."""
     raw = copy.deepcopy(raw)
-    train = raw.get("train", {})
-    for k in NOT_HASHED:
-        train.pop(k, None)
-    for k, neutral in HASHED_IF_NOT.items():
-        if train.get(k, neutral) == neutral:
-            train.pop(k, None)
-    if not train.get("corruption", {}).get("family"):  # training noise off: as before it
-        train.pop("corruption", None)
+    for key, rule in HASH_RULES.items():
+        *path, name = key.split(".")
+        node: Any = raw
+        for p in path:
+            node = node.get(p) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            continue
+        if name in node and rule.omit(node[name]):
+            del node[name]
     return raw
 
 
-def config_hash(cfg: dict[str, Any] | Config) -> str:
+def config_hash(cfg: Config) -> str:
     """A short stable hash of what defines a trained run (not where or how fast)."""
-    blob = json.dumps(_hashed_view(cfg), sort_keys=True, default=str).encode()
+    blob = json.dumps(_hashed_view(cfg.raw), sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
@@ -547,12 +494,11 @@ def _dotted(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def config_difference(recorded: dict[str, Any], cfg: dict[str, Any] | Config,
-                      limit: int = 3) -> str:
+def config_difference(recorded: dict[str, Any], cfg: Config, limit: int = 3) -> str:
     """Why two configs hash apart, for a refusal: ``key A there, B here`` for the first
     ``limit`` hashed keys where a run folder's ``recorded`` config and ``cfg`` differ."""
-    there, here = _dotted(_hashed_view(recorded)), _dotted(_hashed_view(cfg))
-    neutral = {f"train.{k}": v for k, v in HASHED_IF_NOT.items()}
+    there, here = _dotted(_hashed_view(recorded)), _dotted(_hashed_view(cfg.raw))
+    neutral = {k: r.neutral for k, r in HASH_RULES.items() if r.has_neutral}
 
     def show(d: dict[str, Any], key: str) -> str:
         return repr(d[key]) if key in d else repr(neutral[key]) if key in neutral else "unset"
@@ -565,8 +511,7 @@ def config_difference(recorded: dict[str, Any], cfg: dict[str, Any] | Config,
     return "; ".join(parts)
 
 
-def refusal_of_another_config(run_dir: Any, meta: dict[str, Any],
-                              cfg: dict[str, Any] | Config) -> str:
+def refusal_of_another_config(run_dir: Any, meta: dict[str, Any], cfg: Config) -> str:
     """The one line that refuses a run folder holding another config, with what differs."""
     diff = config_difference(meta["config"], cfg) if isinstance(meta.get("config"), dict) else ""
     return (f"run folder {run_dir} holds a run with another config (hash "

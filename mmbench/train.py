@@ -19,6 +19,7 @@ import platform
 import shutil
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from time import sleep
 from time import time as wall_clock
@@ -30,7 +31,7 @@ import torch
 
 from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
-from mmbench.config import Config, as_config, config_hash, describe, refusal_of_another_config
+from mmbench.config import Config, config_hash, describe, refusal_of_another_config
 from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
 from mmbench.io import (
     atomic_write,
@@ -44,7 +45,7 @@ from mmbench.io import (
 )
 from mmbench.memory import keep_freed_memory
 from mmbench.progress import progress_bar
-from mmbench.protocol import VALIDATION_SEED_OFFSET
+from mmbench.protocol import VALIDATION_SEED_OFFSET, checkpoint_file
 from mmbench.replay import FrameReplay
 from mmbench.tasks import contract, make_env
 
@@ -52,15 +53,16 @@ __all__ = ["VALIDATION_SEED_OFFSET", "Every", "Trainer", "is_finished", "run_id"
            "train"]
 
 
-def run_id(cfg: dict[str, Any] | Config) -> str:
-    c = as_config(cfg)
+def run_id(c: Config) -> str:
     task = c.task.name.replace("/", "-")
     if c.variant:
         task = f"{task}[{c.variant}]"
     return f"{task}__{c.model.name}__seed{c.seed}"
 
 
-CHECKPOINTS = ("checkpoint_final.pt", "checkpoint_best.pt")
+FINAL, BEST = checkpoint_file("final"), checkpoint_file("best")
+#: the checkpoint files of a finished run, in the order they are checked
+CHECKPOINT_FILES = (FINAL, BEST)
 
 
 def damage(run_dir: Path, full: bool = False) -> str | None:
@@ -73,7 +75,7 @@ def damage(run_dir: Path, full: bool = False) -> str | None:
         sums = load_json(run_dir / "config.json").get("checksums", {})
     except (OSError, ValueError):
         sums = {}
-    for name in CHECKPOINTS:
+    for name in CHECKPOINT_FILES:
         p = run_dir / name
         if not p.exists():
             return f"{p} is missing"
@@ -90,12 +92,12 @@ def damage(run_dir: Path, full: bool = False) -> str | None:
 def is_finished(run_dir: Path) -> bool:
     """A run is finished when its final checkpoint and config exist and its checkpoints
     are whole (``damage``): a damaged run is not done, and training it refuses by name."""
-    if not ((run_dir / "checkpoint_final.pt").exists() and (run_dir / "config.json").exists()):
+    if not ((run_dir / FINAL).exists() and (run_dir / "config.json").exists()):
         return False
     return damage(run_dir) is None
 
 
-def run_status(run_dir: Path, cfg: dict[str, Any] | Config, verify: bool = False) -> str:
+def run_status(run_dir: Path, cfg: Config, verify: bool = False) -> str:
     """``new``, ``resume`` or ``finished``; a folder holding another config, or a finished
     run whose checkpoints are damaged (``verify``: checked against their sha256), is an
     error naming the file."""
@@ -105,7 +107,7 @@ def run_status(run_dir: Path, cfg: dict[str, Any] | Config, verify: bool = False
     meta = load_json(path)
     if meta.get("config_hash") != config_hash(cfg):
         raise ValueError(f"{refusal_of_another_config(run_dir, meta, cfg)}; use another --out")
-    if not (run_dir / "checkpoint_final.pt").exists():
+    if not (run_dir / FINAL).exists():
         return "resume"
     bad = damage(run_dir, full=verify)
     if bad is not None:
@@ -158,8 +160,8 @@ class Trainer:
     keys_to_save = ("agent", "optim", "replay", "env_rng", "act_rng", "replay_rng",
                     "torch_rng", "step", "episode", "best", "rows")
 
-    def __init__(self, cfg: dict[str, Any] | Config, out_dir: Path, progress: bool = True):
-        self.cfg = as_config(cfg)
+    def __init__(self, cfg: Config, out_dir: Path, progress: bool = True):
+        self.cfg = cfg
         self.run_dir = Path(out_dir) / run_id(self.cfg)
         self.progress = progress
         c = self.cfg
@@ -244,8 +246,8 @@ class Trainer:
         a family (what the agent sees; the replay keeps the clean frames unless asked).
         Validation envs stay clean."""
         task = self.cfg.task
-        env = make_env(task, background=needs_background(self.cfg.raw))
-        return wrap_for_training(env, self.cfg.raw, lambda: make_env(task, background=False))
+        env = make_env(task, background=needs_background(self.cfg))
+        return wrap_for_training(env, self.cfg, lambda: make_env(task, background=False))
 
     def begin_episodes(self) -> None:
         self.obs = []
@@ -359,7 +361,7 @@ class Trainer:
     def finish(self) -> None:
         self.writer.close()
         final = self.rows[-1]["eval_return"] if self.rows else float("nan")
-        if not (self.run_dir / "checkpoint_best.pt").exists():
+        if not (self.run_dir / BEST).exists():
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
         self.write_checksums()
@@ -373,7 +375,7 @@ class Trainer:
         meta = load_json(path)
         meta["checksums"] = {name: {"size": (self.run_dir / name).stat().st_size,
                                     "sha256": file_digest(self.run_dir / name)}
-                             for name in CHECKPOINTS}
+                             for name in CHECKPOINT_FILES}
         atomic_write_text(path, json.dumps(meta, indent=2, default=str))
 
     def close(self) -> None:
@@ -418,12 +420,11 @@ class Trainer:
     def save_checkpoint(self, name: str, clean_return: float) -> None:
         state = {"agent": self.agent.state_dict(), "step": self.step,
                  "clean_return": clean_return}
-        atomic_write(self.run_dir / f"checkpoint_{name}.pt", lambda p: torch.save(state, p))
+        atomic_write(self.run_dir / checkpoint_file(name), lambda p: torch.save(state, p))
 
     def hyperparameter_table(self) -> str:
         """The resolved config as a Markdown table (TensorBoard's text tab)."""
-        raw = self.cfg.raw
-        rows = [f"|{key}|{_lookup(raw, key)}|" for key, _, _ in describe()]
+        rows = [f"|{key}|{_lookup(self.cfg, key)}|" for key, _, _ in describe()]
         return "|key|value|\n|-|-|\n" + "\n".join(rows)
 
     # -- snapshot ------------------------------------------------------------------------
@@ -507,13 +508,14 @@ def merge_batches(parts: list[dict[str, Any]], join: Any = np.concatenate) -> di
                 else join([p[k] for p in parts])) for k, v in parts[0].items()}
 
 
-def _lookup(d: dict[str, Any], dotted: str) -> Any:
+def _lookup(cfg: Config, dotted: str) -> Any:
+    node: Any = cfg
     for part in dotted.split("."):
-        d = d[part]
-    return d
+        node = getattr(node, part)
+    return dict(node) if isinstance(node, Mapping) else node
 
 
-def train(cfg: dict[str, Any] | Config, out_dir: Path, progress: bool = True) -> Path:
+def train(cfg: Config, out_dir: Path, progress: bool = True) -> Path:
     """Train one (task, model, seed) run into ``out_dir/<run id>``; resume or skip if present.
 
     The run folder is locked while training: a second process on it waits, then finds the

@@ -16,9 +16,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import tests.helpers  # noqa: F401  (registers the test task, which must pass too)
-from mmbench.config import resolve
 from mmbench.corruptions import CORRUPTIONS, CorruptionWrapper, HallucinationBank, params_for
 from mmbench.models import MODELS, Batch, build_model
+from mmbench.resolve import resolve
 from mmbench.tasks import TASKS, contract, make_task, task_parameters, task_suite
 from mmbench.tasks.base import KINDS
 

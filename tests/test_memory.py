@@ -6,7 +6,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from mmbench.config import config_hash, resolve
+from mmbench.config import config_hash
+from mmbench.resolve import resolve
 
 #: the page faults of 10 forward + backward passes of the paper's CNN (batch 64, 32x32),
 #: after 3 that warm up (a training update's pattern of allocations)

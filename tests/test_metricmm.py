@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from mmbench.config import resolve
 from mmbench.models import build_model
 from mmbench.models.metricmm import idw_weights, loss_inv, loss_minus, loss_plus, loss_T
+from mmbench.resolve import resolve
 from mmbench.tasks import make_task
 
 

@@ -23,8 +23,8 @@ import pandas as pd
 import pytest
 import torch
 
-from mmbench.config import resolve
 from mmbench.evaluate import evaluate_run
+from mmbench.resolve import resolve
 from mmbench.train import train
 
 #: the update's levers the digests were recorded with (the defaults before 2026-12-17),

@@ -12,7 +12,8 @@ import torch
 from torch import nn
 
 from mmbench.agent import build_agent
-from mmbench.config import DEFAULTS, resolve
+from mmbench.config import DEFAULTS
+from mmbench.resolve import resolve
 from mmbench.tasks import make_env
 
 # (the paper's row, its value, where mmbench keeps it: a config path or a check on the agent)
@@ -56,7 +57,7 @@ def hidden_layers(net: nn.Sequential) -> tuple[int, set[int], set[type]]:
 
 def test_defaults_are_the_papers_sac_table():
     cfg = resolve()
-    env = make_env(resolve({"task": {"params": {"image_size": 24}}})["task"])
+    env = make_env(resolve({"task": {"params": {"image_size": 24}}}).task)
     agent = build_agent(resolve({"task": {"params": {"image_size": 24}},
                                  "train": {"device": "cpu"}}), env, torch.device("cpu"))
     a_dim = env.action_space.shape[0]
@@ -91,7 +92,7 @@ def test_defaults_are_the_papers_sac_table():
     assert agent.opt_actor.param_groups[0]["lr"] == 0.0003
     assert agent.opt_critic.param_groups[0]["lr"] == 0.001
     # one update round per environment step, one update per round
-    assert cfg["train"]["updates_per_round"] == 1
+    assert cfg.train.updates_per_round == 1
     for path, value in PAPER_METRICMM.items():
         assert get(path) == value
     env.close()

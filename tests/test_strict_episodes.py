@@ -242,12 +242,12 @@ def test_more_envs_than_episodes_uses_only_what_it_needs():
 def test_the_real_agent_runs_on_a_real_task(tmp_path):
     """The runner with a real SAC and pendulum: finite returns, full-length episodes."""
     from mmbench.agent import build_agent
-    from mmbench.config import resolve
+    from mmbench.resolve import resolve
     from mmbench.tasks import make_env
 
     cfg = resolve({"task": {"params": {"image_size": 24, "max_steps": 12}},
                    "model": {"name": "metricmm"}, "train": {"device": "cpu"}})
-    envs = [make_env(cfg["task"]), make_env(cfg["task"])]
+    envs = [make_env(cfg.task), make_env(cfg.task)]
     agent = build_agent(cfg, envs[0], torch.device("cpu"), train=False)
     a = run_episodes(agent, envs, 3, eval_seed=2)
     b = run_episodes(agent, envs, 3, eval_seed=2)

@@ -21,9 +21,9 @@ import pytest
 import mmbench.evaluate as E
 import mmbench.train as T
 from mmbench.agent import episode_seed
-from mmbench.config import resolve
 from mmbench.corruptions import Family
 from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.resolve import resolve
 from mmbench.store import read_results
 
 TINY = {"task": {"params": {"image_size": 24, "max_steps": 50}}, "sac": {"batch_size": 16},

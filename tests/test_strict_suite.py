@@ -68,10 +68,10 @@ def test_two_workers_train_and_evaluate_every_run_and_cell(tmp_path, monkeypatch
     # the workers (one torch thread each, set by the backend, not written into the config)
     # trained exactly what this one-thread process trains from the same config
     suite = S.load_suite(path)
-    cfg = next(c for c in suite.runs if c["model"]["name"] == "concat")
+    cfg = next(c for c in suite.runs if c.model.name == "concat")
     for run in (p.parent for p in (tmp_path / "runs").glob("*/config.json")):
         assert json.loads((run / "config.json").read_text())["config"] == next(
-            c for c in suite.runs if T.run_id(c) == run.name)
+            c for c in suite.runs if T.run_id(c) == run.name).raw
     here = T.train(cfg, tmp_path / "here", progress=False)
     a = torch.load(here / "checkpoint_final.pt", weights_only=False)["agent"]
     b = torch.load(tmp_path / "runs" / T.run_id(cfg) / "checkpoint_final.pt",

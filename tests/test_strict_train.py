@@ -18,8 +18,8 @@ import torch
 
 import mmbench.train as T
 import tests.helpers  # noqa: F401  (registers test/match-target)
-from mmbench.config import resolve
 from mmbench.protocol import VALIDATION_SEED_OFFSET
+from mmbench.resolve import resolve
 from mmbench.sac import SAC
 
 
@@ -212,7 +212,7 @@ def test_run_status_and_finished_need_both_files(tmp_path):
     run = tmp_path / T.run_id(c)
     assert T.run_status(run, c) == "new"
     run.mkdir()
-    for name in T.CHECKPOINTS:  # whole (if empty) torch archives: a finished run is verified
+    for name in T.CHECKPOINT_FILES:  # whole (if empty) torch archives: a finished run is verified
         torch.save({}, run / name)
     assert not T.is_finished(run) and T.run_status(run, c) == "new"
     (run / "config.json").write_text(json.dumps({"config_hash": T.config_hash(c)}))
@@ -310,13 +310,13 @@ def test_tensorboard_after_a_resume_is_the_uninterrupted_log(tmp_path, monkeypat
     script.returns = [-5, -3, -6]  # by validation: a rerun continues the script
     run = T.train(c, tmp_path, progress=False)
     log = pd.read_csv(run / "log.csv")
-    steps = c["train"]["steps"]
+    steps = c.train.steps
     assert log["step"].tolist() == list(range(length, steps + 1, length))
     tb = tensorboard(run)
     assert [e.step for e in tb.Scalars("episode_return")] == log["step"].tolist()
     assert [e.value for e in tb.Scalars("episode_return")] == pytest.approx(
         log["episode_return"].tolist())
-    every = c["train"]["eval_every"]
+    every = c.train.eval_every
     assert [e.step for e in tb.Scalars("eval_return")] == list(range(every, steps + 1, every))
     assert [e.value for e in tb.Scalars("eval_return")] == [-5.0, -3.0, -6.0]
     # a resumed run does not write the hyperparameter text again (a rerun from scratch

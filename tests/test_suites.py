@@ -29,7 +29,7 @@ def test_shipped_suite_loads_and_plans(path):
 
 def test_variants_become_part_of_the_run_id():
     s = load_suite(ROOT / "suites/pendulum-stochastic.toml")
-    sigmas = {r["variant"]: r["task"]["params"]["sigma"] for r in s.runs}
+    sigmas = {r.variant: r.task.params["sigma"] for r in s.runs}
     assert sigmas == {"sigma0": 0.0, "sigma5": 5.0, "sigma10": 10.0}
 
 
@@ -38,8 +38,8 @@ def test_cpu_sibling_is_its_paper_suite_plus_overrides():
     assert cpu.name == "mujoco-smoke" and cpu.out == Path("runs/mujoco-smoke")
     assert cpu.files[1].name == "mujoco.toml"
     c = cpu.runs[0]
-    assert c["task"]["params"] == {"image_size": 32, "quality": "fast", "max_steps": 200}
-    assert c["sac"]["batch_size"] == 64 and paper.runs[0]["sac"]["batch_size"] == 256
+    assert c.task.params == {"image_size": 32, "quality": "fast", "max_steps": 200}
+    assert c.sac.batch_size == 64 and paper.runs[0].sac.batch_size == 256
     assert cpu.grids[0].mods == paper.grids[0].mods == [1]  # inherited
     assert cpu.grids[0].corruptions == ["gaussian", "failure"]  # replaced
     two = load_suite(ROOT / "suites/mujoco-2mods.toml")
@@ -56,8 +56,8 @@ def test_include_merges_tables_and_never_inherits_the_name(tmp_path):
         'include = "base.toml"\n[suite]\nseeds = [3]\n[task.params]\nimage_size = 24\n'
         '[evaluate]\npersist = [3, 10]\n')
     s = load_suite(tmp_path / "child.toml")
-    assert s.name == "child" and [r["seed"] for r in s.runs] == [3]
-    assert s.runs[0]["task"]["params"] == {"image_size": 24, "sigma": 2.0}
+    assert s.name == "child" and [r.seed for r in s.runs] == [3]
+    assert s.runs[0].task.params == {"image_size": 24, "sigma": 2.0}
     g = s.grids[0]
     assert (g.corruptions, g.persist, g.episodes) == (["gaussian"], [3, 10], 7)
 
@@ -217,12 +217,12 @@ def test_noisy_training_suite_trains_baselines_noisy_and_metricmm_clean():
     s = load_suite(ROOT / "suites/noisy-training.toml")
     by = {}
     for r in s.runs:
-        by.setdefault(r["variant"], set()).add(r["model"]["name"])
+        by.setdefault(r.variant, set()).add(r.model.name)
     assert by[""] == {"linearcomb", "concat", "curl", "gmc", "metricmm"}
     assert by["trainnoise0.5"] == {"linearcomb", "concat", "curl", "gmc"}
-    noisy = [r for r in s.runs if r["variant"] == "trainnoise0.9"][0]["train"]["corruption"]
+    noisy = [r for r in s.runs if r.variant == "trainnoise0.9"][0].raw["train"]["corruption"]
     assert noisy == {"family": "gaussian", "level": 0.9, "mods": 1}
-    clean = {config_hash(r) for r in s.runs if r["variant"] == ""}
+    clean = {config_hash(r) for r in s.runs if r.variant == ""}
     assert clean <= {config_hash(r) for r in load_suite(ROOT / "suites/mujoco.toml").runs}
 
 

@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import ConfigError, config_hash, resolve
+from mmbench.config import ConfigError, config_hash
 from mmbench.replay import FrameReplay
+from mmbench.resolve import override, resolve
 from mmbench.tasks import contract, make_env
 
 
@@ -45,7 +46,7 @@ def _trained(cfg, env, batches):
 
 
 def test_fused_adam_gives_the_foreach_update_to_rounding():
-    env = make_env(_cfg()["task"])
+    env = make_env(_cfg().task)
     rb = _replay(env)
     batches = [batch_to_torch(rb.sample(8), torch.device("cpu")) for _ in range(3)]
     ref, ref_logs = _trained(_cfg(adam="foreach"), env, batches)
@@ -64,7 +65,7 @@ def test_fused_adam_gives_the_foreach_update_to_rounding():
 
 
 def test_compile_keeps_the_checkpoint_keys():
-    env = make_env(_cfg()["task"])
+    env = make_env(_cfg().task)
     plain = build_agent(_cfg(), env, torch.device("cpu"))
     compiled = build_agent(_cfg(compile=True), env, torch.device("cpu"))
     env.close()
@@ -94,7 +95,7 @@ def test_sb3_bench_extractor_is_mmbench_concat():
     finally:
         sys.path.pop(0)
     cfg = _cfg(channels_last=False)
-    env = make_env(cfg["task"])
+    env = make_env(cfg.task)
     agent = build_agent(cfg, env, torch.device("cpu"), train=False)
     ext = sb3.PaperExtractor(env.observation_space, contract(env).modalities, 16)
     ext.load_state_dict(agent.model.state_dict())
@@ -105,7 +106,7 @@ def test_sb3_bench_extractor_is_mmbench_concat():
 
 
 def test_next_no_grad_gives_the_one_pass_update_to_rounding():
-    env = make_env(_cfg()["task"])
+    env = make_env(_cfg().task)
     rb = _replay(env)
     batches = [batch_to_torch(rb.sample(8), torch.device("cpu")) for _ in range(3)]
     ref, ref_logs = _trained(_cfg(next_no_grad=False), env, batches)
@@ -116,7 +117,7 @@ def test_next_no_grad_gives_the_one_pass_update_to_rounding():
     for a, b in zip(ref_logs, logs, strict=True):
         torch.testing.assert_close(b["critic_loss"], a["critic_loss"], rtol=1e-4, atol=1e-5)
     # a model whose loss learns from the t+1 latents keeps its one pass with autograd
-    metricmm = resolve({**_cfg(next_no_grad=True), "model": {"name": "metricmm",
-                                                             "latent_dim": 16}})
+    metricmm = override(_cfg(next_no_grad=True), {"model": {"name": "metricmm",
+                                                            "latent_dim": 16}})
     assert not build_agent(metricmm, env, torch.device("cpu")).model.next_no_grad
     env.close()

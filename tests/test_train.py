@@ -9,7 +9,8 @@ import pytest
 import torch
 
 import mmbench.train as T
-from mmbench.config import config_hash, resolve
+from mmbench.config import config_hash, typed
+from mmbench.resolve import override, resolve
 
 
 def _cfg(**train):
@@ -70,8 +71,8 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
 @pytest.mark.parametrize("model,envs", [("concat", 1), ("amdf", 1), ("concat", 2)])
 def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model,
                                                               envs):
-    cfg = _cfg(envs=envs)
-    cfg["model"]["name"] = model  # amdf: a recurrent model, its state carried in collection
+    # amdf: a recurrent model, its state carried in collection
+    cfg = override(_cfg(envs=envs), {"model": {"name": model}})
     whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
     cut = _final_state(monkeypatch, cfg, tmp_path / "cut", crash_after_snapshots=2)
     assert set(whole) == set(T.Trainer.keys_to_save)
@@ -135,8 +136,8 @@ def test_a_refusal_names_what_differs_as_for_a_run_made_before_the_levers(tmp_pa
     old = resolve({"train": {"adam": "foreach", "next_no_grad": False}})
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps({"config": old, "config_hash":
-                                                  config_hash(old)}, default=str))
+    (run / "config.json").write_text(json.dumps({"config": old.raw, "config_hash":
+                                                  config_hash(old)}))
     assert T.run_status(run, old) == "resume"
     with pytest.raises(ValueError) as e:
         T.run_status(run, resolve({}))
@@ -145,11 +146,11 @@ def test_a_refusal_names_what_differs_as_for_a_run_made_before_the_levers(tmp_pa
         f"{config_hash(resolve({}))}: train.adam 'foreach' there, 'fused' here; "
         f"train.next_no_grad False there, True here); use another --out")
     # a run older still, made before the keys existed, is named by the values it ran with
-    older = json.loads(json.dumps(old, default=str))
+    older = old.raw
     del older["train"]["adam"], older["train"]["next_no_grad"]
     (run / "config.json").write_text(json.dumps({"config": older,
-                                                  "config_hash": config_hash(older)}))
-    assert config_hash(older) == config_hash(old)
+                                                  "config_hash": config_hash(typed(older))}))
+    assert config_hash(typed(older)) == config_hash(old)
     with pytest.raises(ValueError, match="train.adam 'foreach' there, 'fused' here"):
         T.run_status(run, resolve({}))
 

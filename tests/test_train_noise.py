@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 import mmbench.train as T
-from mmbench.config import config_hash, resolve
+from mmbench.config import config_hash, typed
 from mmbench.corruptions.training import TrainingCorruption
+from mmbench.resolve import resolve
 from tests.test_train import _equal, _final_state
 
 
@@ -53,7 +54,7 @@ def test_the_stream_is_the_runs_own(tmp_path):
     _, a, _ = _collect(_cfg({**GAUSS, "level": 0.5, "mods": 1}), tmp_path / "a", 20)
     _, b, _ = _collect(_cfg({**GAUSS, "level": 0.5, "mods": 1}), tmp_path / "b", 20)
     assert np.array_equal(a, b)
-    other = resolve({**_cfg({**GAUSS, "level": 0.5, "mods": 1}), "seed": 1})
+    other = _cfg({**GAUSS, "level": 0.5, "mods": 1}).with_seed(1)
     _, c, _ = _collect(other, tmp_path / "c", 20)
     assert not np.array_equal(a, c)
 
@@ -67,9 +68,9 @@ def test_resume_with_training_noise_is_exact(monkeypatch, tmp_path):
 
 def test_off_by_default_and_hashed_only_when_on():
     base = _cfg()
-    assert base["train"]["corruption"] == {}
-    raw = {k: v for k, v in base["train"].items() if k != "corruption"}
-    assert config_hash(base) == config_hash({**base, "train": raw})
+    assert base.raw["train"]["corruption"] == {} and not base.train.corruption.family
+    raw = {k: v for k, v in base.raw["train"].items() if k != "corruption"}
+    assert config_hash(base) == config_hash(typed({**base.raw, "train": raw}))
     assert config_hash(_cfg(GAUSS)) != config_hash(base)
 
 
@@ -77,7 +78,7 @@ def test_off_by_default_and_hashed_only_when_on():
     ({"family": "blur"}, "train.corruption.family: unknown corruption 'blur'; valid"),
     ({"family": "texture", "mods": 2}, "train.corruption.mods: 2: 'texture' can corrupt 1"),
     ({"family": "gaussian", "level": 1.5}, "train.corruption.level: 1.5 must be"),
-    ({"family": "gaussian", "replay": "noisy"}, "valid choices: clean, corrupted"),
+    ({"family": "gaussian", "replay": "noisy"}, "is not one of clean, corrupted"),
     ({"famly": "gaussian"}, "unknown config key 'train.corruption.famly'"),
 ])
 def test_bad_training_corruption_is_refused_at_resolve(bad, msg):

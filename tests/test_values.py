@@ -25,7 +25,8 @@ from typer.testing import CliRunner
 
 import mmbench.train as T
 from mmbench.cli import app
-from mmbench.config import CORRUPTION_PARAMS, TASK_PARAMS, describe
+from mmbench.config import describe
+from mmbench.resolve import CORRUPTION_PARAMS, TASK_PARAMS
 from tests.bad_inputs import (
     CASES,
     MORE,
@@ -354,8 +355,9 @@ def test_name_too_long_is_refused_before_work(tmp_path):
 def test_model_tables_have_physical_ranges():
     """Loss weights, temperatures, widths: a negative weight or a zero temperature is one
     line naming the key, before any folder."""
-    from mmbench.config import ConfigError, model_ranges, resolve
+    from mmbench.config import ConfigError
     from mmbench.models import MODELS
+    from mmbench.resolve import model_ranges, resolve
 
     r = model_ranges(MODELS.get("metricmm").defaults)
     assert r["w_inv"] == {"ge": 0} and r["delta"] == {"gt": 0}

@@ -42,6 +42,9 @@ class Family:
     fn: FamilyFn
     #: needs the task's background mask (tasks skip the extra segmentation render otherwise)
     needs_background: bool = False
+    #: needs a bank of clean observations of other episodes (``ctx.bank``), filled by a
+    #: seeded warm-up before the first corrupted step
+    needs_bank: bool = False
 
     def applies_to(self, kind: str) -> bool:
         return kind in self.kinds

@@ -11,8 +11,9 @@ CORRUPTIONS: Registry[Family] = Registry("corruption")
 
 
 def _reg(name: str, kinds: frozenset[str], fn: FamilyFn, description: str,
-         needs_background: bool = False) -> None:
-    CORRUPTIONS.register(name, Family(name, kinds, fn, needs_background), description,
+         needs_background: bool = False, needs_bank: bool = False) -> None:
+    CORRUPTIONS.register(name, Family(name, kinds, fn, needs_background, needs_bank),
+                         description,
                          kinds=sorted(kinds))
 
 
@@ -26,4 +27,20 @@ _reg("texture", F.RGB_ONLY, F.texture, "the background replaced by a procedural 
      needs_background=True)
 _reg("failure", F.ALL_KINDS, F.failure, "the modality is set to zeros")
 _reg("hallucination", F.ALL_KINDS, F.hallucination,
-     "replaced by a clean observation of the same modality from another episode")
+     "replaced by a clean observation of the same modality from another episode",
+     needs_bank=True)
+
+
+def families_for(kinds: dict[str, str], mods: int = 1,
+                 modality: str | None = None) -> dict[str, list[str]]:
+    """The one answer to "which families apply to which modalities of this task":
+    family name -> the modality keys of ``kinds`` (``{key: kind}``) it can corrupt, for the
+    families that can corrupt ``mods`` of them at once (and ``modality``, when named)."""
+    out = {}
+    for e in CORRUPTIONS:
+        cands = e.obj.candidates(kinds)
+        if modality is not None:
+            cands = [k for k in cands if k == modality]
+        if len(cands) >= mods:
+            out[e.name] = cands
+    return out

@@ -124,9 +124,9 @@ class CorruptionWrapper(gym.Wrapper):
         self.family = CORRUPTIONS.get(family)
         self.params = complete(family, params)  # missing keys: the MuJoCo table's
         self.seed = int(seed)
-        if family == "hallucination" and bank is None:
-            raise ValueError("corruption 'hallucination' needs a bank: CorruptionWrapper(..., "
-                             "bank=HallucinationBank().warmup(make_task(name), episodes, seed))")
+        if self.family.needs_bank and bank is None:
+            raise ValueError(f"corruption '{family}' needs a bank: CorruptionWrapper(..., "
+                             "bank=make_bank(make_clean_task, seed, params))")
         self.bank = bank
         kinds = contract(env).modalities
         self.kinds = kinds

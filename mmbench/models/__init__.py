@@ -1,7 +1,7 @@
 """The model registry. A new model is one file plus one registration line here.
 
 ``meta["defaults"]`` holds the model-specific config a name implies (ablations are the
-same class with other defaults); ``cfg["model"][<name>]`` overrides them.
+same class with other defaults); the run's ``model.<name>`` table overrides them.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 from gymnasium import spaces
 
-from mmbench.config import Config, as_config
+from mmbench.config import Config
 from mmbench.models.amdf import AMDF
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.concat import ConCat
@@ -44,19 +44,18 @@ MODELS.register("coral", CORAL, "CoRAL (Becker et al. 2023): reconstruction for 
                 "temporal InfoNCE for images, joint recurrent latent")
 
 
-def model_config(cfg: dict[str, Any] | Config) -> dict[str, Any]:
+def model_config(c: Config) -> dict[str, Any]:
     """The flat config a model is built from: shared keys, the name's defaults (ablations),
     then the run's ``model.<name>`` table."""
-    c = as_config(cfg)
     entry = MODELS.entry(c.model.name)
     shared = {"latent_dim": c.model.latent_dim, "lr": c.model.lr,
               "channels_last": c.train.channels_last, "next_no_grad": c.train.next_no_grad}
     return {**shared, **entry.meta.get("defaults", {}), **c.model_options}
 
 
-def build_model(cfg: dict[str, Any] | Config, obs_space: spaces.Dict, kinds: dict[str, str],
+def build_model(cfg: Config, obs_space: spaces.Dict, kinds: dict[str, str],
                 action_dim: int, state_dim: int) -> FusionModel:
-    cls = MODELS.get(as_config(cfg).model.name)
+    cls = MODELS.get(cfg.model.name)
     return cls(obs_space, kinds, action_dim, state_dim, model_config(cfg))
 
 

@@ -22,20 +22,33 @@ transformer process model over a window of past states.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mmbench.config import opt, option_defaults
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.encoders import mlp
 
-DEFAULTS = {
-    "transition_hidden": 256, "transition_layers": 3,
-    "decoder_hidden": 256, "decoder_layers": 1,
-    "w_pred": 1.0, "w_modality": 1.0,
-}
+
+@dataclass(frozen=True)
+class Options:
+    """``model.amdf.<key>``."""
+
+    transition_hidden: int = opt(256, "width of the latent transition (prediction) model",
+                                 ge=1, le=2**16)
+    transition_layers: int = opt(3, "hidden layers of the latent transition model", ge=1,
+                                 le=64)
+    decoder_hidden: int = opt(256, "width of the latent-to-state decoder", ge=1, le=2**16)
+    decoder_layers: int = opt(1, "hidden layers of the latent-to-state decoder", ge=1, le=64)
+    w_pred: float = opt(1.0, "weight of the state loss of the predicted latent", ge=0)
+    w_modality: float = opt(1.0, "weight of the state losses of each modality latent", ge=0)
+
+
+DEFAULTS = option_defaults(Options)
 
 
 def gain_weights(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -69,6 +82,7 @@ class AttentionGain(nn.Module):
 
 class AMDF(FusionModel):
     defaults = DEFAULTS
+    options_type = Options
     paper = "Liu et al. 2023, alpha-MDF: An Attention-based Multimodal Differentiable Filter"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):

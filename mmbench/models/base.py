@@ -46,6 +46,9 @@ class FusionModel(nn.Module):
     paper: str = ""
     #: the model's own settings (``model.<name>.<key>``); a key not here is refused
     defaults: ClassVar[dict[str, Any]] = {}
+    #: the typed section of the model's table (``config.opt`` fields: type, range, one doc
+    #: line each), which ``defaults`` is made from; None: a plain ``defaults`` dict
+    options_type: ClassVar[type | None] = None
     #: can several seeds train as one vmapped stack (``mmbench.seedstack``)? Not when the
     #: representation draws random numbers or an ``after_update`` hook edits parameters
     batchable: ClassVar[bool] = True

@@ -20,29 +20,44 @@ product scores after linear projections, as in the MetricMM authors' implementat
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mmbench.config import opt, option_defaults
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.encoders import mlp
 from mmbench.models.losses import dot_logits, info_nce
 
-DEFAULTS = {
-    "temperature": 0.1,
-    "joint_hidden": 256, "joint_layers": 1,
-    "transition_hidden": 256, "transition_layers": 3,
-    "decoder_hidden": 256, "decoder_layers": 1,
-    "w_recon": 1.0, "w_contrastive": 1.0,
-}
+
+@dataclass(frozen=True)
+class Options:
+    """``model.coral.<key>``."""
+
+    temperature: float = opt(0.1, "InfoNCE temperature of the image modalities", gt=0)
+    joint_hidden: int = opt(256, "width of the joint recurrent latent's network", ge=1, le=2**16)
+    joint_layers: int = opt(1, "hidden layers of the joint latent's network", ge=1, le=64)
+    transition_hidden: int = opt(256, "width of the latent transition model", ge=1, le=2**16)
+    transition_layers: int = opt(3, "hidden layers of the latent transition model", ge=1,
+                                 le=64)
+    decoder_hidden: int = opt(256, "width of the vector modalities' decoders", ge=1, le=2**16)
+    decoder_layers: int = opt(1, "hidden layers of the vector modalities' decoders", ge=1,
+                              le=64)
+    w_recon: float = opt(1.0, "weight of the reconstruction loss (vector modalities)", ge=0)
+    w_contrastive: float = opt(1.0, "weight of the temporal InfoNCE loss (images)", ge=0)
+
+
+DEFAULTS = option_defaults(Options)
 
 CONTRASTIVE_KINDS = ("rgb", "depth", "points")
 
 
 class CORAL(FusionModel):
     defaults = DEFAULTS
+    options_type = Options
     paper = ("Becker et al. 2023, Combining Reconstruction and Contrastive Methods for "
              "Multimodal Representations in RL (CoRAL)")
 

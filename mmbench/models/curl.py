@@ -17,15 +17,28 @@ which keeps the image size the shared encoder was built for; temperature 0.2 and
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
+from mmbench.config import opt, option_defaults
 from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.losses import bilinear_logits, info_nce
 
-DEFAULTS = {"temperature": 0.2, "momentum": 0.99, "pad": 4, "jitter_std": 0.1}
+
+@dataclass(frozen=True)
+class Options:
+    """``model.curl.<key>``."""
+
+    temperature: float = opt(0.2, "InfoNCE temperature", gt=0)
+    momentum: float = opt(0.99, "momentum of the key encoders' moving average", ge=0, le=1)
+    pad: int = opt(4, "random-shift padding of image augmentations, in pixels", ge=0, le=256)
+    jitter_std: float = opt(0.1, "Gaussian jitter of vector augmentations (std)", ge=0)
+
+
+DEFAULTS = option_defaults(Options)
 
 IMAGE_KINDS = ("rgb", "depth")
 
@@ -53,6 +66,7 @@ def jitter(x: torch.Tensor, std: float, rng: torch.Generator | None = None) -> t
 
 class CURL(FusionModel):
     defaults = DEFAULTS
+    options_type = Options
     paper = "Laskin, Srinivas & Abbeel 2020, CURL: Contrastive Unsupervised Representations"
     batchable = False  # random augmentation inside the update, a momentum encoder after it
 

@@ -15,24 +15,38 @@ as the MetricMM authors do by reusing the image encoder); ReLU instead of Swish 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 
+from mmbench.config import opt, option_defaults
 from mmbench.models.base import FusionModel
 from mmbench.models.encoders import mlp
 from mmbench.models.losses import nt_xent
 
-DEFAULTS = {"temperature": 0.3, "joint_hidden": 256, "joint_layers": 1, "proj_hidden": 128,
-            # what the policy sees at evaluation: "joint" (what it learned on, as the authors'
-            # code) | "modality_mean" (mean of the unit-norm modality embeddings; an input the
-            # policy never saw in training, kept only to reproduce older mmbench results)
-            "eval_fusion": "joint"}
+
+@dataclass(frozen=True)
+class Options:
+    """``model.gmc.<key>``."""
+
+    temperature: float = opt(0.3, "NT-Xent temperature", gt=0)
+    joint_hidden: int = opt(256, "width of the joint encoder", ge=1, le=2**16)
+    joint_layers: int = opt(1, "hidden layers of the joint encoder", ge=1, le=64)
+    proj_hidden: int = opt(128, "width of the shared projection head", ge=1, le=2**16)
+    eval_fusion: str = opt("joint", "what the policy sees at evaluation: the joint embedding "
+                           "(what it learned on, as the authors' code) or the mean of the "
+                           "unit-norm modality embeddings (reproduces older mmbench results)",
+                           choices=("joint", "modality_mean"))
+
+
+DEFAULTS = option_defaults(Options)
 
 
 class GMC(FusionModel):
     defaults = DEFAULTS
+    options_type = Options
     paper = "Poklukar et al. 2022, Geometric Multimodal Contrastive Representation Learning"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):

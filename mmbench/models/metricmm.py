@@ -8,19 +8,33 @@ estimate; the authors' code does the same); IDW is used to act at evaluation tim
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
+from mmbench.config import opt, option_defaults
 from mmbench.models.base import Batch, FusionModel
 from mmbench.models.encoders import mlp
 
-DEFAULTS = {
-    "w_T": 1.0, "w_plus": 1.0, "w_minus": 1.0, "w_inv": 1.0,
-    "delta": 1e-5,
-    "norm": "squared",  # "squared" (paper) | "l2" (unsquared norms, the authors' code)
-    "transition_hidden": 256, "transition_layers": 3,
-}
+
+@dataclass(frozen=True)
+class Options:
+    """``model.metricmm.<key>`` (its ablations are the same model with other defaults)."""
+
+    w_T: float = opt(1.0, "weight of the transition loss L_T", ge=0)
+    w_plus: float = opt(1.0, "weight of L+ (successive latents at unit distance)", ge=0)
+    w_minus: float = opt(1.0, "weight of L- (latents of other states pushed apart)", ge=0)
+    w_inv: float = opt(1.0, "weight of the multimodal invariance loss", ge=0)
+    delta: float = opt(1e-5, "added to the distances of inverse-distance weighting", gt=0)
+    norm: str = opt("squared", "error of L_T and L_inv: squared norms (paper) or unsquared "
+                    "l2 norms (the authors' code)", choices=("squared", "l2"))
+    transition_hidden: int = opt(256, "width of the latent transition model", ge=1, le=2**16)
+    transition_layers: int = opt(3, "hidden layers of the latent transition model", ge=1,
+                                 le=64)
+
+
+DEFAULTS = option_defaults(Options)
 
 
 def _err(d: torch.Tensor, norm: str) -> torch.Tensor:
@@ -66,6 +80,7 @@ def idw_weights(zs: torch.Tensor, z_hat: torch.Tensor, delta: float = 1e-5) -> t
 
 class MetricMM(FusionModel):
     defaults = DEFAULTS
+    options_type = Options
     paper = "this paper (MetricMM)"
 
     def __init__(self, obs_space, kinds, action_dim, state_dim, cfg: dict[str, Any]):

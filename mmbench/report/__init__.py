@@ -132,6 +132,23 @@ def _latex(r: Report, standalone: bool, h: dict[str, str]) -> str:
     return PREAMBLE + text + "\\end{document}\n" if standalone else text
 
 
+def _runs_header(runs: list[Run]) -> dict[str, str]:
+    """Where the run folders are and what they were trained on."""
+    h = {}
+    roots = sorted({str(ru.path.parent) for ru in runs})
+    h["run folders"] = f"{len(runs)} with log.csv, in {', '.join(roots)}"
+    devs = set()
+    for ru in runs:
+        try:
+            meta = json.loads((ru.path / "config.json").read_text())
+            devs.add(f"{meta.get('device', '?')} (torch {meta.get('torch', '?')})")
+        except (OSError, ValueError):
+            pass
+    if devs:
+        h["trained on"] = ", ".join(sorted(devs))
+    return h
+
+
 def header(r: Report, source: str | None = None, runs: list[Run] | None = None
            ) -> dict[str, str]:
     """What was run: for the HTML page's header."""
@@ -156,17 +173,7 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
     vers = sorted(set(df["version"].astype(str)) - {""})
     h["mmbench versions (results)"] = ", ".join(vers) or "not recorded"
     if runs:
-        roots = sorted({str(ru.path.parent) for ru in runs})
-        h["run folders"] = f"{len(runs)} with log.csv, in {', '.join(roots)}"
-        devs = set()
-        for ru in runs:
-            try:
-                meta = json.loads((ru.path / "config.json").read_text())
-                devs.add(f"{meta.get('device', '?')} (torch {meta.get('torch', '?')})")
-            except (OSError, ValueError):
-                pass
-        if devs:
-            h["trained on"] = ", ".join(sorted(devs))
+        h.update(_runs_header(runs))
     h["report made on"] = (f"{platform.platform()}, {platform.machine()}, Python "
                            f"{platform.python_version()}, mmbench {__version__}")
     n = df.groupby(["task", "variant", "model"])["seed"].nunique()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from mmbench.config import typed
 from mmbench.report.names import ANY
 
 #: a result row needs these to sit in a table; the rest of store.COLUMNS is optional
@@ -86,9 +87,9 @@ def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
             continue
         try:
             meta = json.loads(cfg_path.read_text())
-            cfg = meta["config"]
+            cfg = typed(meta["config"])
             rid = meta.get("run_id", cfg_path.parent.name)
-        except (json.JSONDecodeError, KeyError, TypeError):
+        except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
             continue  # not an mmbench run folder
         if run_ids is not None and rid not in run_ids:
             continue
@@ -98,6 +99,6 @@ def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
             continue
         if not {"step", "eval_return"} <= set(frame.columns):
             continue
-        runs.append(Run(cfg_path.parent, rid, cfg["task"]["name"], cfg.get("variant") or "",
-                        cfg["model"]["name"], int(cfg["seed"]), frame))
+        runs.append(Run(cfg_path.parent, rid, cfg.task.name, cfg.variant, cfg.model.name,
+                        cfg.seed, frame))
     return runs

@@ -22,9 +22,11 @@ import numpy as np
 import pandas as pd
 
 from mmbench import stats as S
+from mmbench.protocol import PAPER_TABLE_LEVELS
 from mmbench.report.load import normalise
 from mmbench.report.names import (
     ANY,
+    BASELINE_ORDER,
     OURS,
     OURS_ORDER,
     PAPER_TASKS,
@@ -37,8 +39,8 @@ from mmbench.report.names import (
 )
 
 KEYS = ["task", "variant", "corruption", "mods", "persist", "checkpoint"]
-PAPER_LEVELS = [0.1, 0.25, 0.5, 0.75, 0.9, 0.99]
-PAPER_MODELS = ["linearcomb", "concat", "curl", "gmc", "amdf", "coral", "metricmm"]
+PAPER_LEVELS = list(PAPER_TABLE_LEVELS)
+PAPER_MODELS = [*BASELINE_ORDER, OURS]
 PAPER_SETTINGS = [ANY, "rgb", "depth", "points"]
 #: the modality ablation's level: its text says 0.99 and its "all modalities" column equals
 #: the fetch_slide_failure_1mods 0.99 cells for all 7 models (only its caption says 1)

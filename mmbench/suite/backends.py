@@ -11,6 +11,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any
 
+from mmbench.config import typed
 from mmbench.suite.units import execute
 
 RAY_HINT = "pip install 'mmbench[ray]' (or: pip install -e '.[ray]' in a checkout)"
@@ -64,7 +65,7 @@ def _wants_gpu(spec: dict[str, Any], cluster_gpus: float) -> bool:
     if spec["kind"] == "train_seeds":
         spec = spec["members"][0]
     cfg = spec["cfg"] if spec["kind"] == "train" else spec["run"]["cfg"]
-    device = cfg["train"]["device"]
+    device = typed(cfg).train.device
     return device == "cuda" or (device == "auto" and cluster_gpus > 0)
 
 

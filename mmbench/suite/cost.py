@@ -19,33 +19,40 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
+from mmbench.agent import batch_to_torch, obs_to_torch
+from mmbench.config import Config
+from mmbench.replay import FrameReplay
+from mmbench.tasks import contract, make_env, task_parameters, task_suite
+
 #: the cost table; ``MMBENCH_COSTS`` points at another (the device check writes a copy)
 COSTS = Path(os.environ.get("MMBENCH_COSTS") or Path(__file__).with_name("costs.json"))
 ACT_BATCH = 10  # the episode runner's envs per forward pass
-EP_LEN_DEFAULT = {"pendulum": 200, "mujoco": 1000}
 
 
-def _family(task: str) -> str:
-    from mmbench.tasks import task_suite
-    return task_suite(task)
+def _params(cfg: Config) -> dict[str, Any]:
+    """Every parameter of the run's task: the task's own defaults (its signature, so a
+    Fetch run is priced at its 128-pixel images and 50-step episodes), the run's on top."""
+    return {**task_parameters(cfg.task.name), **cfg.task.params}
 
 
-def _size(cfg: dict[str, Any]) -> int:
-    return int(cfg["task"]["params"].get("image_size", 84))
+def _size(cfg: Config) -> int:
+    return int(_params(cfg).get("image_size") or 0)
 
 
-def env_key(cfg: dict[str, Any]) -> str:
-    p = cfg["task"]["params"]
-    return f"{cfg['task']['name']}|{_size(cfg)}|{p.get('quality', '')}"
+def env_key(cfg: Config) -> str:
+    return f"{cfg.task.name}|{_size(cfg)}|{_params(cfg).get('quality') or ''}"
 
 
-def update_key(cfg: dict[str, Any]) -> str:
-    return (f"{cfg['model']['name']}|{_family(cfg['task']['name'])}|{_size(cfg)}|"
-            f"{int(cfg['sac']['batch_size'])}|{cfg['sac']['critic_input']}")
+def update_key(cfg: Config) -> str:
+    return (f"{cfg.model.name}|{task_suite(cfg.task.name)}|{_size(cfg)}|"
+            f"{cfg.sac.batch_size}|{cfg.sac.critic_input}")
 
 
-def act_key(cfg: dict[str, Any]) -> str:
-    return f"{cfg['model']['name']}|{_family(cfg['task']['name'])}|{_size(cfg)}"
+def act_key(cfg: Config) -> str:
+    return f"{cfg.model.name}|{task_suite(cfg.task.name)}|{_size(cfg)}"
 
 
 def load_costs(path: Path = COSTS) -> dict[str, Any]:
@@ -80,9 +87,8 @@ def _lookup(table: dict[str, float], key: str, scale_fields: tuple[int, ...], sq
     return (best[1], False) if best else (None, False)
 
 
-def _ep_len(cfg: dict[str, Any]) -> int:
-    return int(cfg["task"]["params"].get("max_steps", EP_LEN_DEFAULT.get(
-        _family(cfg["task"]["name"]), 1000)))
+def _ep_len(cfg: Config) -> int:
+    return int(_params(cfg)["max_steps"])
 
 
 def unit_seconds(unit, machine: dict[str, Any]) -> tuple[float | None, bool]:
@@ -97,15 +103,13 @@ def unit_seconds(unit, machine: dict[str, Any]) -> tuple[float | None, bool]:
     if unit.kind == "eval":
         steps = len(unit.levels) * unit.episodes * ep
         return steps * (env + act / ACT_BATCH), e1 and e2
-    t = cfg["train"]
+    t = cfg.train
     upd, e3 = _lookup(machine.get("update", {}), update_key(cfg), (2, 3), 2)
     if upd is None:
         return None, False
-    steps = int(t["steps"])
-    n_upd = max(0, steps - int(t["learning_starts"])) // int(t["update_every"]) * int(
-        t["updates_per_round"])
-    n_val = max(1, steps // int(t["eval_every"])) * int(t["eval_episodes"]) * ep
-    collect = steps * (env + act)  # one forward pass per collected step
+    n_upd = max(0, t.steps - t.learning_starts) // t.update_every * t.updates_per_round
+    n_val = max(1, t.steps // t.eval_every) * t.eval_episodes * ep
+    collect = t.steps * (env + act)  # one forward pass per collected step
     return collect + n_upd * upd + n_val * (env + act / ACT_BATCH), e1 and e2 and e3
 
 
@@ -160,13 +164,11 @@ def estimate_plan(units: list, costs: dict[str, Any] | None = None) -> Estimate:
 
 # -- measuring (bench/cost.py) -------------------------------------------------------------
 
-def measure_env(cfg: dict[str, Any], steps: int = 30) -> float:
+def measure_env(cfg: Config, steps: int = 30) -> float:
     """Seconds of one env step (physics + render, random actions), the median of
     ``steps``."""
-    import numpy as np
 
-    from mmbench.tasks import make_env
-    env = make_env(cfg["task"], background=False)
+    env = make_env(cfg.task, background=False)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     times = []
@@ -181,65 +183,63 @@ def measure_env(cfg: dict[str, Any], steps: int = 30) -> float:
     return float(np.median(times))  # the median: steps differ (contacts, resets)
 
 
-def measure_agent(cfg: dict[str, Any], device: str = "cpu", updates: int = 3,
+def measure_agent(cfg: Config, device: str = "cpu", updates: int = 3,
                   acts: int = 10) -> dict[str, float]:
     """Seconds of one SAC update and of one batched acting pass for ``cfg``: the fastest
-    of a few after one warm-up (paper-scale CPU updates cost 0.3-1.3 s: few repeats; on a
+    of a few after one warm-up (paper-scale CPU updates are slow: few repeats; on a
     shared machine the fastest is the one least slowed by the other jobs). The replay is
     filled from the task's ``fast`` render preset where it has one: same shapes, and an
     update does not depend on how its frames were rendered."""
-    import copy
+    from mmbench.agent import build_agent, pick_device
+    from mmbench.resolve import override
 
-    import numpy as np
-    import torch
-
-    from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device
-    from mmbench.replay import FrameReplay
-    from mmbench.tasks import contract, make_env
-    cfg = copy.deepcopy(cfg)
-    if "quality" in cfg["task"]["params"]:
-        cfg["task"]["params"]["quality"] = "fast"
+    if "quality" in task_parameters(cfg.task.name):
+        cfg = override(cfg, {"task": {"params": {"quality": "fast"}}})
     dev = pick_device(device)
-    env = make_env(cfg["task"], background=False)
+    env = make_env(cfg.task, background=False)
+    try:
+        replay, obs = _filled_replay(env, cfg.sac.batch_size)
+        agent = build_agent(cfg, env, dev)
+        t_upd = _fastest(lambda: agent.update(batch_to_torch(replay.sample(
+            cfg.sac.batch_size), dev)), updates, dev)
+        o = {k: np.repeat(v[None], ACT_BATCH, 0) for k, v in obs.items()}
+        with torch.no_grad():
+            state = agent.model.initial_state()
+
+            def act() -> None:
+                feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, evaluate=True)
+                agent.actor.deterministic(feats).cpu()
+            t_act = _fastest(act, acts, dev)
+    finally:
+        env.close()
+    return {"update": t_upd, "act": t_act}
+
+
+def _filled_replay(env: Any, batch: int) -> tuple[FrameReplay, dict[str, np.ndarray]]:
+    """A replay holding a batch and a little more of random-action steps of ``env``, and
+    the last observation."""
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=0)
-    bs = int(cfg["sac"]["batch_size"])
-    replay = FrameReplay(2 * bs + 16, env.observation_space, int(env.action_space.shape[0]),
+    replay = FrameReplay(2 * batch + 16, env.observation_space, int(env.action_space.shape[0]),
                          contract(env).state_dim, rng)
     replay.start_episode(obs, info["state"])
-    for n in range(bs + 16):
+    for n in range(batch + 16):
         a = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
         obs, r, term, trunc, info = env.step(a)
         replay.add(a, r, term, obs, info["state"])
         if term or trunc:
             obs, info = env.reset(seed=n + 1)
             replay.start_episode(obs, info["state"])
-    agent = build_agent(cfg, env, dev)
+    return replay, obs
 
-    def sync() -> None:
+
+def _fastest(fn: Any, repeats: int, dev: torch.device) -> float:
+    """The fastest of ``repeats`` timed calls of ``fn`` after one warm-up call."""
+    def once() -> float:
+        t0 = time.perf_counter()
+        fn()
         if dev.type == "cuda":
             torch.cuda.synchronize()
-
-    agent.update(batch_to_torch(replay.sample(bs), dev))
-    sync()
-    times = []
-    for _ in range(updates):  # the fastest: the cost without the other jobs of a shared box
-        t0 = time.perf_counter()
-        agent.update(batch_to_torch(replay.sample(bs), dev))
-        sync()
-        times.append(time.perf_counter() - t0)
-    t_upd = min(times)
-    o = {k: np.repeat(v[None], ACT_BATCH, 0) for k, v in obs.items()}
-    with torch.no_grad():
-        state = agent.model.initial_state()
-        agent.model.act(obs_to_torch(o, dev), None, state, evaluate=True)
-        sync()
-        times = []
-        for _ in range(acts):
-            t0 = time.perf_counter()
-            feats, _ = agent.model.act(obs_to_torch(o, dev), None, state, evaluate=True)
-            agent.actor.deterministic(feats).cpu()
-            times.append(time.perf_counter() - t0)
-        t_act = min(times)
-    env.close()
-    return {"update": t_upd, "act": t_act}
+        return time.perf_counter() - t0
+    once()
+    return min(once() for _ in range(repeats))

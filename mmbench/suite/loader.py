@@ -31,14 +31,19 @@ from mmbench.config import (
     EPISODES_MAX,
     PERSIST_MAX,
     SEED_MAX,
+    Config,
     ConfigError,
     check_levels,
     check_seeds,
     deep_update,
-    resolve,
 )
+from mmbench.corruptions import CORRUPTIONS
+from mmbench.corruptions.registry import families_for
+from mmbench.models import MODELS
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
 from mmbench.registry import Registry, UnknownName
+from mmbench.resolve import resolve
+from mmbench.tasks import TASKS, task_modalities
 
 OVERRIDE_SECTIONS = ("task", "train", "sac", "model", "corruption")
 TOP_KEYS = ("include", "suite", "variants", "evaluate", *OVERRIDE_SECTIONS)
@@ -90,7 +95,7 @@ class EvalGrid:
 class Suite:
     name: str
     path: Path
-    runs: list[dict[str, Any]]
+    runs: list[Config]
     grids: list[EvalGrid]
     out: Path
     results: Path
@@ -197,21 +202,8 @@ def _checked(path: Path, fn: Any, *args: Any) -> Any:
         raise SuiteError(path, "", str(e)) from None
 
 
-def task_modalities(task: str) -> dict[str, str]:
-    """A task's modality kinds, from its class when it declares them (no env built)."""
-    from mmbench.tasks import TASKS, make_task
-    kinds = getattr(TASKS.get(task), "modality_kinds", None)
-    if isinstance(kinds, dict):
-        return dict(kinds)
-    env = make_task(task)
-    try:
-        return dict(env.get_wrapper_attr("modality_kinds"))
-    finally:
-        env.close()
-
-
 def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
-    from mmbench.corruptions import CORRUPTIONS
+    """One ``[evaluate]`` table: its values checked, then against each task's modalities."""
     if not isinstance(raw, dict):
         raise SuiteError(path, key, "must be a table")
     for k in raw:
@@ -240,37 +232,42 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     if any(mod != "any" for mod in modality) and mods != [1]:
         raise SuiteError(path, f"{key}.mods", f"{mods}: a named evaluate.modality is the "
                          "one modality corrupted; valid choices: [1]")
+    grid = EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality)
     for task in tasks:  # impossible combinations, before any work
-        kinds = task_modalities(task)
-        for mod in modality:
-            if mod != "any" and mod not in kinds:
-                raise SuiteError(path, f"{key}.modality", f"'{mod}' is not a modality of "
-                                 f"{task}; valid choices: any, {', '.join(kinds)}")
-            for f in ([] if mod == "any" or fams == "all" else fams):
-                if not CORRUPTIONS.get(f).applies_to(kinds[mod]):
-                    raise SuiteError(path, f"{key}.modality", f"'{f}' cannot corrupt '{mod}' "
-                                     f"({kinds[mod]}) of {task}")
-        for m in mods:
-            if m > len(kinds):
-                raise SuiteError(path, f"{key}.mods", f"{m} is more than the {len(kinds)} "
-                                 f"modalities of {task} ({', '.join(kinds)}); valid choices: "
-                                 f"{', '.join(str(i) for i in range(1, len(kinds) + 1))}")
-            if fams == "all":
-                continue
-            for f in fams:
-                fam = CORRUPTIONS.get(f)
-                cands = [k for k, kind in kinds.items() if fam.applies_to(kind)]
-                if m > len(cands):
-                    ok = [c for c in CORRUPTIONS.names()
-                          if sum(CORRUPTIONS.get(c).applies_to(x) for x in kinds.values()) >= m]
-                    raise SuiteError(path, f"{key}.corruptions", f"'{f}' at mods {m}: it can "
-                                     f"corrupt only {len(cands)} modality of {task} "
-                                     f"({', '.join(cands) or 'none'}); valid choices at mods "
-                                     f"{m}: {', '.join(ok)}")
-    return EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality)
+        _check_grid_on(path, key, grid, task)
+    return grid
 
 
-def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> dict[str, Any]:
+def _check_grid_on(path: Path, key: str, grid: EvalGrid, task: str) -> None:
+    """Refuse a grid cell that ``task`` cannot have: a modality it lacks, a family that
+    cannot corrupt the named modality, more modalities at once than it or the family has."""
+    kinds = task_modalities(task)
+    named = grid.corruptions != "all"
+    for mod in grid.modality:
+        if mod != "any" and mod not in kinds:
+            raise SuiteError(path, f"{key}.modality", f"'{mod}' is not a modality of "
+                             f"{task}; valid choices: any, {', '.join(kinds)}")
+        able = families_for(kinds, 1, None if mod == "any" else mod)
+        for f in (grid.corruptions if named and mod != "any" else []):
+            if f not in able:
+                raise SuiteError(path, f"{key}.modality", f"'{f}' cannot corrupt '{mod}' "
+                                 f"({kinds[mod]}) of {task}")
+    for m in grid.mods:
+        if m > len(kinds):
+            raise SuiteError(path, f"{key}.mods", f"{m} is more than the {len(kinds)} "
+                             f"modalities of {task} ({', '.join(kinds)}); valid choices: "
+                             f"{', '.join(str(i) for i in range(1, len(kinds) + 1))}")
+        able = families_for(kinds, m)
+        for f in (grid.corruptions if named else []):
+            if f not in able:
+                cands = CORRUPTIONS.get(f).candidates(kinds)
+                raise SuiteError(path, f"{key}.corruptions", f"'{f}' at mods {m}: it can "
+                                 f"corrupt only {len(cands)} modality of {task} "
+                                 f"({', '.join(cands) or 'none'}); valid choices at mods "
+                                 f"{m}: {', '.join(able)}")
+
+
+def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> Config:
     try:
         return resolve(*overrides)
     except (ValueError, UnknownName) as e:
@@ -279,10 +276,36 @@ def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> dict[str, Any
 
 def load_suite(path: Path | str) -> Suite:
     """Read, merge and check a suite; nothing is written and no run is started."""
-    from mmbench.models import MODELS
-    from mmbench.tasks import TASKS
     path = Path(path)
     spec, files = read_spec(path)
+    s = _suite_table(path, spec)
+    name = str(s.get("name", path.stem))
+    tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
+    models = _names(path, "suite.models", s["models"], MODELS)
+    _list(path, "suite.seeds", s.get("seeds", [0]), int)
+    seeds = _checked(path, check_seeds, "suite.seeds", s.get("seeds", [0]))
+    jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
+    runs = _runs(path, spec, tasks, models, seeds)
+    raw = spec.get("evaluate", {})
+    if isinstance(raw, list):
+        if not raw:
+            raise SuiteError(path, "evaluate", "empty list; give at least one [[evaluate]]")
+        grids = [_grid(path, f"evaluate[{i}]", g, tasks) for i, g in enumerate(raw)]
+    else:
+        grids = [_grid(path, "evaluate", raw, tasks)]
+    gpr, gpc = (_gpus(path, s, k, d) for k, d in (("gpus_per_run", 1.0),
+                                                  ("gpus_per_cell", 0.25)))
+    stack = s.get("stack_seeds", False)
+    if not isinstance(stack, bool):
+        raise SuiteError(path, "suite.stack_seeds", f"{stack!r}: valid choices: true, false")
+    return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
+                 Path(s.get("results", f"results/{name}")),
+                 Path(s.get("report", f"reports/{name}.md")), jobs,
+                 str(s.get("description", "")), gpr, gpc, files, stack)
+
+
+def _suite_table(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    """The ``[suite]`` table: known keys, the required ones, strings where strings go."""
     s = spec.get("suite", {})
     if not isinstance(s, dict):
         raise SuiteError(path, "suite", "must be a table")
@@ -293,12 +316,23 @@ def load_suite(path: Path | str) -> Suite:
     for k in ("tasks", "models"):
         if k not in s:
             raise SuiteError(path, f"suite.{k}", "missing; give a list of names")
-    name = str(s.get("name", path.stem))
-    tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
-    models = _names(path, "suite.models", s["models"], MODELS)
-    _list(path, "suite.seeds", s.get("seeds", [0]), int)
-    seeds = _checked(path, check_seeds, "suite.seeds", s.get("seeds", [0]))
-    jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
+    for k in ("out", "results", "report", "name", "description"):
+        if k in s and not isinstance(s[k], str):
+            raise SuiteError(path, f"suite.{k}", f"{s[k]!r} is not a string")
+    return s
+
+
+def _gpus(path: Path, s: dict[str, Any], key: str, default: float) -> float:
+    v = s.get(key, default)
+    if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v <= 1024:
+        raise SuiteError(path, f"suite.{key}", f"{v!r}: must be a finite number in (0, "
+                         "1024] (e.g. 0.25)")
+    return float(v)
+
+
+def _runs(path: Path, spec: dict[str, Any], tasks: list[str], models: list[str],
+          seeds: list[int]) -> list[Config]:
+    """Every (variant, task, model, seed) run config of the suite, resolved."""
     base = {k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}
     variants = spec.get("variants", [{"name": ""}])
     if not isinstance(variants, list) or not variants:
@@ -316,40 +350,22 @@ def load_suite(path: Path | str) -> Suite:
             if k not in OVERRIDE_SECTIONS:
                 raise SuiteError(path, f"variants[{i}].{k}", f"unknown key; valid choices: "
                                  f"name, models, {', '.join(OVERRIDE_SECTIONS)}")
-        vmodels = models
-        if "models" in var:  # a variant of some models only (e.g. trained with noise)
-            listed = _names(path, f"variants[{i}].models", var["models"], MODELS)
-            vmodels = [m for m in models if m in listed]
-            if not vmodels:
-                raise SuiteError(path, f"variants[{i}].models", f"none of {', '.join(listed)} "
-                                 f"is in suite.models; valid choices: {', '.join(models)}")
-        for task in tasks:
-            for model in vmodels:
-                for seed in seeds:
-                    where = f"variants[{i}]" if "variants" in spec else ""
-                    runs.append(_resolved(path, where, base, over, {
-                        "task": {"name": task}, "model": {"name": model}, "seed": seed,
-                        "variant": vname}))
-    raw = spec.get("evaluate", {})
-    if isinstance(raw, list):
-        if not raw:
-            raise SuiteError(path, "evaluate", "empty list; give at least one [[evaluate]]")
-        grids = [_grid(path, f"evaluate[{i}]", g, tasks) for i, g in enumerate(raw)]
-    else:
-        grids = [_grid(path, "evaluate", raw, tasks)]
-    gpr = s.get("gpus_per_run", 1.0)
-    gpc = s.get("gpus_per_cell", 0.25)
-    for k, v in (("gpus_per_run", gpr), ("gpus_per_cell", gpc)):
-        if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v <= 1024:
-            raise SuiteError(path, f"suite.{k}", f"{v!r}: must be a finite number in (0, "
-                             "1024] (e.g. 0.25)")
-    for k in ("out", "results", "report", "name", "description"):
-        if k in s and not isinstance(s[k], str):
-            raise SuiteError(path, f"suite.{k}", f"{s[k]!r} is not a string")
-    stack = s.get("stack_seeds", False)
-    if not isinstance(stack, bool):
-        raise SuiteError(path, "suite.stack_seeds", f"{stack!r}: valid choices: true, false")
-    return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
-                 Path(s.get("results", f"results/{name}")),
-                 Path(s.get("report", f"reports/{name}.md")), jobs,
-                 str(s.get("description", "")), float(gpr), float(gpc), files, stack)
+        where = f"variants[{i}]" if "variants" in spec else ""
+        runs += [_resolved(path, where, base, over, {
+            "task": {"name": task}, "model": {"name": model}, "seed": seed, "variant": vname})
+            for task in tasks for model in _variant_models(path, i, var, models)
+            for seed in seeds]
+    return runs
+
+
+def _variant_models(path: Path, i: int, var: dict[str, Any], models: list[str]) -> list[str]:
+    """The suite's models a variant trains (``models = [...]``: some only, e.g. trained
+    with noise)."""
+    if "models" not in var:
+        return models
+    listed = _names(path, f"variants[{i}].models", var["models"], MODELS)
+    vmodels = [m for m in models if m in listed]
+    if not vmodels:
+        raise SuiteError(path, f"variants[{i}].models", f"none of {', '.join(listed)} "
+                         f"is in suite.models; valid choices: {', '.join(models)}")
+    return vmodels

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mmbench.io import check_output, remove_dead_temporaries, temp_dir
-from mmbench.suite.loader import Suite, SuiteError, load_suite, task_modalities
+from mmbench.suite.loader import Suite, SuiteError, load_suite
 from mmbench.suite.units import (
     Claim,
     EvalUnit,
@@ -28,6 +28,7 @@ from mmbench.suite.units import (
     read_failure,
     run_dir_for,
 )
+from mmbench.tasks import task_modalities
 
 POLL_S = 1.0
 
@@ -41,15 +42,15 @@ class Plan:
 
 def plan_suite(suite: Suite) -> Plan:
     """Every unit of the suite, in a stable order; paths absolute (workers anywhere)."""
-    from mmbench.evaluate import families_for
+    from mmbench.corruptions.registry import families_for
     out, results = suite.out.absolute(), suite.results.absolute()
     train = [TrainUnit(cfg, run_dir_for(out, cfg)) for cfg in suite.runs]
     cells: dict[str, EvalUnit] = {}
     for i, g in enumerate(suite.grids):
         for t in train:
-            kinds = task_modalities(t.cfg["task"]["name"])
+            kinds = task_modalities(t.cfg.task.name)
             for m in g.mods:
-                fams = (families_for({"modalities": kinds}, m) if g.corruptions == "all"
+                fams = (list(families_for(kinds, m)) if g.corruptions == "all"
                         else g.corruptions)
                 for c in fams:
                     for k in g.persist:
@@ -132,10 +133,10 @@ def dry_run_text(path: Path) -> str:
     acc = account(plan)
     s = plan.suite
     lines = [f"suite {s.name} ({s.path}): {len(s.runs)} training runs "
-             f"({len({r['task']['name'] for r in s.runs})} task(s) x "
-             f"{len({r['model']['name'] for r in s.runs})} model(s) x "
-             f"{len({r['seed'] for r in s.runs})} seed(s) x "
-             f"{len({r['variant'] for r in s.runs})} variant(s)), "
+             f"({len({r.task.name for r in s.runs})} task(s) x "
+             f"{len({r.model.name for r in s.runs})} model(s) x "
+             f"{len({r.seed for r in s.runs})} seed(s) x "
+             f"{len({r.variant for r in s.runs})} variant(s)), "
              f"{len(plan.cells)} evaluation cells"]
     if s.description:
         lines.append(f"  {s.description}")

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from mmbench import __version__
-from mmbench.config import config_hash, refusal_of_another_config
+from mmbench.config import Config, config_hash, refusal_of_another_config, typed
 from mmbench.io import atomic_write_text, remove_dead_temporaries
 
 LOCKS = ".locks"
@@ -40,15 +40,15 @@ def _digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def run_dir_for(out: Path, cfg: dict[str, Any]) -> Path:
+def run_dir_for(out: Path, cfg: Config) -> Path:
     """The one place that places a suite's run folder: ``out/<variant>/<run id>``."""
     from mmbench.train import run_id
-    return Path(out) / (cfg.get("variant") or "") / run_id(cfg)
+    return Path(out) / cfg.variant / run_id(cfg)
 
 
 @dataclass
 class TrainUnit:
-    cfg: dict[str, Any]
+    cfg: Config
     run_dir: Path
     kind: str = "train"
 
@@ -99,7 +99,7 @@ class TrainUnit:
             return ""
         try:
             last = log.read_text().strip().splitlines()[-1].split(",")[0]
-            return f"step {int(last)}/{int(self.cfg['train']['steps'])}"
+            return f"step {int(last)}/{self.cfg.train.steps}"
         except (IndexError, ValueError):
             return ""
 
@@ -118,7 +118,7 @@ class TrainUnit:
         train(self.cfg, self.run_dir.parent, progress=False)
 
     def spec(self) -> dict[str, Any]:
-        return {"kind": "train", "cfg": self.cfg, "run_dir": str(self.run_dir)}
+        return {"kind": "train", "cfg": self.cfg.raw, "run_dir": str(self.run_dir)}
 
 
 @dataclass
@@ -133,7 +133,7 @@ class SeedGroup:
     @property
     def name(self) -> str:
         first = self.members[0].name.rsplit("__seed", 1)[0]
-        return f"{first}__seeds{'-'.join(str(m.cfg['seed']) for m in self.members)}"
+        return f"{first}__seeds{'-'.join(str(m.cfg.seed) for m in self.members)}"
 
     def done(self) -> bool:
         return all(m.done() for m in self.members)
@@ -143,7 +143,7 @@ class SeedGroup:
         todo = [m for m in self.members if not m.done()]
         for m in todo:
             m.prepare()
-        train_seeds(todo[0].cfg, [m.cfg["seed"] for m in todo], todo[0].run_dir.parent,
+        train_seeds(todo[0].cfg, [m.cfg.seed for m in todo], todo[0].run_dir.parent,
                     progress=False, stack=True)
 
     def spec(self) -> dict[str, Any]:
@@ -154,7 +154,7 @@ def group_seeds(units: list[TrainUnit]) -> list[TrainUnit | SeedGroup]:
     """Training units that differ only in their seed, as one ``SeedGroup`` each."""
     groups: dict[str, list[TrainUnit]] = {}
     for u in units:
-        groups.setdefault(config_hash({**u.cfg, "seed": 0}) + str(u.run_dir.parent),
+        groups.setdefault(config_hash(u.cfg.with_seed(0)) + str(u.run_dir.parent),
                           []).append(u)
     return [g[0] if len(g) == 1 else SeedGroup(g) for g in groups.values()]
 
@@ -208,8 +208,8 @@ class EvalUnit:
             from mmbench.corruptions import params_for
             from mmbench.tasks import task_suite
             cfg = self.run.cfg
-            self._params = params_for(task_suite(cfg["task"]["name"]), self.corruption,
-                                      cfg.get("corruption", {}))
+            self._params = params_for(task_suite(cfg.task.name), self.corruption,
+                                      dict(cfg.corruption))
         return self._params
 
     @property
@@ -264,9 +264,10 @@ class EvalUnit:
 def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit | SeedGroup:
     """Units travel to workers as plain dicts (picklable, readable in Ray's dashboard)."""
     if spec["kind"] == "train":
-        return TrainUnit(spec["cfg"], Path(spec["run_dir"]))
+        return TrainUnit(typed(spec["cfg"]), Path(spec["run_dir"]))
     if spec["kind"] == "train_seeds":
-        return SeedGroup([TrainUnit(m["cfg"], Path(m["run_dir"])) for m in spec["members"]])
+        return SeedGroup([TrainUnit(typed(m["cfg"]), Path(m["run_dir"]))
+                          for m in spec["members"]])
     s = dict(spec)
     run = unit_from_spec(s.pop("run"))
     s.pop("kind")

@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from mmbench.config import TaskConfig
 from mmbench.protocol import FRAME_STACK
 from mmbench.registry import Registry
 from mmbench.tasks import fetch, mujoco
@@ -35,13 +36,12 @@ def make_task(name: str, params: dict[str, Any] | None = None,
     return FrameStack(env, frame_stack)
 
 
-def make_env(task: Any, background: bool = True) -> gym.Env:
-    """A run's task from its config section (``Config.task`` or the ``task`` dict).
+def make_env(task: TaskConfig, background: bool = True) -> gym.Env:
+    """A run's task from its config section (``Config.task``).
 
     ``background=False`` tells tasks that segment their images not to: only ``texture``
     reads the mask, and on MuJoCo it costs a second render."""
-    get = task.get if isinstance(task, dict) else lambda k: getattr(task, k)
-    env = make_task(get("name"), get("params"), get("frame_stack"))
+    env = make_task(task.name, dict(task.params), task.frame_stack)
     if not background:
         env.unwrapped.set_background(False)
     return env
@@ -57,6 +57,19 @@ def task_parameters(name: str) -> dict[str, Any]:
     return {p.name: (None if p.default is inspect.Parameter.empty else p.default)
             for p in sig.parameters.values()
             if p.name not in _NOT_PARAMS and p.kind is p.POSITIONAL_OR_KEYWORD}
+
+
+def task_modalities(name: str) -> dict[str, str]:
+    """A task's ``{modality key: kind}``, from its class when it declares them (no env is
+    built), else from one built env (a task whose keys depend on its parameters)."""
+    kinds = getattr(TASKS.get(name), "modality_kinds", None)
+    if isinstance(kinds, dict) and kinds:
+        return dict(kinds)
+    env = make_task(name)
+    try:
+        return dict(env.get_wrapper_attr("modality_kinds"))
+    finally:
+        env.close()
 
 
 def task_suite(name: str) -> str:
@@ -93,4 +106,4 @@ def _register_with_gymnasium() -> None:
 _register_with_gymnasium()
 
 __all__ = ["FRAME_STACK", "TASKS", "MultiModalEnv", "TaskContract", "contract", "gymnasium_id",
-           "make_env", "make_task", "task_parameters", "task_suite"]
+           "make_env", "make_task", "task_modalities", "task_parameters", "task_suite"]

@@ -237,28 +237,8 @@ class FetchRGBDP(RenderedTask):
                  d0_floor: float = 0.05, max_steps: int = 50, segmentation: bool = True,
                  render_mode: str | None = None):
         spec = self.spec_
-        self.image_size = int(image_size)
-        self.quality = str(quality)
-        self.n_points = int(points)
-        if self.n_points < 1:
-            raise ValueError(f"points must be >= 1, got {points}")
-        if points_select not in POINTS_SELECT:
-            raise ValueError(f"points_select '{points_select}'; valid choices: "
-                             f"{', '.join(POINTS_SELECT)}")
-        self.points_select = points_select
-        self.crop = valid_box(crop if crop is not None else spec.crop)
-        dmin, dmax = (float(v) for v in (depth_range or spec.depth_range))
-        if not 0.0 <= dmin < dmax:
-            raise ValueError(f"depth_range must satisfy 0 <= min < max, got {[dmin, dmax]}")
-        self.depth_range = (dmin, dmax)
-        if reward not in REWARDS:
-            raise ValueError(f"reward '{reward}'; valid choices: {', '.join(REWARDS)}")
-        self.reward_kind = reward
-        if not float(d0_floor) > 0.0:
-            raise ValueError(f"d0_floor {d0_floor}: must be > 0 (metres; paper_text divides "
-                             "by max(d0, d0_floor))")
-        self.d0_floor = float(d0_floor)
-        self.max_steps = int(max_steps)
+        self._set_params(image_size, quality, points, points_select, crop, depth_range,
+                         reward, d0_floor, max_steps)
         self.segmentation = bool(segmentation)
         self.render_mode = render_mode
         self._env = _inner_class(spec)(reward_type="dense")
@@ -275,20 +255,11 @@ class FetchRGBDP(RenderedTask):
         self.task_params = {
             "env_id": spec.env_id, "image_size": self.image_size, "quality": self.quality,
             "points": self.n_points, "points_select": self.points_select,
-            "crop": self.crop.tolist(), "depth_range": [dmin, dmax], "reward": reward,
-            "d0_floor": self.d0_floor, "max_steps": self.max_steps, "camera": dict(CAMERA),
+            "crop": self.crop.tolist(), "depth_range": list(self.depth_range),
+            "reward": self.reward_kind, "d0_floor": self.d0_floor,
+            "max_steps": self.max_steps, "camera": dict(CAMERA),
         }
-        s, n = self.image_size, self.n_points
-        lo = np.concatenate([np.minimum(self.crop[0], 0.0), np.zeros(3)]).astype(np.float32)
-        hi = np.concatenate([np.maximum(self.crop[1], 0.0), np.ones(3)]).astype(np.float32)
-        self.observation_space = spaces.Dict({
-            "rgb": spaces.Box(0, 255, (3, s, s), np.uint8),
-            "depth": spaces.Box(0, 255, (1, s, s), np.uint8),
-            # xyz bounds include 0: padding rows are all zeros (see pointcloud.py); the
-            # points' own valid box is ``valid_bounds("points")``, the crop box
-            "points": spaces.Box(np.broadcast_to(lo, (n, 6)), np.broadcast_to(hi, (n, 6)),
-                                 dtype=np.float32),
-        })
+        self.observation_space = self._observation_space()
         self.action_space = self._env.action_space
         self.metadata = {"render_modes": ["rgb_array"],
                          "render_fps": int(round(1.0 / self._env.dt))}
@@ -298,6 +269,46 @@ class FetchRGBDP(RenderedTask):
         self._last_obs = None
         self._last_pixels: np.ndarray | None = None
         self._last_labels: np.ndarray | None = None
+
+    def _set_params(self, image_size: int, quality: str, points: int, points_select: str,
+                    crop: list | None, depth_range: list[float] | None, reward: str,
+                    d0_floor: float, max_steps: int) -> None:
+        """The task's parameters, each checked (one line naming it) before any render."""
+        self.image_size = int(image_size)
+        self.quality = str(quality)
+        self.n_points = int(points)
+        if self.n_points < 1:
+            raise ValueError(f"points must be >= 1, got {points}")
+        if points_select not in POINTS_SELECT:
+            raise ValueError(f"points_select '{points_select}'; valid choices: "
+                             f"{', '.join(POINTS_SELECT)}")
+        self.points_select = points_select
+        self.crop = valid_box(crop if crop is not None else self.spec_.crop)
+        dmin, dmax = (float(v) for v in (depth_range or self.spec_.depth_range))
+        if not 0.0 <= dmin < dmax:
+            raise ValueError(f"depth_range must satisfy 0 <= min < max, got {[dmin, dmax]}")
+        self.depth_range = (dmin, dmax)
+        if reward not in REWARDS:
+            raise ValueError(f"reward '{reward}'; valid choices: {', '.join(REWARDS)}")
+        self.reward_kind = reward
+        if not float(d0_floor) > 0.0:
+            raise ValueError(f"d0_floor {d0_floor}: must be > 0 (metres; paper_text divides "
+                             "by max(d0, d0_floor))")
+        self.d0_floor = float(d0_floor)
+        self.max_steps = int(max_steps)
+
+    def _observation_space(self) -> spaces.Dict:
+        s, n = self.image_size, self.n_points
+        lo = np.concatenate([np.minimum(self.crop[0], 0.0), np.zeros(3)]).astype(np.float32)
+        hi = np.concatenate([np.maximum(self.crop[1], 0.0), np.ones(3)]).astype(np.float32)
+        return spaces.Dict({
+            "rgb": spaces.Box(0, 255, (3, s, s), np.uint8),
+            "depth": spaces.Box(0, 255, (1, s, s), np.uint8),
+            # xyz bounds include 0: padding rows are all zeros (see pointcloud.py); the
+            # points' own valid box is ``valid_bounds("points")``, the crop box
+            "points": spaces.Box(np.broadcast_to(lo, (n, 6)), np.broadcast_to(hi, (n, 6)),
+                                 dtype=np.float32),
+        })
 
     def valid_bounds(self, key: str) -> tuple[np.ndarray, np.ndarray] | None:
         """The range a modality's real values lie in, where it is narrower than the

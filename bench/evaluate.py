@@ -15,8 +15,9 @@ times, in environment steps per second:
   freshly built agent (``build_agent(..., train=False)``, untrained) on ``batch``
   ``CorruptionWrapper`` envs side by side, ``episodes`` episodes, gaussian at level 0 and
   at ``--level``; envs built before the clock starts;
-- ``evaluate``: ``mmbench.evaluate.evaluate_run`` (the whole of ``mmbench evaluate`` for
-  one run: env and agent construction, checkpoint loading, both levels, the Parquet cell)
+- ``evaluate``: ``mmbench.evaluate.Evaluator`` on one cell (the whole of ``mmbench
+  evaluate`` for one run: env and agent construction, checkpoint loading, both levels,
+  the Parquet cell)
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
@@ -29,7 +30,7 @@ times, in environment steps per second:
   without the wrapper), and a what-if that changes code this bench does not own:
   ``what-if batch N`` (``run_episodes`` clean with ``--whatif-batch`` envs side by side:
   fewer forwards per step, but batch-size-dependent float rounding changes the returns),
-  and ``build N envs (s)``: seconds to construct the ``batch`` envs ``evaluate_run``
+  and ``build N envs (s)``: seconds to construct the ``batch`` envs the Evaluator
   builds per cell (a GL context each on MuJoCo and Fetch).
 
 Ratios are against ``raw`` of the same repeat set (medians of ``--repeats``); the first
@@ -42,6 +43,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,10 +51,11 @@ import numpy as np
 import torch
 
 from mmbench.agent import build_agent, episode_seed, obs_to_torch, run_episodes
-from mmbench.config import resolve
+from mmbench.config import Config
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
-from mmbench.evaluate import EnvPool, evaluate_run
+from mmbench.evaluate import Cell, EnvPool, Evaluator
+from mmbench.resolve import resolve
 from mmbench.tasks import make_env, task_suite
 
 FAMILY = "gaussian"
@@ -67,7 +70,7 @@ def task_params(task: str, size: int) -> dict[str, Any]:
     return params
 
 
-def config(task: str, size: int, model: str) -> dict[str, Any]:
+def config(task: str, size: int, model: str) -> Config:
     return resolve({"task": {"name": task, "params": task_params(task, size)},
                     "model": {"name": model}, "sac": {"batch_size": 16},
                     "train": {"device": "cpu", "steps": 300, "learning_starts": 100,
@@ -105,96 +108,130 @@ def forward_steps(agent, obs: dict[str, np.ndarray], forwards: int) -> int:
     return forwards * len(next(iter(obs.values())))
 
 
-def tiny_run(cfg: dict[str, Any], runs: Path) -> Path:
+def tiny_run(cfg: Config, runs: Path) -> Path:
     """A 300-step run of the task, trained once into ``runs`` (reused afterwards)."""
     from mmbench.train import train
     return train(cfg, runs, progress=False)
 
 
-def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
+@dataclass
+class Setup:
+    """What the timed loops of one task share, built before any clock starts."""
+
+    cfg: Config
+    run_dir: Path
+    n_envs: int
+    params: dict[str, Any]
+    masks: bool
+    raw_env: Any = None
+    clean: list = field(default_factory=list)
+    noisy: list = field(default_factory=list)
+    agent: Any = None
+    extra: list = field(default_factory=list)  # envs only the breakdown uses
+    pool: EnvPool = field(default_factory=EnvPool)
+
+    def wrapped(self, level: float, n: int | None = None) -> list:
+        return [CorruptionWrapper(make_env(self.cfg.task, self.masks), FAMILY, level, 1, 1,
+                                  self.params, seed=0) for _ in range(n or self.n_envs)]
+
+    def close(self) -> None:
+        self.pool.close()
+        for e in (self.raw_env, *self.clean, *self.noisy, *self.extra):
+            e.close()
+
+
+def setup(task: str, args: argparse.Namespace) -> Setup:
     cfg = config(task, args.size, args.model)
-    dev = torch.device("cpu")
-    params = params_for(task_suite(task), FAMILY, {})
-    masks = CORRUPTIONS.get(FAMILY).needs_background
-    run_dir = tiny_run(cfg, Path(args.runs) / task.replace("/", "-"))
-
-    raw_env = make_env(cfg["task"], masks)
-    n_envs = min(args.batch, args.episodes)
-
-    def wrapped(level: float) -> list:
-        return [CorruptionWrapper(make_env(cfg["task"], masks), FAMILY, level, 1, 1, params,
-                                  seed=0) for _ in range(n_envs)]
-
-    clean, noisy = wrapped(0.0), wrapped(args.level)
+    b = Setup(cfg, tiny_run(cfg, Path(args.runs) / task.replace("/", "-")),
+              min(args.batch, args.episodes), params_for(task_suite(task), FAMILY, {}),
+              CORRUPTIONS.get(FAMILY).needs_background)
+    b.raw_env = make_env(cfg.task, b.masks)
+    b.clean, b.noisy = b.wrapped(0.0), b.wrapped(args.level)
     torch.manual_seed(0)
-    agent = build_agent(cfg, clean[0], dev, train=False)
+    b.agent = build_agent(cfg, b.clean[0], torch.device("cpu"), train=False)
+    return b
 
-    def loop(fn, envs):
-        return lambda: sum(r["length"] for r in fn(agent, envs, args.episodes, 0))
 
-    pool = EnvPool()
+def loop(b: Setup, envs: list, episodes: int):
+    return lambda: sum(r["length"] for r in run_episodes(b.agent, envs, episodes, 0))
 
-    def full(levels, pooled=False):
-        def go() -> int:
-            with tempfile.TemporaryDirectory() as tmp:
-                df = evaluate_run(run_dir, FAMILY, 1, levels, args.episodes, results=Path(tmp),
-                                  device="cpu", batch=args.batch,
-                                  pool=pool if pooled else None)
-            return int(df["length"].sum())
-        return go
 
+def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False):
+    """One whole cell through the Evaluator, into a results folder thrown away."""
+    def go() -> int:
+        with tempfile.TemporaryDirectory() as tmp:
+            ev = Evaluator(b.run_dir, device="cpu", batch=args.batch, results=Path(tmp),
+                           pool=b.pool if pooled else None)
+            df = ev.evaluate(Cell(FAMILY, 1, tuple(levels), args.episodes))
+        return int(df["length"].sum())
+    return go
+
+
+def breakdown(b: Setup, args: argparse.Namespace, g: str) -> dict[str, Any]:
+    """The ``--breakdown`` rows: where the time of a step goes."""
+    one_clean, one_noisy = b.wrapped(0.0, 1)[0], b.wrapped(args.level, 1)[0]
+    bare = [make_env(b.cfg.task, b.masks) for _ in range(b.n_envs)]
+    b.extra += [one_clean, one_noisy, *bare]
+    first = [e.reset(seed=episode_seed(0, i))[0] for i, e in enumerate(b.clean)]
+    batch_obs = {k: np.stack([o[k] for o in first]) for k in first[0]}
+    # as many forwards as run_episodes makes: one per step of each batch of episodes
+    forwards = raw_steps(b.raw_env, 1) * -(-args.episodes // b.n_envs)
+    rows = {"wrapper clean": lambda: raw_steps(one_clean, args.episodes),
+            f"wrapper {g}": lambda: raw_steps(one_noisy, args.episodes),
+            "forward only": lambda: forward_steps(b.agent, batch_obs, forwards),
+            "run_episodes bare": loop(b, bare, args.episodes)}
+    if args.whatif_batch:
+        wide = b.wrapped(0.0, args.whatif_batch)
+        b.extra += wide
+        rows[f"what-if batch {args.whatif_batch}"] = loop(b, wide, args.whatif_episodes)
+    return rows
+
+
+def variants(b: Setup, args: argparse.Namespace) -> dict[str, Any]:
     g = f"g{args.level:g}"
-    variants = {"raw": lambda: raw_steps(raw_env, args.episodes),
-                "run_episodes clean": loop(run_episodes, clean),
-                f"run_episodes {g}": loop(run_episodes, noisy)}
+    out = {"raw": lambda: raw_steps(b.raw_env, args.episodes),
+           "run_episodes clean": loop(b, b.clean, args.episodes),
+           f"run_episodes {g}": loop(b, b.noisy, args.episodes)}
     if args.baseline:
-        variants["again clean"] = loop(run_episodes, clean)
-        variants[f"again {g}"] = loop(run_episodes, noisy)
+        out["again clean"] = loop(b, b.clean, args.episodes)
+        out[f"again {g}"] = loop(b, b.noisy, args.episodes)
     if args.breakdown:
-        one_clean, one_noisy = wrapped(0.0)[0], wrapped(args.level)[0]
-        bare = [make_env(cfg["task"], masks) for _ in range(n_envs)]
-        extra = [one_clean, one_noisy, *bare]
-        first = [e.reset(seed=episode_seed(0, i))[0] for i, e in enumerate(clean)]
-        batch_obs = {k: np.stack([o[k] for o in first]) for k in first[0]}
-        # as many forwards as run_episodes makes: one per step of each batch of episodes
-        forwards = raw_steps(raw_env, 1) * -(-args.episodes // n_envs)
+        out.update(breakdown(b, args, g))
+    out[f"evaluate 0+{args.level:g}"] = full(b, args, [0.0, args.level])
+    out["evaluate, pooled"] = full(b, args, [0.0, args.level], pooled=True)
+    return out
 
-        variants["wrapper clean"] = lambda: raw_steps(one_clean, args.episodes)
-        variants[f"wrapper {g}"] = lambda: raw_steps(one_noisy, args.episodes)
-        variants["forward only"] = lambda: forward_steps(agent, batch_obs, forwards)
-        variants["run_episodes bare"] = loop(run_episodes, bare)
-        if args.whatif_batch:
-            wide = [CorruptionWrapper(make_env(cfg["task"], masks), FAMILY, 0.0, 1, 1, params,
-                                      seed=0) for _ in range(args.whatif_batch)]
-            extra += wide
-            variants[f"what-if batch {args.whatif_batch}"] = (
-                lambda: sum(r["length"] for r in run_episodes(agent, wide,
-                                                              args.whatif_episodes, 0)))
-    variants[f"evaluate 0+{args.level:g}"] = full([0.0, args.level])
-    variants["evaluate, pooled"] = full([0.0, args.level], pooled=True)
 
-    rates: dict[str, list[float]] = {n: [] for n in variants}
+def time_build(b: Setup) -> float:
+    """Seconds to build the envs the Evaluator builds before its first step."""
+    t = time.perf_counter()
+    built = [make_env(b.cfg.task, b.masks) for _ in range(b.n_envs)]
+    dt = time.perf_counter() - t
+    for e in built:
+        e.close()
+    return dt
+
+
+def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
+    b = setup(task, args)
+    timed = variants(b, args)
+    rates: dict[str, list[float]] = {n: [] for n in timed}
     build: list[float] = []
     for i in range(args.repeats + 1):
-        for name, fn in variants.items():
+        for name, fn in timed.items():
             t = time.perf_counter()
             steps = fn()
             dt = time.perf_counter() - t
             if i:  # the first round warms up (allocator, lazy imports, GL contexts)
                 rates[name].append(steps / dt)
-        if args.breakdown:  # what evaluate_run builds before its first step
-            t = time.perf_counter()
-            built = [make_env(cfg["task"], masks) for _ in range(n_envs)]
+        if args.breakdown:
+            dt = time_build(b)
             if i:
-                build.append(time.perf_counter() - t)
-            for e in built:
-                e.close()
-    pool.close()
-    for e in (raw_env, *clean, *noisy, *(extra if args.breakdown else [])):
-        e.close()
+                build.append(dt)
+    b.close()
     out = {n: float(np.median(v)) for n, v in rates.items()}
     if build:
-        out[f"build {n_envs} envs (s)"] = float(np.median(build))
+        out[f"build {b.n_envs} envs (s)"] = float(np.median(build))
     return out
 
 

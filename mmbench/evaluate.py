@@ -18,10 +18,10 @@ from mmbench import results as schema
 from mmbench import store
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
-from mmbench.corruptions import CORRUPTIONS, params_for
+from mmbench.corruptions import CORRUPTIONS, make_bank, params_for, registry
 from mmbench.corruptions.schedule import ANY, CorruptionWrapper, target_candidates
 from mmbench.io import check_torch_file, load_json, load_torch
-from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS
+from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
 from mmbench.store import cell_name
 from mmbench.tasks import make_env, task_suite
 
@@ -38,7 +38,7 @@ def load_run(run_dir: Path) -> dict[str, Any]:
 
 def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
     """The run's ``best`` or ``final`` checkpoint; an unfinished run has neither."""
-    path = Path(run_dir) / f"checkpoint_{checkpoint}.pt"
+    path = Path(run_dir) / checkpoint_file(checkpoint)
     if not path.exists():
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
     return check_torch_file(path)
@@ -77,14 +77,14 @@ def families_for(meta: dict[str, Any], mods: int = 1) -> list[str]:
     """Every registered family that can corrupt ``mods`` modalities of the run's task at
     once (``--corruption all``: with ``--mods 2``, image-only families drop out on a task
     with one image modality)."""
-    return [e.name for e in CORRUPTIONS if len(e.obj.candidates(meta["modalities"])) >= mods]
+    return list(registry.families_for(meta["modalities"], mods))
 
 
 def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str, Any]):
-    """The hallucination bank, filled from a seeded warm-up rollout (model-independent)."""
-    if corruption != "hallucination":
+    """The bank of a family that replays clean observations, filled from a seeded warm-up
+    rollout (model-independent); None for the others."""
+    if not CORRUPTIONS.get(corruption).needs_bank:
         return None
-    from mmbench.corruptions import make_bank  # provided with the hallucination family
     return make_bank(make, eval_seed, params)
 
 

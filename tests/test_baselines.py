@@ -15,12 +15,12 @@ import pytest
 import torch
 
 from mmbench.agent import build_agent
-from mmbench.config import resolve
-from mmbench.evaluate import evaluate_run
+from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS, Batch, build_model, model_config
 from mmbench.models.amdf import AttentionGain, gain_weights
 from mmbench.models.curl import random_shift
 from mmbench.models.losses import bilinear_logits, dot_logits, info_nce, nt_xent
+from mmbench.resolve import resolve
 from mmbench.tasks import make_task
 from mmbench.train import train
 
@@ -348,7 +348,7 @@ def trained(tmp_path_factory):
 
 def rep_loss_of(run_dir: Path | None, cfg: dict, env, batch: Batch) -> float:
     """The representation loss on ``batch`` of a run's final networks (None: at init)."""
-    torch.manual_seed(int(cfg["seed"]))  # the trainer's initialisation
+    torch.manual_seed(cfg.seed)  # the trainer's initialisation
     agent = build_agent(cfg, env, torch.device("cpu"))
     if run_dir is not None:
         ckpt = torch.load(run_dir / "checkpoint_final.pt", weights_only=False)
@@ -380,8 +380,8 @@ def test_short_training_run_losses_finite_and_decreasing(trained, name, env):
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_short_run_evaluates_under_failure(trained, name, tmp_path):
-    df = evaluate_run(trained(name), corruption="failure", mods=1, levels=[0.0, 0.5],
-                      episodes=2, persist=1, checkpoint="final", results=tmp_path)
+    df = Evaluator(trained(name), checkpoint="final", results=tmp_path).evaluate(
+        Cell("failure", mods=1, levels=(0.0, 0.5), episodes=2, persist=1))
     assert len(df) == 4 and np.isfinite(df["return"]).all()
     assert set(df["level"]) == {0.0, 0.5}
     assert (df.loc[df["level"] == 0.5, "corrupted_rate"] > 0).all()

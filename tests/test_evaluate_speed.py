@@ -5,6 +5,7 @@ here (see bench/)."""
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +14,9 @@ import pytest
 import torch
 
 from mmbench.agent import build_agent
-from mmbench.config import resolve
 from mmbench.corruptions import params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.resolve import resolve
 from mmbench.tasks import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,8 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 def bench():
     spec = importlib.util.spec_from_file_location("bench_evaluate", ROOT / "bench" / "evaluate.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses resolve their annotations through it
     spec.loader.exec_module(mod)
-    return mod
+    yield mod
+    sys.modules.pop(spec.name, None)
 
 
 def _cfg(model: str = "metricmm") -> dict:
@@ -36,13 +39,13 @@ def _cfg(model: str = "metricmm") -> dict:
 
 def _envs(cfg: dict, level: float, n: int) -> list:
     params = params_for("pendulum", "gaussian", {})
-    return [CorruptionWrapper(make_env(cfg["task"], False), "gaussian", level, 1, 1, params,
+    return [CorruptionWrapper(make_env(cfg.task, False), "gaussian", level, 1, 1, params,
                               seed=0) for _ in range(n)]
 
 
 def test_raw_and_wrapper_loops_count_every_step(bench):
     cfg = _cfg()
-    raw = make_env(cfg["task"], False)
+    raw = make_env(cfg.task, False)
     assert bench.raw_steps(raw, 3) == 36
     assert bench.raw_steps(raw, 3) == 36  # re-usable: each episode reset from its seed
     (wrapped,) = _envs(cfg, 0.5, 1)
@@ -54,7 +57,7 @@ def test_raw_and_wrapper_loops_count_every_step(bench):
 
 def test_forward_only_counts_a_batch_of_steps_per_forward(bench):
     cfg = _cfg()
-    env = make_env(cfg["task"], False)
+    env = make_env(cfg.task, False)
     agent = build_agent(cfg, env, torch.device("cpu"), train=False)
     obs, _ = env.reset(seed=0)
     batch = {k: np.stack([v] * 4) for k, v in obs.items()}
@@ -66,8 +69,8 @@ def test_forward_only_counts_a_batch_of_steps_per_forward(bench):
 def test_the_bench_configs_resolve_for_each_task_it_names(bench):
     for task in ("pendulum-av", "mujoco/Hopper-v5", "fetch/Slide-v4"):
         cfg = bench.config(task, 32, "metricmm")
-        assert cfg["task"]["params"]["image_size"] == 32
-        assert cfg["train"]["threads"] == 1
+        assert cfg.task.params["image_size"] == 32
+        assert cfg.train.threads == 1
 
 
 # -- EnvPool: envs kept open across cells give the cells built fresh -------------------------
@@ -83,20 +86,20 @@ def tiny_run(tmp_path_factory):
                  tmp_path_factory.mktemp("runs"), progress=False)
 
 
-CELLS = [("gaussian", [0.0, 0.5]), ("patches", [0.75]), ("gaussian", [0.25])]
+CELLS = [("gaussian", (0.0, 0.5)), ("patches", (0.75,)), ("gaussian", (0.25,))]
 
 
 def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_path):
-    from mmbench.evaluate import EnvPool, evaluate_run
-    fresh = [evaluate_run(tiny_run, c, 1, lv, 3, results=tmp_path / "fresh", batch=2)
-             for c, lv in CELLS]
+    from mmbench.evaluate import Cell, EnvPool, Evaluator
+    fresh = [Evaluator(tiny_run, batch=2, results=tmp_path / "fresh").evaluate(
+        Cell(c, 1, lv, 3)) for c, lv in CELLS]
     with EnvPool() as pool:
-        pooled = [evaluate_run(tiny_run, c, 1, lv, 3, results=tmp_path / "pooled", batch=2,
-                               pool=pool) for c, lv in CELLS]
+        ev = Evaluator(tiny_run, batch=2, results=tmp_path / "pooled", pool=pool)
+        pooled = [ev.evaluate(Cell(c, 1, lv, 3)) for c, lv in CELLS]
         held = list(pool._envs)
         assert len(held) == 2  # built once, for the first cell
-        again = evaluate_run(tiny_run, "gaussian", 1, [0.5], 3, results=tmp_path / "again",
-                             batch=2, pool=pool)
+        again = Evaluator(tiny_run, batch=2, results=tmp_path / "again", pool=pool).evaluate(
+            Cell("gaussian", 1, (0.5,), 3))
         assert pool._envs == held
     assert pool._envs == []
     for a, b in zip(fresh, pooled, strict=True):
@@ -106,9 +109,10 @@ def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_p
 
 
 def test_the_pool_holds_one_task_at_a_time_and_grows_on_demand():
+    from mmbench.config import TaskConfig
     from mmbench.evaluate import EnvPool
-    a = {"name": "pendulum-av", "params": {"image_size": 24}, "frame_stack": 3}
-    b = {"name": "pendulum-av", "params": {"image_size": 20}, "frame_stack": 3}
+    a = TaskConfig(name="pendulum-av", params={"image_size": 24}, frame_stack=3)
+    b = TaskConfig(name="pendulum-av", params={"image_size": 20}, frame_stack=3)
     with EnvPool() as pool:
         two = pool.take(a, False, 2)
         assert pool.take(a, False, 1) == two[:1]
@@ -129,14 +133,15 @@ def test_an_error_mid_cell_drops_the_pooled_envs(tiny_run, tmp_path, monkeypatch
     with E.EnvPool() as pool:
         monkeypatch.setattr(E, "run_episodes", boom)
         with pytest.raises(RuntimeError, match="boom"):
-            E.evaluate_run(tiny_run, "gaussian", 1, [0.0], 2, results=tmp_path, pool=pool)
+            E.Evaluator(tiny_run, results=tmp_path, pool=pool).evaluate(
+                E.Cell("gaussian", 1, (0.0,), 2))
         assert pool._envs == []
 
 
 def test_pooled_mujoco_envs_give_the_cells_built_fresh(tmp_path):
     """What the pool is for: MuJoCo envs (a GL context each) reused across cells, texture
     (the segmentation render) between mask-free families, and Hopper's early ends."""
-    from mmbench.evaluate import EnvPool, evaluate_run
+    from mmbench.evaluate import Cell, EnvPool, Evaluator
     from mmbench.train import train
     cfg = resolve({"task": {"name": "mujoco/Hopper-v5",
                             "params": {"image_size": 24, "quality": "fast", "max_steps": 25}},
@@ -144,11 +149,12 @@ def test_pooled_mujoco_envs_give_the_cells_built_fresh(tmp_path):
                    "train": {"steps": 60, "learning_starts": 30, "eval_every": 60,
                              "eval_episodes": 1, "device": "cpu", "threads": 1}})
     run = train(cfg, tmp_path / "runs", progress=False)
-    cells = [("gaussian", [0.5]), ("failure", [0.5]), ("texture", [1.0]), ("gaussian", [0.0, 0.5])]
-    fresh = [evaluate_run(run, c, 1, lv, 3, 1, "final", tmp_path / "f", batch=2)
-             for c, lv in cells]
+    cells = [Cell("gaussian", 1, (0.5,), 3), Cell("failure", 1, (0.5,), 3),
+             Cell("texture", 1, (1.0,), 3), Cell("gaussian", 1, (0.0, 0.5), 3)]
+    fresh = [Evaluator(run, "final", batch=2, results=tmp_path / "f").evaluate(c)
+             for c in cells]
     with EnvPool() as pool:
-        pooled = [evaluate_run(run, c, 1, lv, 3, 1, "final", tmp_path / "p", batch=2,
-                               pool=pool) for c, lv in cells]
+        ev = Evaluator(run, "final", batch=2, results=tmp_path / "p", pool=pool)
+        pooled = [ev.evaluate(c) for c in cells]
     for a, b in zip(fresh, pooled, strict=True):
         pd.testing.assert_frame_equal(a, b)

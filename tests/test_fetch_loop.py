@@ -17,12 +17,12 @@ from typer.testing import CliRunner
 
 from mmbench.agent import batch_to_torch, build_agent
 from mmbench.cli import app
-from mmbench.config import resolve
 from mmbench.corruptions import CORRUPTIONS, Context, CorruptionWrapper, params_for
-from mmbench.evaluate import evaluate_run
+from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS
 from mmbench.models.encoders import ENCODERS, SetTransformerEncoder, make_encoder
 from mmbench.replay import FrameReplay
+from mmbench.resolve import resolve
 from mmbench.store import read_results
 from mmbench.tasks import make_env, make_task
 from mmbench.tasks.pointcloud import valid_rows
@@ -114,7 +114,7 @@ def test_replay_stores_points_in_float16_and_bounded():
 @pytest.fixture(scope="module")
 def filled():
     cfg = _cfg()
-    env = make_env(cfg["task"])
+    env = make_env(cfg.task)
     rb = FrameReplay(40, env.observation_space, 4, env.unwrapped.state_dim,
                      np.random.default_rng(0))
     _fill(env, rb, 12)
@@ -197,8 +197,8 @@ def test_tiny_metricmm_run_then_mods2_evaluation(run_dir, tmp_path):
     assert run_dir.name == run_id(_cfg())
     meta = json.loads((run_dir / "config.json").read_text())
     assert meta["modalities"] == {"rgb": "rgb", "depth": "depth", "points": "points"}
-    df = evaluate_run(run_dir, "gaussian", 2, [0.0, 1.0], 2, checkpoint="final",
-                      results=tmp_path / "res")
+    df = Evaluator(run_dir, "final", results=tmp_path / "res").evaluate(
+        Cell("gaussian", mods=2, levels=(0.0, 1.0), episodes=2))
     assert len(df) == 4 and (df["modality"] == "any").all()
     hit = df[df.level == 1.0]["corrupted_steps"].map(json.loads)
     assert all(sum(c.values()) == 2 * 12 for c in hit)  # two modalities every step but the first

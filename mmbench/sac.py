@@ -1,9 +1,11 @@
 """Soft Actor-Critic on top of a fusion model, trained end to end (the paper's table).
 
-One update (``sac_update``) is four steps: the critic step (TD loss), the actor step
-(policy loss), the temperature step, and the Polyak update of the targets. The losses are
-*stages*, methods that are pure functions of one agent's parameters, so the same code
-updates one agent or, vmapped, a stack of seeds (``mmbench.seedstack``).
+``SACLearner.update`` is the update, written once: the representation, then
+``critic_step`` (TD loss), ``actor_step`` (policy loss against the updated critics),
+``temperature_step`` and ``soft_update_targets`` (Polyak), each returning its metrics. The
+losses they minimise are methods of ``SAC`` that are pure functions of one agent's
+parameters, so a stack of seeds (``mmbench.seedstack.SeedStack``) runs the same steps on
+the same losses, vmapped over its seeds with ``torch.func``.
 Where the encoders learn is chosen once, by ``sac.critic_input``:
 
 * ``"state"`` (the authors' asymmetric protocol): critics see the true state; the
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
+from abc import ABC, abstractmethod
 from contextlib import nullcontext
 from functools import partial
 from typing import Any
@@ -34,10 +37,9 @@ from mmbench.models.encoders import mlp
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 #: ``train.adam``: how Adam's arithmetic runs. ``fused`` (the default) is one vectorised
-#: kernel per tensor on CPU and one per step on CUDA, ~2x faster Adam than ``foreach``
-#: (the runs before 2026-12-17 and the pinned tiny runs), which loops over the tensors on
-#: CPU (torch has no multi-tensor CPU kernels); the two agree to float rounding, not bit
-#: for bit.
+#: kernel per tensor on CPU and one per step on CUDA; ``foreach`` (the older runs and the
+#: pinned tiny runs) loops over the tensors on CPU (torch has no multi-tensor CPU
+#: kernels). The two agree to float rounding, not bit for bit.
 ADAM_IMPLS: dict[str, dict[str, bool]] = {"foreach": {"foreach": True},
                                           "fused": {"foreach": False, "fused": True}}
 
@@ -84,15 +86,140 @@ class TwinQ(nn.Module):
         return self.q1(xa).squeeze(-1), self.q2(xa).squeeze(-1)
 
 
-class SAC(nn.Module):
+#: one step's metrics: detached tensors, read by the trainer once per episode
+Metrics = dict[str, torch.Tensor]
+
+
+class SACLearner(ABC):
+    """What the SAC update runs on: one agent (``SAC``) or a stack of seeds
+    (``mmbench.seedstack.SeedStack``). The update and its four steps are written here once;
+    a learner supplies the losses (a stack's have a leading seed axis, summed before
+    ``backward`` so that each seed's gradient is its own loss's), its optimisers and its
+    critic parameters."""
+
+    cfg: SACConfig
+    #: True: the encoders learn through the critic (TD loss + representation loss);
+    #: False: the critic sees the true state and the encoders learn with the actor
+    encoders_in_critic: bool
+    opt_actor: torch.optim.Optimizer
+    opt_critic: torch.optim.Optimizer
+    opt_model: torch.optim.Optimizer
+    opt_alpha: torch.optim.Optimizer
+
+    def update(self, batch: Batch) -> Metrics:
+        """One SAC update of the model, critics, actor and temperature. Both noises are
+        drawn before any step, in the order a lone run draws them."""
+        rep = self.represent(batch)
+        shape = tuple(batch.action.shape[-2:])
+        eps_next, eps_pi = self.noise(shape), self.noise(shape)
+        critic = self.critic_step(batch, rep, eps_next)
+        actor, logp = self.actor_step(batch, rep, eps_pi)
+        temperature = self.temperature_step(logp)
+        targets = self.soft_update_targets()
+        self.after_update()
+        return {**critic, **actor, **temperature, **representation_metrics(rep), **targets}
+
+    def critic_step(self, batch: Batch, rep: RepOut, eps_next: torch.Tensor) -> Metrics:
+        """The TD step of the critics, and of the encoders where they learn through it."""
+        total, critic_loss = self.critic_loss(batch, rep, eps_next)
+        self.opt_critic.zero_grad(set_to_none=True)
+        self.opt_model.zero_grad(set_to_none=True)
+        total.sum().backward()
+        self.opt_critic.step()
+        if self.encoders_in_critic:
+            self.opt_model.step()
+            self.opt_model.zero_grad(set_to_none=True)
+        return {"critic_loss": critic_loss}
+
+    def actor_step(self, batch: Batch, rep: RepOut,
+                   eps_pi: torch.Tensor) -> tuple[Metrics, torch.Tensor]:
+        """The policy step against the updated critics (frozen for it), and the encoders'
+        step where they learn here; also the log-probabilities the temperature step needs."""
+        critic = self.critic_parameters()
+        for p in critic:
+            p.requires_grad_(False)
+        total, actor_loss, logp = self.actor_loss(batch, rep, eps_pi)
+        for p in critic:
+            p.requires_grad_(True)
+        self.opt_actor.zero_grad(set_to_none=True)
+        total.sum().backward()
+        if not self.encoders_in_critic:  # the encoders learn here: policy + representation
+            self.opt_model.step()
+        self.opt_actor.step()
+        return {"actor_loss": actor_loss}, logp
+
+    def temperature_step(self, logp: torch.Tensor) -> Metrics:
+        """The temperature's step towards the target entropy; logs the temperature that
+        this update's losses used."""
+        alpha_loss, alpha = self.alpha_loss(logp)
+        self.opt_alpha.zero_grad(set_to_none=True)
+        alpha_loss.sum().backward()
+        self.opt_alpha.step()
+        return {"alpha": alpha}
+
+    @torch.no_grad()
+    def soft_update_targets(self) -> Metrics:
+        """The Polyak step of the target critics towards the critics (no metrics)."""
+        for p, tp in zip(self.critic_parameters(), self.target_parameters(), strict=True):
+            tp.lerp_(p, self.cfg.tau)
+        return {}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """The optimisers by the names a checkpoint keeps them under."""
+        return {"actor": self.opt_actor, "critic": self.opt_critic, "model": self.opt_model,
+                "alpha": self.opt_alpha}
+
+    # -- what a learner supplies: the losses, pure functions of one agent's parameters ----
+    @abstractmethod
+    def represent(self, batch: Batch) -> RepOut:
+        """The model's features at t and t+1 and its representation loss."""
+
+    @abstractmethod
+    def noise(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """Standard normal policy noise from the run's generator."""
+
+    @abstractmethod
+    def critic_loss(self, batch: Batch, rep: RepOut,
+                    eps_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the critic step minimises, and the TD loss to log."""
+
+    @abstractmethod
+    def actor_loss(self, batch: Batch, rep: RepOut,
+                   eps_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """What the actor step minimises, the policy loss to log, the log-probabilities."""
+
+    @abstractmethod
+    def alpha_loss(self, logp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the temperature step minimises, and the temperature before it."""
+
+    @abstractmethod
+    def after_update(self) -> None:
+        """The model's hook after each update (e.g. momentum encoders)."""
+
+    @abstractmethod
+    def critic_parameters(self) -> list[torch.Tensor]:
+        """The critics' parameters, in the order of ``target_parameters``."""
+
+    @abstractmethod
+    def target_parameters(self) -> list[torch.Tensor]:
+        """The target critics' parameters."""
+
+
+def representation_metrics(rep: RepOut) -> Metrics:
+    """The model's representation loss and its own terms, for the log."""
+    return {"rep_loss": rep.loss.detach(), **{k: torch.as_tensor(v) for k, v in rep.logs.items()}}
+
+
+class SAC(SACLearner, nn.Module):
+    """One agent: the fusion model, actor, twin critics, their targets and the temperature,
+    each with its optimiser; ``update`` (``SACLearner``) trains them on one batch."""
+
     def __init__(self, model: FusionModel, action_space, cfg: SACConfig, model_lr: float,
                  device: torch.device, *, bf16: bool = False, adam: str = "fused",
                  compile: bool = False, train: bool = True):
         super().__init__()
         self.model = model
         self.cfg = cfg
-        #: True: the encoders learn through the critic (TD loss + representation loss);
-        #: False: the critic sees the true state and the encoders learn with the actor
         self.encoders_in_critic = cfg.critic_input == "latent"
         a_dim = int(action_space.shape[0])
         self.actor = Actor(model.feature_dim, action_space.low, action_space.high,
@@ -107,7 +234,7 @@ class SAC(nn.Module):
         self.rng: torch.Generator | None = None  # ``set_rng``: the run's generator
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
                          else nullcontext())
-        if not train:  # evaluation: no optimisers (their first use imports torch._dynamo, ~6 s)
+        if not train:  # evaluation: no optimisers (their first use imports torch._dynamo)
             return
         if compile:  # in place: the state_dict keys (checkpoints) stay as they are
             for m in (*model.encoders.values(), self.actor, self.critic, self.critic_target):
@@ -124,38 +251,24 @@ class SAC(nn.Module):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One SAC update of the model, critics, actor and temperature."""
-        return sac_update(self, batch)
-
-    # -- what ``sac_update`` asks of its learner (one agent here; a ``SeedStack`` vmaps
-    # -- the same stages over a stack of seeds) ---------------------------------------
-    def stage(self, name: str, *args: Any) -> Any:
-        """Runs one stage of the update (a method of this class) on this agent."""
-        return getattr(self, name)(*args)
-
-    def forward(self, name: str, *args: Any) -> Any:  # what ``functional_call`` calls
-        return self.stage(name, *args)
+    def set_rng(self, rng: torch.Generator | None) -> None:
+        """The run's torch generator: policy noise, and the model's own draws (CURL)."""
+        self.rng = self.model.rng = rng
 
     def noise(self, shape: tuple[int, ...]) -> torch.Tensor:
         """Standard normal policy noise from the run's generator (the global one if unset)."""
         return torch.randn(shape, generator=self.rng, device=self.device)
 
-    def set_rng(self, rng: torch.Generator | None) -> None:
-        """The run's torch generator: policy noise, and the model's own draws (CURL)."""
-        self.rng = self.model.rng = rng
+    def critic_parameters(self) -> list[torch.Tensor]:
+        return list(self.critic.parameters())
 
-    def group(self, name: str) -> list[torch.Tensor]:
-        """The parameters of ``model``, ``actor``, ``critic``, ``critic_target`` or
-        ``log_alpha``, in the order their optimiser holds them."""
-        if name == "log_alpha":
-            return [self.log_alpha]
-        return list(getattr(self, name).parameters())
+    def target_parameters(self) -> list[torch.Tensor]:
+        return list(self.critic_target.parameters())
 
     def after_update(self) -> None:
         self.model.after_update()
 
-    # -- the stages: pure functions of one agent's parameters and their inputs -------------
+    # -- the losses: pure functions of this agent's parameters (a stack vmaps them) ------
     def represent(self, batch: Batch) -> RepOut:
         with self.autocast:
             return self.model.representation(batch)
@@ -167,13 +280,13 @@ class SAC(nn.Module):
         return batch.state, batch.next_state
 
     def critic_loss(self, batch: Batch, rep: RepOut,
-                    eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The TD loss against the target critics (plus the representation loss where the
-        encoders learn through the critic): what to minimise, and the TD loss to log."""
+                    eps_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The TD loss against the target critics, plus the representation loss where the
+        encoders learn through the critic."""
         x, x_next = self.critic_inputs(batch, rep)
         alpha = self.alpha.detach()
         with torch.no_grad():
-            next_a, next_logp = self.actor.sample(rep.next_features.float().detach(), eps)
+            next_a, next_logp = self.actor.sample(rep.next_features.float().detach(), eps_next)
             tq1, tq2 = self.critic_target(x_next, next_a)
             target = batch.reward + self.cfg.gamma * (1 - batch.done) * (
                 torch.min(tq1, tq2) - alpha * next_logp)
@@ -182,21 +295,25 @@ class SAC(nn.Module):
         total = critic_loss + rep.loss if self.encoders_in_critic else critic_loss
         return total, critic_loss.detach()
 
-    def actor_loss(self, batch: Batch, rep: RepOut, eps: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The policy loss against the critics (plus the representation loss where the
-        encoders learn here): what to minimise, the loss, log-probabilities and alpha."""
+    def actor_loss(self, batch: Batch, rep: RepOut,
+                   eps_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The policy loss against the critics, plus the representation loss where the
+        encoders learn here (the actor sees detached features where they learn in the
+        critic)."""
         feats = rep.features.float()
         alpha = self.alpha.detach()
-        a_pi, logp = self.actor.sample(feats.detach() if self.encoders_in_critic else feats, eps)
+        a_pi, logp = self.actor.sample(feats.detach() if self.encoders_in_critic else feats,
+                                       eps_pi)
         x_pi = feats.detach() if self.encoders_in_critic else batch.state
         pq1, pq2 = self.critic(x_pi, a_pi)
         actor_loss = (alpha * logp - torch.min(pq1, pq2)).mean()
         total = actor_loss if self.encoders_in_critic else actor_loss + rep.loss
-        return total, actor_loss.detach(), logp.detach(), alpha
+        return total, actor_loss.detach(), logp.detach()
 
-    def alpha_loss(self, logp: torch.Tensor) -> torch.Tensor:
-        return -(self.log_alpha * (logp + self.target_entropy)).mean()
+    def alpha_loss(self, logp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return -(self.log_alpha * (logp + self.target_entropy)).mean(), self.alpha.detach()
 
+    # -- acting --------------------------------------------------------------------------
     @torch.no_grad()
     def explore(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
                 state: Any, eps: torch.Tensor) -> tuple[torch.Tensor, Any]:
@@ -204,50 +321,9 @@ class SAC(nn.Module):
         feats, state = self.model.act(obs, prev_action, state, evaluate=False)
         return self.actor.sample(feats, eps)[0], state
 
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"actor": self.opt_actor, "critic": self.opt_critic, "model": self.opt_model,
-                "alpha": self.opt_alpha}
-
-
-def sac_update(learner: Any, batch: Batch) -> dict[str, torch.Tensor]:
-    """The update, written once for one agent (``SAC``) and for a stack of seeds
-    (``mmbench.seedstack.SeedStack``): the critic step, the actor step against the updated
-    (frozen) critics, the temperature step, then the Polyak update of the targets. Losses
-    are per agent (a stack's have a leading seed axis) and summed before ``backward``, so
-    each agent's gradient is its own loss's."""
-    opt = learner.optimizers()
-    rep = learner.stage("represent", batch)
-    shape = tuple(batch.action.shape[-2:])
-    eps_next, eps_pi = learner.noise(shape), learner.noise(shape)
-
-    total, critic_loss = learner.stage("critic_loss", batch, rep, eps_next)
-    opt["critic"].zero_grad(set_to_none=True)
-    opt["model"].zero_grad(set_to_none=True)
-    total.sum().backward()
-    opt["critic"].step()
-    if learner.encoders_in_critic:
-        opt["model"].step()
-        opt["model"].zero_grad(set_to_none=True)
-
-    for p in learner.group("critic"):
-        p.requires_grad_(False)
-    total, actor_loss, logp, alpha = learner.stage("actor_loss", batch, rep, eps_pi)
-    for p in learner.group("critic"):
-        p.requires_grad_(True)
-    opt["actor"].zero_grad(set_to_none=True)
-    total.sum().backward()
-    if not learner.encoders_in_critic:  # the encoders learn here: policy + representation
-        opt["model"].step()
-    opt["actor"].step()
-
-    alpha_loss = learner.stage("alpha_loss", logp)
-    opt["alpha"].zero_grad(set_to_none=True)
-    alpha_loss.sum().backward()
-    opt["alpha"].step()
-
-    with torch.no_grad():
-        for p, tp in zip(learner.group("critic"), learner.group("critic_target"), strict=True):
-            tp.lerp_(p, learner.cfg.tau)
-    learner.after_update()
-    return {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha": alpha,
-            "rep_loss": rep.loss.detach(), **{k: torch.as_tensor(v) for k, v in rep.logs.items()}}
+    def stage(self, name: str, *args: Any) -> tuple[torch.Tensor, Any]:
+        """The old spelling of ``explore`` (``stage("explore", ...)``), kept until
+        ``Trainer.act`` calls ``explore``; nothing else is reachable by name."""
+        if name != "explore":
+            raise AttributeError(f"SAC.stage('{name}'): call the method itself")
+        return self.explore(*args)

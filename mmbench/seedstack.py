@@ -1,11 +1,12 @@
 """Several seeds of one config trained in one process, their networks batched.
 
 ``SeedStack`` holds N agents (one per seed, built as each would be alone) as one: every
-parameter, buffer and Adam moment is stacked on a leading seed axis, and each stage of the
-SAC update (``sac.sac_update``, the one copy of the update) runs once for all seeds with
-``torch.func.vmap`` over ``functional_call``. Each seed keeps its own generator (policy
-noise drawn outside the vmap in the order a lone run draws it), so seed k in a stack
-follows the run it would be alone, to float rounding of the batched kernels.
+parameter, buffer and Adam moment is stacked on a leading seed axis. It is a
+``sac.SACLearner``: the update and its steps are the lone agent's (one copy of the update),
+and each loss is ``SAC``'s own method run once for all seeds with ``torch.func.vmap`` over
+``functional_call``. Each seed keeps its own generator (policy noise drawn outside the vmap
+in the order a lone run draws it), so seed k in a stack follows the run it would be alone,
+to float rounding of the batched kernels.
 
 ``train_seeds`` steps one ``Trainer`` per seed in lock-step (each its own env, replay,
 generators, log, checkpoints and run folder, the files those of a lone run) and lets the
@@ -20,12 +21,14 @@ import copy
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
+from torch import nn
 from torch.func import functional_call, vmap
 from torch.utils._pytree import tree_flatten, tree_unflatten
 
@@ -33,13 +36,15 @@ from mmbench.agent import batch_to_torch
 from mmbench.config import Config, as_config
 from mmbench.io import folder_lock
 from mmbench.models import MODELS
-from mmbench.models.base import Batch, FusionModel
+from mmbench.models.base import Batch, FusionModel, RepOut
 from mmbench.models.encoders import CNNEncoder
 from mmbench.progress import progress_bar
-from mmbench.sac import SAC, sac_update
+from mmbench.sac import SAC, SACLearner
 from mmbench.train import Trainer, merge_batches, run_id, run_status
 
 __all__ = ["SeedStack", "can_stack", "train_seeds"]
+
+T = TypeVar("T")
 
 
 def can_stack(cfg: Config) -> str | None:
@@ -52,77 +57,101 @@ def can_stack(cfg: Config) -> str | None:
     if cfg.train.envs != 1:
         return "train.envs > 1 (copies step out of lock-step with the other seeds)"
     if cfg.train.compile:
-        return "train.compile (torch.compile of vmapped stages is not supported)"
+        return "train.compile (torch.compile of vmapped losses is not supported)"
     return None
 
 
-class SeedStack:
-    """N agents of one config as one learner for ``sac_update`` (see the module doc)."""
+class SeedStack(SACLearner):
+    """N agents of one config as one ``SACLearner`` (see the module doc): its losses are
+    ``SAC``'s, vmapped over the seeds, so a batch and the metrics of ``update`` have a
+    leading seed axis."""
 
     def __init__(self, agents: list[SAC]):
         self.agents = agents
         first = agents[0]
         self.cfg, self.device = first.cfg, first.device
         self.encoders_in_critic = first.encoders_in_critic
-        # the template whose forward the stages call; its own tensors are never read
-        self.template = copy.deepcopy(first)
+        # the agent whose methods run on each seed's tensors; its own are never read
+        template = copy.deepcopy(first)
         for name in ("opt_actor", "opt_critic", "opt_model", "opt_alpha"):
-            self.template.__dict__.pop(name, None)
-        for m in self.template.modules():
+            template.__dict__.pop(name, None)
+        for m in template.modules():
             if isinstance(m, CNNEncoder):  # vmap cannot ask for a memory format
                 m.channels_last = False
+        self.template = _Method(template)
         self.params = {n: torch.stack([dict(a.named_parameters())[n].detach()
                                        for a in agents]).requires_grad_(p.requires_grad)
                        for n, p in first.named_parameters()}
         self.buffers = {n: torch.stack([dict(a.named_buffers())[n] for a in agents])
                         for n, _ in first.named_buffers()}
-        names = {id(p): n for n, p in first.named_parameters()}
-        self._opts: dict[str, torch.optim.Optimizer] = {}
-        for key, opt in first.optimizers().items():  # the same optimisers, on the stacks
-            stacked = [self.params[names[id(p)]] for p in opt.param_groups[0]["params"]]
-            self._opts[key] = type(opt)(stacked, **opt.defaults)
-            self._opts[key].load_state_dict(_stack_states([a.optimizers()[key].state_dict()
-                                                           for a in agents]))
+        self._names = {id(p): n for n, p in first.named_parameters()}
+        # the same optimisers, on the stacks
+        self.opt_actor = self._stacked_optimizer([a.opt_actor for a in agents])
+        self.opt_critic = self._stacked_optimizer([a.opt_critic for a in agents])
+        self.opt_model = self._stacked_optimizer([a.opt_model for a in agents])
+        self.opt_alpha = self._stacked_optimizer([a.opt_alpha for a in agents])
 
-    # -- what ``sac_update`` asks of its learner ----------------------------------------
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One SAC update of every seed; ``batch`` has a leading seed axis, and so do the
-        returned metrics."""
-        return sac_update(self, batch)
+    def _stacked_optimizer(self, opts: list[torch.optim.Optimizer]) -> torch.optim.Optimizer:
+        """One optimiser of the agents' same parameters, on their stacks, its state theirs."""
+        stacked = [self.params[self._names[id(p)]] for p in opts[0].param_groups[0]["params"]]
+        opt = type(opts[0])(stacked, **opts[0].defaults)
+        opt.load_state_dict(_stack_states([o.state_dict() for o in opts]))
+        return opt
 
-    def stage(self, name: str, *args: Any, seeds: list[int] | None = None) -> Any:
-        """One stage of the update for every seed (or those in ``seeds``) at once."""
-        params, buffers = self.params, self.buffers
-        if seeds is not None:
-            params = {n: v[seeds] for n, v in params.items()}
-            buffers = {n: v[seeds] for n, v in buffers.items()}
+    # -- the losses: one agent's, for every seed at once ----------------------------------
+    def represent(self, batch: Batch) -> RepOut:
+        return self.for_each_seed(SAC.represent, batch)
 
-        shape: dict[str, Any] = {}
+    def critic_loss(self, batch: Batch, rep: RepOut,
+                    eps_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.for_each_seed(SAC.critic_loss, batch, rep, eps_next)
 
-        def one_seed(p: dict[str, torch.Tensor], b: dict[str, torch.Tensor], *a: Any) -> Any:
-            # vmap returns tensors only: the outputs' Nones (no recurrent state) go around it
-            leaves, shape["spec"] = tree_flatten(functional_call(self.template, (p, b),
-                                                                 (name, *a)))
-            shape["none"] = [x is None for x in leaves]
-            return tuple(x for x in leaves if x is not None)
+    def actor_loss(self, batch: Batch, rep: RepOut,
+                   eps_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.for_each_seed(SAC.actor_loss, batch, rep, eps_pi)
 
-        in_dims = (0, 0, *[None if a is None else 0 for a in args])  # no previous action yet
-        out = iter(vmap(one_seed, in_dims=in_dims)(params, buffers, *args))
-        return tree_unflatten([None if n else next(out) for n in shape["none"]], shape["spec"])
+    def alpha_loss(self, logp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.for_each_seed(SAC.alpha_loss, logp)
 
     def noise(self, shape: tuple[int, ...]) -> torch.Tensor:
         """Each seed's policy noise from its own generator, stacked."""
         return torch.stack([a.noise(shape) for a in self.agents])
 
-    def group(self, name: str) -> list[torch.Tensor]:
-        prefix = "log_alpha" if name == "log_alpha" else f"{name}."
-        return [v for n, v in self.params.items() if n == prefix or n.startswith(prefix)]
+    def critic_parameters(self) -> list[torch.Tensor]:
+        return [v for n, v in self.params.items() if n.startswith("critic.")]
 
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return self._opts
+    def target_parameters(self) -> list[torch.Tensor]:
+        return [v for n, v in self.params.items() if n.startswith("critic_target.")]
 
     def after_update(self) -> None:
-        """Batchable models have no hook (``FusionModel.batchable``)."""
+        """Batchable models have no hook (``can_stack``)."""
+
+    @torch.no_grad()
+    def explore(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
+                state: Any, eps: torch.Tensor,
+                seeds: list[int] | None = None) -> tuple[torch.Tensor, Any]:
+        """``SAC.explore`` for every seed (or those in ``seeds``) at once."""
+        return self.for_each_seed(SAC.explore, obs, prev_action, state, eps, seeds=seeds)
+
+    def for_each_seed(self, method: Callable[..., T], *args: Any,
+                      seeds: list[int] | None = None) -> T:
+        """``method(agent, *args)`` of one agent for every seed (or those in ``seeds``) at
+        once: ``functional_call`` runs it on a seed's slice of the stacked tensors, ``vmap``
+        on all slices. ``None`` arguments (no previous action yet) are not mapped."""
+        tensors = {f"agent.{n}": v if seeds is None else v[seeds]
+                   for n, v in (*self.params.items(), *self.buffers.items())}
+        tree: dict[str, Any] = {}
+
+        def one_seed(t: dict[str, torch.Tensor], *a: Any) -> tuple[torch.Tensor, ...]:
+            # vmap returns tensors only: the outputs' Nones (no recurrent state) go around it
+            leaves, tree["spec"] = tree_flatten(functional_call(self.template, t,
+                                                                (method, *a)))
+            tree["none"] = [x is None for x in leaves]
+            return tuple(x for x in leaves if x is not None)
+
+        in_dims = (0, *[None if a is None else 0 for a in args])
+        out = iter(vmap(one_seed, in_dims=in_dims)(tensors, *args))
+        return tree_unflatten([None if n else next(out) for n in tree["none"]], tree["spec"])
 
     # -- back to the agents ------------------------------------------------------------
     @torch.no_grad()
@@ -133,8 +162,21 @@ class SeedStack:
             p.copy_(self.params[n][k])
         for n, b in agent.named_buffers():
             b.copy_(self.buffers[n][k])
+        mine = self.optimizers()
         for key, opt in agent.optimizers().items():
-            opt.load_state_dict(_slice_state(self._opts[key].state_dict(), k))
+            opt.load_state_dict(_slice_state(mine[key].state_dict(), k))
+
+
+class _Method(nn.Module):
+    """What ``functional_call`` calls: ``method(agent, *args)`` as a forward, so that one
+    agent's method runs on the tensors it is handed (under the names ``agent.<name>``)."""
+
+    def __init__(self, agent: SAC):
+        super().__init__()
+        self.agent = agent
+
+    def forward(self, method: Callable[..., Any], *args: Any) -> Any:
+        return method(self.agent, *args)
 
 
 def _stack_states(states: list[dict[str, Any]]) -> dict[str, Any]:
@@ -177,7 +219,7 @@ class StackedTrainers:
             eps = torch.stack([i[2] for i in ins])
             sub = None if len(seeds) == len(self.trainers) else seeds
             with torch.no_grad():
-                a, state = self.stack.stage("explore", obs, prev, state, eps, seeds=sub)
+                a, state = self.stack.explore(obs, prev, state, eps, seeds=sub)
             a = a.cpu().numpy()
             for j, k in enumerate(seeds):
                 actions[k] = a[j]

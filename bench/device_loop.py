@@ -143,7 +143,7 @@ def update(a: argparse.Namespace) -> int:
     from update import fill
 
     from mmbench.agent import batch_to_torch, build_agent
-    from mmbench.config import resolve
+    from mmbench.resolve import resolve
     params: dict = {"image_size": a.size}
     if a.task.startswith("fetch/"):
         params.update(points=a.points, quality="fast")  # the preset changes only filling

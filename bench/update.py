@@ -41,8 +41,9 @@ import numpy as np
 import torch
 
 from mmbench.agent import batch_to_torch, build_agent
-from mmbench.config import ConfigError, parse_sets, resolve
+from mmbench.config import ConfigError, parse_sets
 from mmbench.replay import FrameReplay
+from mmbench.resolve import resolve
 from mmbench.tasks import make_env
 
 
@@ -67,7 +68,7 @@ def encoder_time(shape: tuple[int, ...], batch: int, device: str, repeats: int) 
 
 
 def fill(cfg, n: int = 600) -> tuple:
-    env = make_env(cfg["task"])
+    env = make_env(cfg.task)
     rb = FrameReplay(n + 10, env.observation_space, env.action_space.shape[0],
                      env.unwrapped.state_dim, np.random.default_rng(0))
     obs, info = env.reset(seed=0)

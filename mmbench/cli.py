@@ -104,6 +104,14 @@ def _created_folders(path: Path) -> list[Path]:
     return missing
 
 
+def _remove_made(folders: list[Path]) -> None:
+    """Undo the folders a failed command made, and what it put in them: nothing in a
+    folder this call created was there before it."""
+    import shutil
+    for f in sorted(folders, key=lambda f: -len(f.parts)):
+        shutil.rmtree(f, ignore_errors=True)
+
+
 def _remove_if_empty(folders: list[Path]) -> None:
     """Undo the folders a failed command created, where nothing else was put in them."""
     for f in folders:
@@ -183,7 +191,7 @@ def train(
 ) -> None:
     """Train one (task, model, seed) run end to end with SAC (or one per ``--seeds``)."""
     from mmbench.io import check_output, remove_dead_temporaries
-    from mmbench.train import run_id, run_status
+    from mmbench.train import preflight, run_id, run_status
     from mmbench.train import train as do_train
 
     with _Guard():
@@ -195,11 +203,12 @@ def train(
             run_status(out / run_id(c), c, verify=True)
         for c in cfgs:  # what killed attempts left (their processes are gone)
             remove_dead_temporaries(out / run_id(c))
+        preflight(cfg)  # the task builds, the replay fits: before any folder or line
         created = _created_folders(out)
         try:
             if seeds is None:
                 console.print(f"training [bold]{run_id(cfg)}[/] -> {out / run_id(cfg)}")
-                run_dirs = [do_train(cfg, out, progress=progress)]
+                run_dirs = [do_train(cfg, out, progress=progress, checked=True)]
             else:
                 from mmbench.seedstack import train_seeds
                 console.print(f"training [bold]{len(cfgs)}[/] seeds -> {out}")
@@ -277,70 +286,84 @@ def evaluate(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
+    from mmbench.evaluate import EnvPool, Evaluator, summary
+    from mmbench.io import check_output
+
+    lv = _levels(levels)
+    with _Guard():  # every request checked against every run before the first episode
+        over = _evaluate_overrides(runs, corruption, set_, episodes=episodes,
+                                   persist=persist, eval_seed=eval_seed, mods=mods)
+        plan = _evaluation_plan(runs, corruption, mods, lv, episodes, persist, modality,
+                                over, checkpoint, eval_seed, device)
+        check_output(results, "--results")
+        # the task's envs stay open from cell to cell (a GL context each on MuJoCo, Fetch)
+        with progress_bar(console=console) as bar, EnvPool() as pool:
+            t = bar.add_task("episodes", total=sum(len(lv) * episodes for _ in plan))
+            evs = {r: Evaluator(r, checkpoint, eval_seed, device, results=results, pool=pool,
+                                on_episode=lambda: bar.advance(t)) for r in runs}
+            frames = []
+            for r, cell in plan:
+                bar.update(t, description=f"{r.name} {cell.corruption}")
+                frames.append((r, cell.corruption, evs[r].evaluate(cell)))
+    on = "" if modality == "any" else f", on {modality} only"
+    for r, f, df in frames:
+        curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in summary(df).itertuples())
+        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
+    console.print(f"results in {results}/")
+
+
+def _evaluate_overrides(runs: list[Path], corruption: str, sets: list[str] | None,
+                        **options: int) -> dict[str, Any] | None:
+    """The integer options in their ranges, the family known, and the ``--set``
+    corruption parameters checked against each run's task suite."""
     from mmbench.config import check_option, parse_sets
     from mmbench.corruptions import CORRUPTIONS
-    from mmbench.evaluate import (
-        EnvPool,
-        check_request,
-        checkpoint_path,
-        evaluate_run,
-        families_for,
-        load_run,
-        summary,
-    )
-    from mmbench.io import check_output
+    from mmbench.evaluate import load_run
     from mmbench.resolve import check_corruption_table
     from mmbench.tasks import task_suite
 
-    lv = _levels(levels)
-    with _Guard():
-        check_option("--episodes", episodes)
-        check_option("--persist", persist)
-        check_option("--eval-seed", eval_seed)
-        check_option("--mods", mods)
-        if corruption != "all":
-            CORRUPTIONS.entry(corruption)
-        sets = parse_sets(set_ or [])
-        other = sorted(set(sets) - {"corruption"})
-        if other:
-            raise ValueError(f"--set {other[0]}...: evaluate takes corruption.<family>.<key> "
-                             "only (training keys are the run's own)")
-        over = sets.get("corruption")
-        metas = [load_run(r) for r in runs]
-        if over is not None:
-            for meta in metas:  # each key and value, against the run's task suite
-                check_corruption_table(task_suite(typed(meta["config"]).task.name), over)
-        plan = []
-        for r, meta in zip(runs, metas, strict=True):
-            fams = families_for(meta, mods) if corruption == "all" else [corruption]
+    for name, value in options.items():
+        check_option(f"--{name.replace('_', '-')}", value)
+    if corruption != "all":
+        CORRUPTIONS.entry(corruption)
+    parsed = parse_sets(sets or [])
+    other = sorted(set(parsed) - {"corruption"})
+    if other:
+        raise ValueError(f"--set {other[0]}...: evaluate takes corruption.<family>.<key> "
+                         "only (training keys are the run's own)")
+    over = parsed.get("corruption")
+    if over is not None:
+        for r in runs:
+            check_corruption_table(task_suite(typed(load_run(r)["config"]).task.name), over)
+    return over
+
+
+def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[float],
+                     episodes: int, persist: int, modality: str,
+                     over: dict[str, Any] | None, checkpoint: str, eval_seed: int,
+                     device: str | None) -> list[tuple[Path, Any]]:
+    """(run, cell) for every family asked of every run, each checked (``all``: the
+    families that can corrupt ``mods`` of the run's modalities, or the named one)."""
+    from mmbench.corruptions.registry import families_for
+    from mmbench.evaluate import Cell, Evaluator
+
+    plan = []
+    for r in runs:
+        ev = Evaluator(r, checkpoint, eval_seed, device)
+        kinds = ev.meta["modalities"]
+        fams = [corruption]
+        if corruption == "all":
+            fams = list(families_for(kinds, mods))
             if not fams:
                 raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
                                  f"modalities of {r}")
-            if corruption == "all" and modality != "any":  # families that apply to it
-                kind = meta["modalities"].get(modality)
-                fams = [f for f in fams if kind is None or CORRUPTIONS.get(f).applies_to(kind)]
-            for f in fams:
-                check_request(meta, f, mods, lv, persist, checkpoint, modality)
-                checkpoint_path(r, checkpoint)
-                plan.append((r, f))
-        check_output(results, "--results")
-        total = len(plan) * len(lv) * episodes
-        # the task's envs stay open from cell to cell (a GL context each on MuJoCo, Fetch)
-        with progress_bar(console=console) as bar, EnvPool() as pool:
-            t = bar.add_task("episodes", total=total)
-            frames = []
-            for r, f in plan:
-                bar.update(t, description=f"{r.name} {f}")
-                df = evaluate_run(r, f, mods, lv, episodes, persist, checkpoint, results,
-                                  eval_seed, over, device, on_episode=lambda: bar.advance(t),
-                                  modality=modality, pool=pool)
-                frames.append((r, f, df))
-    for r, f, df in frames:
-        s = summary(df)
-        curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in s.itertuples())
-        on = "" if modality == "any" else f", on {modality} only"
-        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
-    console.print(f"results in {results}/")
+            if modality in kinds:  # the families that apply to it (one it lacks: the
+                fams = [f for f in fams if f in families_for(kinds, 1, modality)]  # check)
+        for f in fams:
+            cell = Cell(f, mods, tuple(levels), episodes, persist, modality, over)
+            ev.check(cell)
+            plan.append((r, cell))
+    return plan
 
 
 @app.command()
@@ -371,10 +394,17 @@ def report(
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         _check_report_outputs(out, figures)
         df = load_results(results)
-        text = render(df, format, compare_with=compare, standalone=standalone,
-                      selection=published_selection, runs=runs, source=str(results),
-                      figures_dir=figures if format == "html" else None)
-        paths = _write_report(text, df, out, figures, runs, format)
+        # the folders this call makes, removed again (with what it put in them) on failure
+        made = (_created_folders(out.parent) if out is not None else []) + (
+            _created_folders(figures) if figures is not None else [])
+        try:
+            text = render(df, format, compare_with=compare, standalone=standalone,
+                          selection=published_selection, runs=runs, source=str(results),
+                          figures_dir=figures if format == "html" else None)
+            paths = _write_report(text, df, out, figures, runs, format)
+        except BaseException:
+            _remove_made(made)
+            raise
     if out is None:
         sys.stdout.write(text)
     else:
@@ -396,27 +426,21 @@ def _check_report_outputs(out: Path | None, figures: Path | None) -> None:
 def _write_report(text: str, df: Any, out: Path | None, figures: Path | None,
                   runs: Path | None, format: str) -> list[Path]:
     """The page and the figures, each to a temporary name then renamed, so a failed
-    write leaves the previous report whole; what killed attempts left is removed, and
-    the folders this call made are removed again when it fails. The figure paths."""
+    write leaves the previous report whole; what killed attempts left is removed. The
+    figure paths."""
     from mmbench.io import atomic_write_text, remove_dead_temporaries
     from mmbench.report import figures as make_figures
 
-    created = (_created_folders(out.parent) if out is not None else []) + (
-        _created_folders(figures) if figures is not None else [])
-    try:
-        if out is not None:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            remove_dead_temporaries(out.parent)
-            atomic_write_text(out, text)
-        if figures is None:
-            return []
-        if format != "html":  # the HTML page made its own, beside it
-            remove_dead_temporaries(figures)
-            return make_figures(df, figures, runs)
-        return sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
-    except BaseException:
-        _remove_if_empty(sorted(created, key=lambda f: -len(f.parts)))
-        raise
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_dead_temporaries(out.parent)
+        atomic_write_text(out, text)
+    if figures is None:
+        return []
+    if format != "html":  # the HTML page made its own, beside it
+        remove_dead_temporaries(figures)
+        return make_figures(df, figures, runs)
+    return sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
 
 
 @app.command()

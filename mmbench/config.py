@@ -431,10 +431,6 @@ def typed(raw: dict[str, Any]) -> Config:
     return dataclasses.replace(out, frozen_raw=json.dumps(raw, sort_keys=True))
 
 
-def as_config(cfg: dict[str, Any] | Config) -> Config:
-    return cfg if isinstance(cfg, Config) else typed(cfg)
-
-
 def describe(cls: type | None = None, prefix: str = "") -> list[tuple[str, Any, str]]:
     """(dotted key, default, documentation) of every fixed key of the typed section
     ``cls`` (the whole run config when None), its sub-sections included."""

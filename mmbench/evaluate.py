@@ -18,7 +18,7 @@ from mmbench import results as schema
 from mmbench import store
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
-from mmbench.corruptions import CORRUPTIONS, make_bank, params_for, registry
+from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
 from mmbench.corruptions.schedule import ANY, CorruptionWrapper, target_candidates
 from mmbench.io import check_torch_file, load_json, load_torch
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
@@ -71,13 +71,6 @@ def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list
     if mods < 1:
         raise ValueError(f"--mods {mods}: must be >= 1")
     target_candidates(kinds, corruption, modality, mods)
-
-
-def families_for(meta: dict[str, Any], mods: int = 1) -> list[str]:
-    """Every registered family that can corrupt ``mods`` modalities of the run's task at
-    once (``--corruption all``: with ``--mods 2``, image-only families drop out on a task
-    with one image modality)."""
-    return list(registry.families_for(meta["modalities"], mods))
 
 
 def _bank_for(corruption: str, make: Callable, eval_seed: int, params: dict[str, Any]):
@@ -294,23 +287,10 @@ class Evaluator:
         return df
 
 
-def evaluate_run(run_dir: Path, corruption: str = "gaussian", mods: int = 1,
-                 levels: list[float] | tuple[float, ...] = PAPER_LEVELS, episodes: int = 50,
-                 persist: int = 1, checkpoint: str = "best", results: Path = Path("results"),
-                 eval_seed: int = 0, corruption_overrides: dict[str, Any] | None = None,
-                 device: str | None = None, batch: int = 10,
-                 on_episode: Callable[[], None] | None = None,
-                 modality: str | None = None, pool: EnvPool | None = None) -> pd.DataFrame:
-    """One cell of one run, as callers made it before the ``Evaluator`` (which it is)."""
-    ev = Evaluator(run_dir, checkpoint, eval_seed, device, batch, results, pool, on_episode)
-    return ev.evaluate(Cell(corruption, mods, tuple(levels), episodes, persist,
-                            modality or ANY, corruption_overrides))
-
-
 def summary(df: pd.DataFrame) -> pd.DataFrame:
     """Mean return per level (one run): the robustness curve printed after evaluating."""
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
 __all__ = ["CHECKPOINTS", "PAPER_LEVELS", "Cell", "EnvPool", "Evaluator", "checkpoint_path",
-           "evaluate_run", "families_for", "summary"]
+           "summary"]

@@ -32,6 +32,7 @@ from mmbench.config import (
 from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
 from mmbench.models import MODELS
 from mmbench.tasks import TASKS, task_modalities, task_parameters, task_suite
+from mmbench.tasks.pointcloud import valid_box
 
 #: ranges of task parameters (``task.params.<key>``), for whichever task takes the key;
 #: ``choices`` names a module attribute (read when checking: the task modules are heavy)
@@ -45,6 +46,7 @@ TASK_PARAMS: dict[str, dict[str, Any]] = {
     "reward": {"choices": "mmbench.tasks.fetch:REWARDS"},
     "points_select": {"choices": "mmbench.tasks.fetch:POINTS_SELECT"},
     "depth_range": {"ge": 0, "pair": True},  # [near, far], 0 <= near < far (metres)
+    "crop": {"box": True},  # the point cloud's box (metres, world frame)
 }
 
 #: ranges of corruption parameters (``corruption.<family>.<key>``); ``list``: a number or
@@ -101,6 +103,20 @@ def _choices(spec: Any) -> tuple[str, ...]:
     return tuple(spec)
 
 
+def _check_box(name: str, v: Any) -> None:
+    """A crop box: [[xmin, ymin, zmin], [xmax, ymax, zmax]], finite, min < max, not
+    around the origin (which marks padding)."""
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(c, list) and len(c) == 3
+                                                         for c in v)):
+        raise ConfigError(f"{name}: {v!r} is not [[xmin, ymin, zmin], [xmax, ymax, zmax]]")
+    for i, corner in enumerate(v):
+        check_numbers(f"{name}[{i}]", corner, {}, scalar=False)
+    try:
+        valid_box(v)
+    except ValueError as e:
+        raise ConfigError(f"{name}: {e}") from None
+
+
 def check_params(key: str, given: dict[str, Any], defaults: dict[str, Any],
                   ranges: dict[str, dict[str, Any]] | None = None) -> None:
     """Keys of a free-form table against the defaults its owner declares (types by default)
@@ -114,7 +130,9 @@ def check_params(key: str, given: dict[str, Any], defaults: dict[str, Any],
         d, r, name = defaults[k], dict(ranges.get(k, {})), f"{key}.{k}"
         if "choices" in r:
             r["choices"] = _choices(r["choices"])
-        if r.pop("pair", False):
+        if r.pop("box", False):
+            _check_box(name, v)
+        elif r.pop("pair", False):
             if not (isinstance(v, list) and len(v) == 2):
                 raise ConfigError(f"{name}: {v!r} is not a list of two numbers [near, far]")
             check_numbers(name, v, r, scalar=False)

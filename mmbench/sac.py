@@ -39,7 +39,8 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 #: ``train.adam``: how Adam's arithmetic runs. ``fused`` (the default) is one vectorised
 #: kernel per tensor on CPU and one per step on CUDA; ``foreach`` (the older runs and the
 #: pinned tiny runs) loops over the tensors on CPU (torch has no multi-tensor CPU
-#: kernels). The two agree to float rounding, not bit for bit.
+#: kernels). The two agree to float rounding, not bit for bit. The names are the schema's
+#: ``train.adam`` choices, checked there once.
 ADAM_IMPLS: dict[str, dict[str, bool]] = {"foreach": {"foreach": True},
                                           "fused": {"foreach": False, "fused": True}}
 
@@ -239,8 +240,6 @@ class SAC(SACLearner, nn.Module):
         if compile:  # in place: the state_dict keys (checkpoints) stay as they are
             for m in (*model.encoders.values(), self.actor, self.critic, self.critic_target):
                 m.compile()
-        if adam not in ADAM_IMPLS:
-            raise ValueError(f"train.adam '{adam}'; valid choices: {', '.join(ADAM_IMPLS)}")
         adam = partial(torch.optim.Adam, **ADAM_IMPLS[adam])
         self.opt_actor = adam(self.actor.parameters(), lr=cfg.lr_actor)
         self.opt_critic = adam(self.critic.parameters(), lr=cfg.lr_critic)
@@ -321,9 +320,3 @@ class SAC(SACLearner, nn.Module):
         feats, state = self.model.act(obs, prev_action, state, evaluate=False)
         return self.actor.sample(feats, eps)[0], state
 
-    def stage(self, name: str, *args: Any) -> tuple[torch.Tensor, Any]:
-        """The old spelling of ``explore`` (``stage("explore", ...)``), kept until
-        ``Trainer.act`` calls ``explore``; nothing else is reachable by name."""
-        if name != "explore":
-            raise AttributeError(f"SAC.stage('{name}'): call the method itself")
-        return self.explore(*args)

@@ -33,7 +33,7 @@ from torch.func import functional_call, vmap
 from torch.utils._pytree import tree_flatten, tree_unflatten
 
 from mmbench.agent import batch_to_torch
-from mmbench.config import Config, as_config
+from mmbench.config import Config
 from mmbench.io import folder_lock
 from mmbench.models import MODELS
 from mmbench.models.base import Batch, FusionModel, RepOut
@@ -287,7 +287,7 @@ def _by_episode_start(trainers: list[Trainer]) -> list[list[int]]:
     return [g for g in (first, rest) if g]
 
 
-def train_seeds(cfg: dict[str, Any] | Config, seeds: list[int], out_dir: Path,
+def train_seeds(cfg: Config, seeds: list[int], out_dir: Path,
                 progress: bool = True, stack: bool | None = None) -> list[Path]:
     """Train ``cfg`` at each of ``seeds`` in this process, into the run folders that N
     separate ``train`` calls would fill; finished runs are skipped.
@@ -300,8 +300,7 @@ def train_seeds(cfg: dict[str, Any] | Config, seeds: list[int], out_dir: Path,
     from mmbench.agent import pick_device
     from mmbench.train import train
 
-    base = as_config(cfg).raw
-    cfgs = [as_config({**base, "seed": int(s)}) for s in seeds]
+    cfgs = [cfg.with_seed(int(s)) for s in seeds]
     dirs = [Path(out_dir) / run_id(c) for c in cfgs]
     todo = [c for c, d in zip(cfgs, dirs, strict=True) if run_status(d, c) != "finished"]
     if stack is None:

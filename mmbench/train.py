@@ -273,7 +273,7 @@ class Trainer:
                              if not done else np.zeros(space.shape, np.float32)
                              for done in self.ep_done])
         obs, prev, eps = self.policy_inputs()
-        action, self.act_state = self.agent.stage("explore", obs, prev, self.act_state, eps)
+        action, self.act_state = self.agent.explore(obs, prev, self.act_state, eps)
         return action.cpu().numpy()
 
     def policy_inputs(self) -> tuple[dict[str, torch.Tensor], torch.Tensor | None, torch.Tensor]:
@@ -461,6 +461,17 @@ class Trainer:
         self.rows = state["rows"]
 
 
+def preflight(cfg: Config) -> None:
+    """What a run needs that its config alone cannot show, checked before its folder is
+    made: the task builds with these parameters, and its replay fits in memory."""
+    env = make_env(cfg.task, background=False)
+    try:
+        check_replay_memory(cfg.train.buffer_size, env.observation_space,
+                            int(env.action_space.shape[0]), contract(env).state_dim)
+    finally:
+        env.close()
+
+
 def check_replay_memory(capacity: int, space: Any, action_dim: int, state_dim: int) -> None:
     """Refuse a replay that would not fit in the memory available, before allocating it
     (numpy's zeros would fail with petabytes, or the OS would kill the run mid-way)."""
@@ -515,14 +526,17 @@ def _lookup(cfg: Config, dotted: str) -> Any:
     return dict(node) if isinstance(node, Mapping) else node
 
 
-def train(cfg: Config, out_dir: Path, progress: bool = True) -> Path:
+def train(cfg: Config, out_dir: Path, progress: bool = True, checked: bool = False) -> Path:
     """Train one (task, model, seed) run into ``out_dir/<run id>``; resume or skip if present.
 
     The run folder is locked while training: a second process on it waits, then finds the
-    run finished. A run that fails before its first file leaves no folder behind."""
+    run finished. A run that fails before its first file leaves no folder behind.
+    ``checked``: the caller ran ``preflight`` already."""
     run_dir = Path(out_dir) / run_id(cfg)
     if run_status(run_dir, cfg) == "finished":
         return run_dir
+    if not checked:
+        preflight(cfg)
     created = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
     try:

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from mmbench.agent import build_agent
+from mmbench.config import Config, typed
 from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS, Batch, build_model, model_config
 from mmbench.models.amdf import AttentionGain, gain_weights
@@ -346,7 +347,7 @@ def trained(tmp_path_factory):
     return get
 
 
-def rep_loss_of(run_dir: Path | None, cfg: dict, env, batch: Batch) -> float:
+def rep_loss_of(run_dir: Path | None, cfg: Config, env, batch: Batch) -> float:
     """The representation loss on ``batch`` of a run's final networks (None: at init)."""
     torch.manual_seed(cfg.seed)  # the trainer's initialisation
     agent = build_agent(cfg, env, torch.device("cpu"))
@@ -373,7 +374,7 @@ def test_short_training_run_losses_finite_and_decreasing(trained, name, env):
         return
     # the logged loss follows a shifting replay distribution (the pendulum speeds up), so
     # compare the initial and final networks on one fixed batch instead
-    cfg = json.loads((run_dir / "config.json").read_text())["config"]
+    cfg = typed(json.loads((run_dir / "config.json").read_text())["config"])
     batch = real_batch(env, 32, seed=5)
     assert rep_loss_of(run_dir, cfg, env, batch) < rep_loss_of(None, cfg, env, batch)
 

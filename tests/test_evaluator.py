@@ -1,5 +1,5 @@
 """The Evaluator: one run read once, cells evaluated through named steps, rows through the
-schema; ``evaluate_run`` is the same thing for one cell."""
+schema; a cell's rows do not depend on the cells evaluated before it."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 import mmbench.evaluate as E
 from mmbench import results
-from mmbench.evaluate import Cell, Evaluator, evaluate_run
+from mmbench.evaluate import Cell, Evaluator
 from mmbench.resolve import resolve
 from mmbench.store import COLUMNS, read_results
 
@@ -29,7 +29,7 @@ CELLS = [Cell("gaussian", 1, (0.0, 0.5), 3), Cell("failure", 1, (0.5,), 2, persi
          Cell("patches", 1, (0.75,), 2, modality="image"), Cell("hallucination", 1, (0.5,), 2)]
 
 
-def test_cells_of_one_evaluator_equal_evaluate_run_and_read_the_checkpoint_once(
+def test_cells_of_one_evaluator_equal_one_evaluator_each_and_read_the_checkpoint_once(
         run, tmp_path, monkeypatch):
     loads = []
     real = E.load_torch
@@ -37,8 +37,7 @@ def test_cells_of_one_evaluator_equal_evaluate_run_and_read_the_checkpoint_once(
     ev = Evaluator(run, batch=2, results=tmp_path / "a")
     got = [ev.evaluate(c) for c in CELLS]
     assert len(loads) == 1
-    want = [evaluate_run(run, c.corruption, c.mods, c.levels, c.episodes, c.persist,
-                         results=tmp_path / "b", batch=2, modality=c.modality) for c in CELLS]
+    want = [Evaluator(run, batch=2, results=tmp_path / "b").evaluate(c) for c in CELLS]
     for a, b in zip(got, want, strict=True):
         pd.testing.assert_frame_equal(a, b)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(

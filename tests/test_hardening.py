@@ -104,7 +104,7 @@ VALUES = st.one_of(st.integers(-3, 300), st.floats(-2, 2, allow_nan=False),
 @given(pairs=st.lists(st.tuples(st.sampled_from(KEYS), VALUES), min_size=1, max_size=3))
 def test_random_sets_exit_0_or_2_and_write_nothing_on_2(tmp_path_factory, monkeypatch, pairs):
     calls = []
-    monkeypatch.setattr(T, "train", lambda cfg, out, progress=True: calls.append(cfg) or out)
+    monkeypatch.setattr(T, "train", lambda cfg, out, progress=True, **kw: calls.append(cfg) or out)
     out = tmp_path_factory.mktemp("prop") / "runs"
     args = ["train", "--out", str(out), "--no-progress"]
     for k, v in pairs:

@@ -23,7 +23,7 @@ import pandas as pd
 import pytest
 import torch
 
-from mmbench.evaluate import evaluate_run
+from mmbench.evaluate import Cell, Evaluator
 from mmbench.resolve import resolve
 from mmbench.train import train
 
@@ -121,7 +121,7 @@ def digests(model: str, critic: str, root: Path) -> dict[str, str]:
     log = pd.read_csv(run / "log.csv")
     out["log"] = _digest_frame(log, ["step", "episode", "episode_return", "episode_length",
                                      "eval_return", "critic_loss", "actor_loss", "alpha"])
-    cell = evaluate_run(run, "gaussian", 1, [0.0, 0.5], 2, results=root / "results")
+    cell = Evaluator(run, results=root / "results").evaluate(Cell("gaussian", 1, (0.0, 0.5), 2))
     cell = cell.sort_values(["level", "episode"])
     out["cell"] = _digest_frame(cell, ["level", "episode", "return", "length",
                                        "corrupted_rate"])

@@ -1,7 +1,7 @@
 import pandas as pd
 
 import tests.helpers  # noqa: F401  (registers test/match-target)
-from mmbench.config import resolve
+from mmbench.resolve import resolve
 from mmbench.train import train
 
 

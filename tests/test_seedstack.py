@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 import mmbench.train as T
 from mmbench.cli import app
-from mmbench.config import resolve
 from mmbench.io import load_json
+from mmbench.resolve import resolve
 from mmbench.seedstack import (
     StackedTrainers,
     _by_episode_start,
@@ -47,7 +47,7 @@ def _collect(trainers, stack, until):
 
 
 def _trainer(cfg, seed, out):
-    t = T.Trainer({**cfg, "seed": seed}, out, progress=False)
+    t = T.Trainer(cfg.with_seed(seed), out, progress=False)
     t.start()
     return t
 
@@ -108,9 +108,9 @@ def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic, ta
 def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):
     cfg = _cfg(steps=150)
     dirs = train_seeds(cfg, [0, 1], tmp_path / "stack", progress=False, stack=True)
-    lone = T.train({**cfg, "seed": 1}, tmp_path / "alone", progress=False)
+    lone = T.train(cfg.with_seed(1), tmp_path / "alone", progress=False)
     assert [d.name for d in dirs] == ["pendulum-av__concat__seed0", "pendulum-av__concat__seed1"]
-    assert T.run_status(dirs[1], {**cfg, "seed": 1}) == "finished"  # the same config hash
+    assert T.run_status(dirs[1], cfg.with_seed(1)) == "finished"  # the same config hash
     assert sorted(p.name for p in dirs[1].iterdir()) == sorted(p.name for p in lone.iterdir())
     a, b = pd.read_csv(dirs[1] / "log.csv"), pd.read_csv(lone / "log.csv")
     assert list(a.columns) == list(b.columns)
@@ -129,7 +129,7 @@ def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):
 def test_on_a_cpu_seeds_train_one_after_another_by_default_bit_for_bit(tmp_path):
     cfg = _cfg(steps=60)
     dirs = train_seeds(cfg, [0, 1], tmp_path / "both", progress=False)
-    lone = T.train({**cfg, "seed": 1}, tmp_path / "alone", progress=False)
+    lone = T.train(cfg.with_seed(1), tmp_path / "alone", progress=False)
     a = torch.load(dirs[1] / "checkpoint_final.pt", weights_only=False)["agent"]
     b = torch.load(lone / "checkpoint_final.pt", weights_only=False)["agent"]
     assert all(torch.equal(a[n], b[n]) for n in a)
@@ -139,11 +139,11 @@ def test_on_a_cpu_seeds_train_one_after_another_by_default_bit_for_bit(tmp_path)
 def test_a_model_that_cannot_stack_trains_its_seeds_one_after_another_unchanged(tmp_path,
                                                                                 capsys):
     cfg = _cfg("curl", steps=60)
-    assert "random" in can_stack(T.as_config(cfg))
+    assert "random" in can_stack(cfg)
     dirs = train_seeds(cfg, [0, 1], tmp_path / "both", progress=False, stack=True)
     assert "one after another" in capsys.readouterr().err
     for seed, d in zip((0, 1), dirs, strict=True):  # each run owns its generators
-        lone = T.train({**cfg, "seed": seed}, tmp_path / f"alone{seed}", progress=False)
+        lone = T.train(cfg.with_seed(seed), tmp_path / f"alone{seed}", progress=False)
         a = torch.load(d / "checkpoint_final.pt", weights_only=False)["agent"]
         b = torch.load(lone / "checkpoint_final.pt", weights_only=False)["agent"]
         assert all(torch.equal(a[n], b[n]) for n in a)

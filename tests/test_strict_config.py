@@ -97,3 +97,40 @@ def test_defaults_are_the_papers_sac_table():
         assert get(path) == value
     env.close()
 
+
+
+def test_each_key_is_declared_once_and_the_schema_imports_no_registry():
+    """The Adam kernels are the schema's choices; hash rules live on the fields; the
+    schema module is the floor (no mmbench import but the protocol's constants)."""
+    import ast
+    import dataclasses
+    from pathlib import Path
+
+    import mmbench.config as C
+    from mmbench.sac import ADAM_IMPLS
+
+    adam = {f.name: f for f in dataclasses.fields(C.TrainConfig)}["adam"]
+    assert set(adam.metadata["choices"]) == set(ADAM_IMPLS)
+    assert set(C.HASH_RULES) == {"train.envs", "train.adam", "train.next_no_grad",
+                                 "train.compile", "train.threads", "train.keep_memory",
+                                 "train.corruption"}
+    tree = ast.parse(Path(C.__file__).read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert {m for m in imported if m and m.startswith("mmbench")} == {"mmbench.protocol"}
+
+
+def test_a_config_is_frozen_all_the_way_down_and_pickles_as_its_dict():
+    import pickle
+
+    from mmbench.config import config_hash
+
+    cfg = resolve({"task": {"params": {"image_size": 24}}, "model": {"metricmm": {"w_T": 2.0}}})
+    with pytest.raises(TypeError):
+        cfg.task.params["image_size"] = 32  # a read-only mapping
+    raw = cfg.raw
+    raw["seed"] = 7  # a copy: the config is unchanged
+    assert cfg.seed == 0 and cfg.raw["seed"] == 0
+    back = pickle.loads(pickle.dumps(cfg))  # Ray and process pools carry it so
+    assert back == cfg and back.raw == cfg.raw and config_hash(back) == config_hash(cfg)
+    assert cfg.model_options == {"w_T": 2.0}
+    assert cfg.with_seed(3).seed == 3 and config_hash(cfg.with_seed(0)) == config_hash(cfg)

@@ -1,4 +1,4 @@
-"""Paired streams through ``evaluate_run``, and validation episodes kept apart from test ones.
+"""Paired streams through the ``Evaluator``, and validation episodes kept apart from test ones.
 
 Two different trained models (MetricMM and ConCat, tiny pendulum runs) are evaluated on one
 evaluation seed. A recording corruption wrapper, patched into ``mmbench.evaluate``, logs
@@ -107,15 +107,17 @@ class Recording(CorruptionWrapper):
         return obs, reward, term, trunc, info
 
 
-def evaluate_recorded(monkeypatch, run_dir: Path, results: Path, **kw):
+def evaluate_recorded(monkeypatch, run_dir: Path, results: Path, batch: int, **kw):
     Recording.log, Recording.states = [], []
     monkeypatch.setattr(E, "CorruptionWrapper", Recording)
-    df = E.evaluate_run(run_dir, results=results, eval_seed=3, checkpoint="best", **kw)
+    kw["levels"] = tuple(kw["levels"])
+    df = E.Evaluator(run_dir, "best", eval_seed=3, batch=batch, results=results).evaluate(
+        E.Cell(**kw))
     return df, sorted(Recording.log, key=repr), sorted(Recording.states)
 
 
 @pytest.mark.parametrize("corruption,mods,persist", [("patches", 1, 2), ("gaussian", 1, 1)])
-def test_two_models_meet_the_same_streams_through_evaluate_run(runs, monkeypatch, tmp_path,
+def test_two_models_meet_the_same_streams_through_the_evaluator(runs, monkeypatch, tmp_path,
                                                                 corruption, mods, persist):
     (run_a, _), (run_b, _) = runs["metricmm"], runs["concat"]
     kw = {"corruption": corruption, "mods": mods, "persist": persist, "levels": [0.0, 0.5],
@@ -174,8 +176,8 @@ def test_training_validates_on_its_own_seeds(runs, monkeypatch, tmp_path):
     train_seeds = {s for s, opts in calls if not opts}
     assert train_seeds and not train_seeds & {s for s, _ in val}
     # evaluation of that run, on the default evaluation seed, uses other seeds
-    E.evaluate_run(run_a, "failure", 1, [0.0], episodes=4, results=tmp_path, eval_seed=0,
-                   checkpoint="final")
+    E.Evaluator(run_a, "final", eval_seed=0, results=tmp_path).evaluate(
+        E.Cell("failure", 1, (0.0,), episodes=4))
     df = read_results(tmp_path)
     assert len(df) == 4 and json.loads(df["corrupted_steps"][0]) == {"image": 0, "sound": 0}
     eval_seeds = {episode_seed(0, i) for i in range(4)}

@@ -192,7 +192,7 @@ def test_property_every_numeric_key(tmp_path_factory, monkeypatch, key, value):
     accepted reaches training (here a stub) without a traceback."""
     name, typ = key
     calls = []
-    monkeypatch.setattr(T, "train", lambda cfg, out, progress=True: calls.append(cfg) or out)
+    monkeypatch.setattr(T, "train", lambda cfg, out, progress=True, **kw: calls.append(cfg) or out)
     out = tmp_path_factory.mktemp("prop") / "runs"
     res = runner.invoke(app, ["train", "--out", str(out), "--no-progress",
                               "--set", f"{name}={value}"])

@@ -67,7 +67,7 @@ def _int_levels(sigma: float) -> np.ndarray:
 
 def _lookup(table: np.ndarray, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     # take() on intp indices with mode="clip" (no bounds check: a 16-bit index always fits)
-    # is ~3x faster than indexing with the uint16 array, conversion included
+    # is faster than indexing with the uint16 array, conversion included
     return table.take(uniform16(rng, shape).astype(np.intp), mode="clip")
 
 
@@ -201,7 +201,7 @@ def salt_pepper(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
     lo = np.asarray(compact_bounds(ctx.low)).astype(x.dtype)
     hi = np.asarray(compact_bounds(ctx.high)).astype(x.dtype)
     if np.issubdtype(x.dtype, np.integer):
-        # arithmetic select: branch-free, ~30x faster than np.where on random masks;
+        # arithmetic select: branch-free, faster than np.where on random masks;
         # exactly one term of the sum is non-zero, so it cannot overflow
         out = x * ~hit
         if np.any(lo):  # images have min 0: the pepper term is usually all zeros

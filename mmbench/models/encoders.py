@@ -44,7 +44,7 @@ class CNNEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, k, c, h, w = x.shape
         x = x.reshape(b, k * c, h, w)
-        if self.channels_last:  # 1.5-2x faster convolutions on CPU (bench/update.py)
+        if self.channels_last:  # faster convolutions on CPU (measured by bench/update.py)
             # on the uint8 input, before the cast: a quarter of the bytes to move, the same
             # values (``bench/update.py --input-prep``: 1.1-1.5x the input step)
             x = x.contiguous(memory_format=torch.channels_last)

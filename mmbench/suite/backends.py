@@ -34,8 +34,9 @@ def _die_with_parent() -> None:
 
 
 class LocalBackend:
-    """Today's process pool: ``jobs`` spawned workers, one torch thread each (two
-    2-thread workers on 2 cores run 3-5x slower); ``jobs = 1`` runs in this process."""
+    """A process pool: ``jobs`` spawned workers, one torch thread each (workers with more
+    threads than their share of the cores oversubscribe and slow down); ``jobs = 1`` runs
+    in this process."""
 
     name = "local"
 

@@ -246,12 +246,11 @@ class EvalUnit:
         return ""
 
     def run_eval(self) -> None:
-        from mmbench.evaluate import evaluate_run
-        kw = {}
-        if self.modality != "any":
-            kw["modality"] = self.modality
-        evaluate_run(self.run.run_dir, self.corruption, self.mods, self.levels, self.episodes,
-                     self.persist, self.checkpoint, self.results, self.eval_seed, **kw)
+        from mmbench.evaluate import Cell, Evaluator
+        Evaluator(self.run.run_dir, self.checkpoint, self.eval_seed,
+                  results=self.results).evaluate(Cell(
+                      self.corruption, self.mods, tuple(self.levels), self.episodes,
+                      self.persist, self.modality))
 
     def spec(self) -> dict[str, Any]:
         return {"kind": "eval", "run": self.run.spec(), "corruption": self.corruption,

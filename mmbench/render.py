@@ -131,10 +131,10 @@ def apply_quality(model: mujoco.MjModel, quality: str) -> None:
 
     ``paper``: the model as shipped (4096^2 shadow map, reflective floor, 4x MSAA), as the
     paper's images were. ``fast``: no shadows, reflections or multisampling, much faster
-    on llvmpipe (bench/render.py); the shadow map is also dropped since nothing casts into it, and floor
-    planes are drawn with a render grid of at least 1 m instead of e.g. Hopper's 0.125 m
-    (160^2 quads lit per vertex: 3x the frame time, images within 1 grey level; a plane's
-    third size only sets this grid, collisions ignore it).
+    on llvmpipe (bench/render.py); the shadow map is also dropped since nothing casts into
+    it, and floor planes are drawn with a render grid of at least 1 m instead of e.g.
+    Hopper's 0.125 m (160^2 quads lit per vertex: 3x the frame time, images within 1 grey
+    level; a plane's third size only sets this grid, collisions ignore it).
     """
     if quality not in QUALITIES:
         raise ValueError(f"unknown quality '{quality}'; valid choices: {', '.join(QUALITIES)}")

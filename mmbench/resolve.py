@@ -31,13 +31,14 @@ from mmbench.config import (
 )
 from mmbench.corruptions import CORRUPTIONS, PARAMS, params_for
 from mmbench.models import MODELS
+from mmbench.models.encoders import MIN_IMAGE
 from mmbench.tasks import TASKS, task_modalities, task_parameters, task_suite
 from mmbench.tasks.pointcloud import valid_box
 
 #: ranges of task parameters (``task.params.<key>``), for whichever task takes the key;
 #: ``choices`` names a module attribute (read when checking: the task modules are heavy)
 TASK_PARAMS: dict[str, dict[str, Any]] = {
-    "image_size": {"ge": 16, "le": 1024},
+    "image_size": {"ge": MIN_IMAGE, "le": 1024},  # the paper's CNN needs MIN_IMAGE pixels
     "sigma": {"ge": 0},  # the pendulum's process noise (a standard deviation)
     "max_steps": {"ge": 1, "le": 10**6},
     "points": {"ge": 1, "le": 10**6},

@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Creates .venv with everything mmbench needs, once; re-runs only when pyproject.toml changes.
+# Creates .venv with everything mmbench needs at the versions of constraints.txt (the lock),
+# with uv (pip as the fallback: MMBENCH_PIP=1); re-runs only when pyproject.toml, the lock or
+# this script change. `scripts/setup.sh --relock` refreshes the lock within the ranges.
 # Installs Mesa's headless OpenGL (EGL, OSMesa) from Debian when the machine lacks it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,18 +20,50 @@ fi
 
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
+EXTRAS="dev,ray,bench,docs"
+# [ray]: the suite tests run the Ray backend against a local instance; [bench]
+# (Stable-Baselines3): the device check's dry run times it; [docs]: the site is built by a test
+
+# pip's own settings of this machine (a local wheel folder, e.g. the CPU build of torch),
+# handed to uv, which does not read pip's configuration
+find_links() {
+  local fl
+  fl=$(.venv/bin/python -m pip config get global.find-links 2>/dev/null || true)
+  fl=${fl:-${PIP_FIND_LINKS:-}}
+  for d in $fl; do [ -e "$d" ] && printf -- '--find-links %s ' "$d"; done
+  return 0
+}
+
+install() {  # uv when it installs (from PyPI, into the venv), else pip; both from the lock
+  if [ "${MMBENCH_PIP:-0}" != 1 ] && .venv/bin/python -m pip install -q "uv>=0.5" >/dev/null 2>&1; then
+    # shellcheck disable=SC2046
+    .venv/bin/uv pip install -q --python .venv/bin/python $(find_links) "$@"
+  else
+    echo "setup: installing with pip (MMBENCH_PIP=1 or uv unavailable)"
+    .venv/bin/python -m pip install -q "$@"
+  fi
+}
+
+if [ "${1:-}" = "--relock" ]; then  # the newest versions pyproject.toml's ranges allow
+  [ -x .venv/bin/uv ] || { echo "setup --relock needs uv in .venv (run scripts/setup.sh)" >&2; exit 1; }
+  {
+    sed -n '1,3p' constraints.txt
+    # shellcheck disable=SC2046
+    .venv/bin/uv pip compile -q pyproject.toml --python .venv/bin/python $(find_links) \
+      --extra dev --extra ray --extra bench --extra docs --no-header --no-annotate \
+      --no-emit-package mmbench
+  } > constraints.txt.new && mv constraints.txt.new constraints.txt
+  echo "setup: constraints.txt relocked; run scripts/setup.sh to install it"
+  exit 0
+fi
+
 stamp=.venv/.mmbench-setup
-want=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml constraints.txt scripts/setup.sh | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
-echo "setup: creating .venv (torch 2.13.0 CPU build, mmbench, its test tools and Ray)"
+echo "setup: creating .venv (the locked versions of constraints.txt: torch 2.13.0 CPU, mmbench, its test tools and Ray)"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip >/dev/null
-# torch first and pinned: an unpinned torch would pull a multi-GB CUDA build
-.venv/bin/python -m pip install -q "torch==2.13.0"
-# the [ray] extra too: the suite tests run the Ray backend against a local instance;
-# [bench] (Stable-Baselines3, 0.2 MB): the device check's dry run times it beside mmbench;
-# and [docs] (MkDocs + Material): tests/test_docs.py builds the documentation site
-.venv/bin/python -m pip install -q -e ".[dev,ray,bench,docs]"
+# the lock pins torch's CPU build: an unpinned torch would pull a multi-GB CUDA build
+install -c constraints.txt -e ".[$EXTRAS]"
 echo "$want" > "$stamp"

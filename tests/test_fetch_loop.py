@@ -247,7 +247,7 @@ def test_fetch_suite_has_the_paper_cells():
 
     s = load_suite(Path("suites/fetch.toml"))
     assert len(s.runs) == 2 * 7 * 5
-    assert {r["task"]["params"]["points"] for r in s.runs} == {1024}
+    assert {r.task.params["points"] for r in s.runs} == {1024}
     plan = plan_suite(s)
     first = plan.train[0]
     cells = {(u.corruption, u.mods, u.persist, u.modality) for u in plan.cells
@@ -260,6 +260,6 @@ def test_fetch_suite_has_the_paper_cells():
     assert {("failure", 1, 1, m) for m in ("rgb", "depth", "points")} <= cells
     assert len(cells) == 6 * 2 + 1 + 2 + 3
     smoke = load_suite(Path("suites/fetch-smoke.toml"))
-    assert smoke.runs[0]["task"]["params"] == {"image_size": 32, "quality": "fast",
+    assert smoke.runs[0].task.params == {"image_size": 32, "quality": "fast",
                                                "points": 64}
     assert smoke.grids[0].mods == [1, 2]

@@ -28,9 +28,11 @@ def test_columns_reordered_and_cast_exactly(tmp_path):
     assert path == tmp_path / "c.parquet"
     schema = pq.read_schema(path)
     assert schema.names == list(COLUMNS)  # the schema's order, nothing else (no index)
-    types = {n: str(schema.field(n).type) for n in schema.names}
-    assert types == {k: {"string": "large_string", "int64": "int64",
-                         "float64": "double"}[v] for k, v in COLUMNS.items()}
+    # text is Arrow's large_string from pandas 3, string before: the same to every reader
+    types = {n: str(schema.field(n).type).replace("large_string", "string")
+             for n in schema.names}
+    assert types == {k: {"string": "string", "int64": "int64", "float64": "double",
+                         "boolean": "bool"}[v] for k, v in COLUMNS.items()}
     back = pd.read_parquet(path)
     assert {k: str(v) for k, v in back.dtypes.items()} == {
         k: ("string" if v == "string" else v) for k, v in COLUMNS.items()}

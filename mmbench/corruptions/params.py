@@ -2,8 +2,8 @@
 ``--set corruption.<family>.<key>=v`` and written with every result row.
 
 Values follow the paper's appendix ("Noises") where it gives one, else the authors'
-``configs/noises.yml``; where the two differ, the README table says which one mmbench
-follows (salt-and-pepper on Fetch: the paper's 0.8, not the code's 0.9).
+``configs/noises.yml``; where the two differ, the Corruptions table of docs/fidelity.md says
+which one mmbench follows (salt-and-pepper on Fetch: the paper's 0.8, not the code's 0.9).
 """
 
 from __future__ import annotations

@@ -22,6 +22,10 @@ def conv_out(size: int) -> int:
     return size
 
 
+#: the smallest image side the paper's CNN takes (its three convolutions leave >= 1 pixel)
+MIN_IMAGE = next(s for s in range(1, 64) if conv_out(s) >= 1)
+
+
 class CNNEncoder(nn.Module):
     """3 conv layers of 32 filters, kernel/stride (4,2), (4,2), (3,1), ReLU, then a linear."""
 
@@ -31,7 +35,8 @@ class CNNEncoder(nn.Module):
         self.channels_last = channels_last
         k, c, h, w = shape
         if conv_out(min(h, w)) < 1:
-            raise ValueError(f"image {h}x{w} too small for the paper's CNN (needs >= 17)")
+            raise ValueError(f"image {h}x{w} too small for the paper's CNN (needs >= "
+                             f"{MIN_IMAGE})")
         self.scale = scale
         self.convs = nn.Sequential(
             nn.Conv2d(k * c, 32, 4, 2), nn.ReLU(),

@@ -1,0 +1,76 @@
+"""mmbench as a package beside other tools: the wheel installs into a clean venv from the
+lock, with nothing of the repository (no scripts/, no suites/), and runs; the ranges of
+pyproject.toml hold the locked versions."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+from packaging.requirements import Requirement
+
+ROOT = Path(__file__).resolve().parents[1]
+UV = shutil.which("uv", path=str(Path(sys.executable).parent)) or shutil.which("uv")
+
+
+def _lock() -> dict[str, str]:
+    pins = {}
+    for line in (ROOT / "constraints.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, version = line.split("==")
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version
+    return pins
+
+
+def test_every_dependency_is_a_range_that_holds_its_locked_version():
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    pins = _lock()
+    for dep in map(Requirement, deps):
+        name = re.sub(r"[-_.]+", "-", dep.name).lower()
+        assert len(dep.specifier) >= 1 and all(s.operator != "==" for s in dep.specifier), dep
+        assert name in pins, f"{name} is not in constraints.txt"
+        assert dep.specifier.contains(pins[name].split("+")[0], prereleases=True), (dep, pins)
+
+
+def _find_links() -> list[str]:
+    out = subprocess.run([sys.executable, "-m", "pip", "config", "get", "global.find-links"],
+                         capture_output=True, text=True).stdout.split()
+    return [a for d in out or os.environ.get("PIP_FIND_LINKS", "").split() if Path(d).exists()
+            for a in ("--find-links", d)]
+
+
+@pytest.mark.skipif(UV is None, reason="uv is installed by scripts/setup.sh")
+def test_the_wheel_installs_into_a_clean_venv_and_runs_without_the_repository(tmp_path):
+    subprocess.run([UV, "build", "--wheel", "-q", "--out-dir", str(tmp_path / "dist"),
+                    str(ROOT)], check=True, capture_output=True)
+    wheel = next((tmp_path / "dist").glob("mmbench-*.whl"))
+    venv = tmp_path / "venv"
+    subprocess.run([UV, "venv", "-q", str(venv), "--python", sys.executable], check=True)
+    py = venv / "bin" / "python"
+    subprocess.run([UV, "pip", "install", "-q", "--python", str(py), *_find_links(),
+                    "-c", str(ROOT / "constraints.txt"), str(wheel)], check=True)
+    work = tmp_path / "elsewhere"  # no checkout beside it: only what the wheel holds
+    work.mkdir()
+    mm = venv / "bin" / "mmbench"
+
+    def run(*args: str) -> str:
+        res = subprocess.run([str(mm), *args], cwd=work, capture_output=True, text=True,
+                             timeout=600)
+        assert res.returncode == 0, res.stderr[-2000:]
+        return res.stdout
+
+    assert "pendulum-av" in run("list")
+    run("train", "--steps", "30", "--no-progress", "--set", "task.params.image_size=18",
+        "--set", "task.params.max_steps=10", "--set", "train.learning_starts=10",
+        "--set", "train.eval_every=30", "--set", "train.eval_episodes=1",
+        "--set", "sac.batch_size=8", "--model", "concat", "--out", "runs")
+    assert (work / "runs" / "pendulum-av__concat__seed0" / "checkpoint_final.pt").exists()
+    # the cost table travels with the package: the dry run of a suite estimates its hours
+    (work / "s.toml").write_text('[suite]\ntasks = ["pendulum-av"]\nmodels = ["concat"]\n')
+    assert "estimated CPU-hours" in run("run", "s.toml", "--dry-run")

@@ -27,6 +27,7 @@ class OneLineErrors(TyperGroup):
 
     def main(self, args: Any = None, prog_name: str | None = None, complete_var: Any = None,
              standalone_mode: bool = True, **extra: Any) -> Any:
+        args = _hoist_global_options(sys.argv[1:] if args is None else list(args))
         try:
             rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except UsageError as e:
@@ -48,8 +49,37 @@ class OneLineErrors(TyperGroup):
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
+#: options of every command, accepted before or after the command's name
+GLOBAL_FLAGS = ("--quiet", "-q", "--verbose", "-v")
+GLOBAL_VALUED = ("--plugin",)
+
+
+def _hoist_global_options(args: list[str]) -> list[str]:
+    """``mmbench train --plugin x.py`` read as ``mmbench --plugin x.py train``: the global
+    options moved before the command (up to a ``--``), so every command takes them."""
+    head, rest, i = [], [], 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            rest += args[i:]
+            break
+        if a in GLOBAL_FLAGS or a.split("=")[0] in GLOBAL_VALUED:
+            take = 2 if a in GLOBAL_VALUED and i + 1 < len(args) else 1
+            head += args[i:i + take]
+            i += take
+            continue
+        rest.append(a)
+        i += 1
+    return head + rest
+
+
+EXIT_CODES = ("Exit codes: 0 ok; 1 a unit or run failed (the rest ran; `mmbench status` "
+              "names it); 2 bad input (a value, a name, a file, a plugin that does not load) "
+              "or a fault (a full disk, a damaged file), one line on stderr. Colour follows "
+              "NO_COLOR; output that is not a terminal gets plain progress lines, no escape "
+              "codes or redraws.")
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-                  cls=OneLineErrors,
+                  cls=OneLineErrors, epilog=EXIT_CODES,
                   help="mmbench: robust multimodal state estimation benchmarks for RL.")
 corruptions_app = typer.Typer(no_args_is_help=True, help="Inspect corruption families.")
 app.add_typer(corruptions_app, name="corruptions")
@@ -121,55 +151,102 @@ def _remove_if_empty(folders: list[Path]) -> None:
             return
 
 
-@app.command("list")
-def list_cmd() -> None:
-    """Every registered task, corruption family and model, one line each."""
-    from mmbench.corruptions import CORRUPTIONS
-    from mmbench.models import MODELS
-    from mmbench.tasks import TASKS
+def _version(value: bool) -> None:
+    if value:
+        from mmbench.inventory import versions
+        typer.echo("  ".join(f"{k} {v}" for k, v in versions().items()))
+        raise typer.Exit(0)
 
-    for title, reg in (("tasks", TASKS), ("corruptions", CORRUPTIONS), ("models", MODELS)):
-        console.print(f"[bold]{title}[/]")
-        for e in reg:
+
+@app.callback()
+def _global(
+    plugin: Annotated[list[str] | None, typer.Option(
+        "--plugin", help="a plugin file (path/to/file.py) or module (dotted name) to load "
+        "first; repeatable, and accepted after any command's name too")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress or "
+                                        "informational lines; results and errors only")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="debug lines "
+                                          "(plugins loaded, ...) on stderr")] = False,
+    version: Annotated[bool, typer.Option(
+        "--version", is_eager=True, callback=_version,
+        help="mmbench's version and those of torch, gymnasium and mujoco")] = False,
+) -> None:
+    """Options every command takes (before or after its name)."""
+    from mmbench import plugins
+    from mmbench.progress import configure
+    configure(quiet=quiet, verbose=verbose, console=console)
+    with _Guard():
+        for spec in plugin or []:
+            plugins.load(spec)
+
+
+JSON_HELP = "print JSON (one object) instead of text"
+
+
+def _print_json(data: Any) -> None:
+    import json
+    sys.stdout.write(json.dumps(data, indent=2, default=str) + "\n")
+
+
+@app.command("list")
+def list_cmd(json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False) -> None:
+    """Every registered task, corruption family and model, one line each (a plugin's
+    marked with its package and version)."""
+    from mmbench.inventory import listing
+
+    data = listing()
+    if json_:
+        _print_json(data)
+        return
+    out = Console(highlight=False, soft_wrap=True)  # what was asked for: never --quiet
+    for title in ("tasks", "corruptions", "models"):
+        out.print(f"[bold]{title}[/]")
+        for e in data[title]:
             extra = ""
             if title == "corruptions":
-                extra = f" [dim](applies to: {', '.join(sorted(e.obj.kinds))})[/]"
-            if title == "models" and getattr(e.obj, "paper", ""):
-                extra = f" [dim]— follows {e.obj.paper}[/]"
-            console.print(f"  {e.name:<28} {e.description}{extra}", highlight=False,
-                          soft_wrap=True)
+                extra = f" [dim](applies to: {', '.join(e['kinds'])})[/]"
+            if title == "models" and e["paper"]:
+                extra = f" [dim]— follows {e['paper']}[/]"
+            if e["plugin"]:
+                extra += f" [dim]\\[plugin: {e['source']['package']} {e['source']['version']}][/]"
+            out.print(f"  {e['name']:<28} {e['description']}{extra}", markup=True)
 
 
 @app.command("config")
 def config_cmd(
     task: Annotated[str | None, typer.Option(help="also list this task's parameters")] = None,
     model: Annotated[str | None, typer.Option(help="also list this model's own keys")] = None,
+    json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False,
 ) -> None:
-    """Every config key with its default and meaning (what --set and suite files accept)."""
-    from mmbench.config import describe
-    from mmbench.models import MODELS
-    from mmbench.tasks import TASKS, task_parameters
+    """Every config key with its default and meaning (what --set and suite files accept),
+    plugins' keys included."""
+    from mmbench.inventory import config_listing
+
+    with _Guard():
+        data = config_listing(task, model)
+    if json_:
+        _print_json(data)
+        return
 
     def show(key: str, default: object, doc: str = "") -> None:
         typer.echo(f"  {key:<32} {default!r:<14} {doc}".rstrip())
 
-    with _Guard():
-        tasks = [TASKS.entry(task).name] if task else TASKS.names()
-        models = [MODELS.entry(model).name] if model else MODELS.names()
     typer.echo("run config (--set key=value, suite tables):")
-    for key, default, doc in describe():
-        show(key, default, doc)
+    for k in data["run"]:
+        show(k["key"], k["default"], k["doc"])
     typer.echo("model tables (model.<name>.<key>):")
-    for name in models:
-        entry = MODELS.entry(name)
-        docs = {k: d for k, _, d in describe(entry.obj.options_type)} \
-            if entry.obj.options_type else {}
-        for key, default in {**entry.obj.defaults, **entry.meta.get("defaults", {})}.items():
-            show(f"model.{name}.{key}", default, docs.get(key, ""))
+    for rows in data["models"].values():
+        for k in rows:
+            show(k["key"], k["default"], k["doc"])
     typer.echo("task parameters (task.params.<key>, for the task named by task.name):")
-    for name in tasks:
-        for key, default in task_parameters(name).items():
-            show(f"{name}: {key}", default)
+    for name, rows in data["tasks"].items():
+        for k in rows:
+            show(f"{name}: {k['key']}", k["default"])
+    typer.echo("corruption parameters (corruption.<family>.<key>; defaults of the mujoco "
+               "table, mmbench/corruptions/params.py):")
+    for rows in data["corruptions"].values():
+        for k in rows:
+            show(k["key"], k["default"])
 
 
 @app.command()
@@ -477,13 +554,47 @@ def run(
 
 
 @app.command()
-def status(suite: Annotated[Path, typer.Argument(help="suite TOML file")]) -> None:
+def status(suite: Annotated[Path, typer.Argument(help="suite TOML file")],
+           json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False) -> None:
     """What of a suite is done, running (who, since when), failed (the error's last
     lines) and left; starts nothing."""
     from mmbench.suite import status_text
+    from mmbench.suite.runner import status_data
 
     with _Guard():
-        sys.stdout.write(status_text(suite))
+        if json_:
+            _print_json(status_data(suite))
+        else:
+            sys.stdout.write(status_text(suite))
+
+
+@app.command("check-plugin")
+def check_plugin(
+    name: Annotated[str, typer.Argument(help="a registered task, model or corruption family")],
+    task: Annotated[list[str] | None, typer.Option(
+        help="a family: the tasks to run it on (default: pendulum-av and plugin tasks)")]
+        = None,
+    json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False,
+) -> None:
+    """The contract checks the built-ins pass (mmbench.contracts), run on NAME: exit 0 if
+    all pass, 1 if one fails."""
+    from mmbench import contracts, plugins
+    from mmbench.tasks import TASKS
+
+    with _Guard():
+        for t in task or []:
+            TASKS.entry(t)
+        if not plugins.find(name):
+            raise ValueError(plugins.not_found(name))
+        outcomes = contracts.check(name, task)
+    if json_:
+        _print_json([o.__dict__ for o in outcomes])
+    else:
+        for o in outcomes:
+            detail = f": {o.detail}" if o.detail else ""
+            typer.echo(f"{o.status:<5} {o.kind} {o.subject}: {o.check}{detail}")
+    if any(o.status == "fail" for o in outcomes):
+        raise typer.Exit(1)
 
 
 @corruptions_app.command("preview")

@@ -6,7 +6,7 @@ overrides of every run, and one or more evaluation grids::
     include = "mujoco.toml"      # optional: start from another suite (path relative to
                                  # this file; a list is applied in order), then override
     [suite]      name, tasks, models, seeds, jobs, out, results, report,
-                 gpus_per_run, gpus_per_cell, stack_seeds
+                 gpus_per_run, gpus_per_cell, stack_seeds, plugins
     [task.params] [train] [sac] [model] [corruption]   overrides of mmbench/config.py
     [[variants]] name = "...", optionally models = [...] (a variant of those only), plus
                  overrides (e.g. task.params.sigma = 0.5, train.corruption.level = 0.5)
@@ -61,6 +61,8 @@ SUITE_KEYS = {
     "gpus_per_cell": "GPUs a CUDA evaluation unit asks of Ray",
     "stack_seeds": "train each (task, variant, model)'s seeds in one process as one vmapped "
                    "stack (mmbench.seedstack; pays on CUDA, not on a CPU)",
+    "plugins": "plugin files (paths relative to this file) or modules to load before the "
+               "names are checked (installed packages need none: entry points)",
 }
 EVAL_DEFAULTS: dict[str, Any] = {
     "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
@@ -128,6 +130,7 @@ def read_spec(path: Path, _stack: tuple[Path, ...] = (), _origin: Path | None = 
     """The merged spec of ``path`` with its includes applied, and every file read."""
     path = Path(path)
     spec = _read(path, "include", _origin)
+    _anchor_plugins(path, spec)
     for k in spec:
         if k not in TOP_KEYS:
             raise SuiteError(path, k, f"unknown section; valid choices: {', '.join(TOP_KEYS)}")
@@ -147,6 +150,15 @@ def read_spec(path: Path, _stack: tuple[Path, ...] = (), _origin: Path | None = 
         merged = _merge(merged, sub)
         files += sub_files
     return _merge(merged, spec), files
+
+
+def _anchor_plugins(path: Path, spec: dict[str, Any]) -> None:
+    """Plugin files named relative to the file that names them, whoever includes it."""
+    table = spec.get("suite")
+    specs = table.get("plugins") if isinstance(table, dict) else None
+    if isinstance(specs, list):
+        table["plugins"] = [str((path.parent / p).resolve())
+                            if isinstance(p, str) and p.endswith(".py") else p for p in specs]
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -279,6 +291,7 @@ def load_suite(path: Path | str) -> Suite:
     path = Path(path)
     spec, files = read_spec(path)
     s = _suite_table(path, spec)
+    _load_plugins(path, s.get("plugins", []))
     name = str(s.get("name", path.stem))
     tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
     models = _names(path, "suite.models", s["models"], MODELS)
@@ -320,6 +333,18 @@ def _suite_table(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
         if k in s and not isinstance(s[k], str):
             raise SuiteError(path, f"suite.{k}", f"{s[k]!r} is not a string")
     return s
+
+
+def _load_plugins(path: Path, specs: Any) -> None:
+    """``suite.plugins``: each file (relative to the suite file) or module, loaded."""
+    from mmbench import plugins
+    if specs == []:
+        return
+    for spec in _list(path, "suite.plugins", specs, str):
+        try:
+            plugins.load(spec)  # files: anchored to their suite file by read_spec
+        except plugins.PluginError as e:
+            raise SuiteError(path, "suite.plugins", str(e)) from None
 
 
 def _gpus(path: Path, s: dict[str, Any], key: str, default: float) -> float:

@@ -126,6 +126,24 @@ def status_text(path: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def status_data(path: Path) -> dict[str, Any]:
+    """``mmbench status SUITE --json``: what ``status_text`` says, as data: per stage the
+    counts and every unit with its state (and holder, progress or failure)."""
+    plan = plan_suite(load_suite(path))
+    acc = account(plan)
+    out: dict[str, Any] = {"suite": plan.suite.name, "path": str(plan.suite.path)}
+    for stage in ("train", "eval"):
+        rows = acc[stage]
+        units = []
+        for u, st in rows:
+            unit = {"name": u.name, **st}
+            if "holder" in st:
+                unit["holder_text"] = describe_holder(st["holder"])
+            units.append(unit)
+        out[stage] = {"total": len(rows), **_counts(rows), "units": units}
+    return out
+
+
 def dry_run_text(path: Path) -> str:
     """``mmbench run SUITE --dry-run``: the grid, what is done and left, and its cost."""
     from mmbench.suite.cost import estimate_plan

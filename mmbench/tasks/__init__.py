@@ -97,7 +97,7 @@ def gymnasium_id(name: str) -> str:
 
 
 def _register_with_gymnasium() -> None:
-    for entry in TASKS:
+    for entry in TASKS.builtin():  # plugin tasks register theirs when they load
         gid = gymnasium_id(entry.name)
         if gid not in gym.registry:
             gym.register(gid, entry_point=entry.obj)

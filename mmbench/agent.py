@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from mmbench.config import Config
-from mmbench.corruptions.schedule import CorruptionWrapper
+from mmbench.corruptions.schedule import CorruptionWrapper, differed_keys
 from mmbench.models import Batch, build_model
 from mmbench.protocol import EVAL_TAG
 from mmbench.sac import SAC
@@ -65,51 +65,84 @@ def corrupted_counts(env: gym.Env) -> dict[str, int]:
     return dict(env.counts) if isinstance(env, CorruptionWrapper) else {}
 
 
+#: called at every step of ``run_episodes`` (the reset observation is step 0): episode index,
+#: step, the observation the policy receives, the env's info, the step's reward and the
+#: return so far
+StepHook = Callable[[int, int, dict[str, np.ndarray], dict[str, Any], float, float], None]
+
+
+def differed_counts(env: gym.Env, differed: dict[str, int]) -> dict[str, int]:
+    """The canary's count per modality, keyed as ``corrupted_counts`` ({} for a clean env)."""
+    if not isinstance(env, CorruptionWrapper):
+        return {}
+    return {k: int(differed.get(k, 0)) for k in env.kinds}
+
+
+def _count_differed(counts: dict[str, int], obs: dict[str, np.ndarray],
+                    info: dict[str, Any]) -> None:
+    for k in differed_keys(obs, info):
+        counts[k] = counts.get(k, 0) + 1
+
+
 def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
-                 first_episode: int = 0,
-                 on_episode: Callable[[], None] | None = None) -> list[dict[str, Any]]:
+                 first_episode: int = 0, on_episode: Callable[[], None] | None = None,
+                 on_step: StepHook | None = None) -> list[dict[str, Any]]:
     """Roll out ``episodes`` deterministic-policy episodes, the given envs side by side
     (one batched forward pass per step). Episode ``i`` starts from ``episode_seed`` and is
     told its index, so corruption streams are paired across models. The envs are reused
     (building a MuJoCo env and its GL context costs far more than resetting it); the
-    caller closes them."""
-    device = agent.device
-    model = agent.model
+    caller closes them. Each result counts, per modality, the steps corrupted and the steps
+    whose observation differed from the clean one (the canary, ``differed``)."""
     out: list[dict[str, Any]] = []
     agent.eval()
     try:
         for start in range(first_episode, first_episode + episodes, len(envs)):
             ids = list(range(start, min(start + len(envs), first_episode + episodes)))
-            active = envs[: len(ids)]
-            obs_list = [e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})[0]
-                        for e, i in zip(active, ids, strict=True)]
-            ret = np.zeros(len(ids))
-            length = np.zeros(len(ids), np.int64)
-            done = np.zeros(len(ids), bool)
-            state = model.initial_state()
-            prev_a: torch.Tensor | None = None
-            while not done.all():
-                obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
-                with torch.no_grad():
-                    feats, state = model.act(obs_to_torch(obs, device), prev_a, state,
-                                             evaluate=True)
-                    act_t = agent.actor.deterministic(feats)
-                actions = act_t.cpu().numpy()
-                prev_a = act_t
-                for j, e in enumerate(active):
-                    if done[j]:
-                        continue
-                    o, r, term, trunc, _ = e.step(actions[j])
-                    obs_list[j] = o
-                    ret[j] += r
-                    length[j] += 1
-                    done[j] = term or trunc
-            for j, i in enumerate(ids):
-                counts = corrupted_counts(active[j])
-                out.append({"episode": i, "return": float(ret[j]), "length": int(length[j]),
-                            "corrupted": counts})
+            for result in _run_batch(agent, envs[: len(ids)], ids, eval_seed, on_step):
+                out.append(result)
                 if on_episode is not None:
                     on_episode()
     finally:
         agent.train()
     return out
+
+
+def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int,
+               on_step: StepHook | None) -> list[dict[str, Any]]:
+    """Episodes ``ids``, one per env, side by side until all are done."""
+    device = agent.device
+    model = agent.model
+    differed: list[dict[str, int]] = [{} for _ in ids]
+    obs_list = []
+    for j, (e, i) in enumerate(zip(active, ids, strict=True)):
+        o, info = e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})
+        obs_list.append(o)
+        _count_differed(differed[j], o, info)
+        if on_step is not None:
+            on_step(i, 0, o, info, 0.0, 0.0)
+    ret = np.zeros(len(ids))
+    length = np.zeros(len(ids), np.int64)
+    done = np.zeros(len(ids), bool)
+    state = model.initial_state()
+    prev_a: torch.Tensor | None = None
+    while not done.all():
+        obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+        with torch.no_grad():
+            feats, state = model.act(obs_to_torch(obs, device), prev_a, state, evaluate=True)
+            act_t = agent.actor.deterministic(feats)
+        actions = act_t.cpu().numpy()
+        prev_a = act_t
+        for j, e in enumerate(active):
+            if done[j]:
+                continue
+            o, r, term, trunc, info = e.step(actions[j])
+            obs_list[j] = o
+            ret[j] += r
+            length[j] += 1
+            done[j] = term or trunc
+            _count_differed(differed[j], o, info)
+            if on_step is not None:
+                on_step(ids[j], int(length[j]), o, info, float(r), float(ret[j]))
+    return [{"episode": i, "return": float(ret[j]), "length": int(length[j]),
+             "corrupted": corrupted_counts(active[j]),
+             "differed": differed_counts(active[j], differed[j])} for j, i in enumerate(ids)]

@@ -361,12 +361,16 @@ def evaluate(
     device: str | None = None,
     modality: Annotated[str, typer.Option(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
+    record: Annotated[int, typer.Option(
+        help="film the first N episodes of each corrupted level, beside the Parquet")] = 0,
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from mmbench.evaluate import EnvPool, Evaluator, summary
+    from mmbench.evaluate import EnvPool, Evaluator, canary_warnings, summary
     from mmbench.io import check_output
 
     lv = _levels(levels)
+    if record < 0:
+        fail(f"--record {record}: must be >= 0 (0: no films)")
     with _Guard():  # every request checked against every run before the first episode
         over = _evaluate_overrides(runs, corruption, set_, episodes=episodes,
                                    persist=persist, eval_seed=eval_seed, mods=mods)
@@ -377,7 +381,8 @@ def evaluate(
         with progress_bar(console=console) as bar, EnvPool() as pool:
             t = bar.add_task("episodes", total=sum(len(lv) * episodes for _ in plan))
             evs = {r: Evaluator(r, checkpoint, eval_seed, device, results=results, pool=pool,
-                                on_episode=lambda: bar.advance(t)) for r in runs}
+                                on_episode=lambda: bar.advance(t), record=record)
+                   for r in runs}
             frames = []
             for r, cell in plan:
                 bar.update(t, description=f"{r.name} {cell.corruption}")
@@ -386,6 +391,8 @@ def evaluate(
     for r, f, df in frames:
         curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in summary(df).itertuples())
         console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
+        for line in canary_warnings(df):
+            typer.echo(f"warning: {line}", err=True)
     console.print(f"results in {results}/")
 
 
@@ -623,6 +630,59 @@ def preview(
         check_output(out, "--out", "file")
         path = do_preview(task, out, seed=seed, task_params=params)
     console.print(f"preview: {path}")
+
+
+@app.command("record")
+def record_cmd(
+    run: Annotated[Path, typer.Argument(help="run folder")],
+    corruption: Annotated[str, typer.Option(help="family name")] = "gaussian",
+    level: Annotated[float, typer.Option(help="per-step corruption probability")] = 0.5,
+    mods: Annotated[int, typer.Option(help="modalities corrupted at once")] = 1,
+    modality: Annotated[str, typer.Option(
+        help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
+    persist: Annotated[int, typer.Option(help="an event holds K consecutive steps")] = 1,
+    checkpoint: Annotated[str, typer.Option(help="best | final")] = "best",
+    eval_seed: int = 0,
+    episode: Annotated[int, typer.Option(help="the evaluation episode to film")] = 0,
+    episodes: Annotated[int, typer.Option(
+        help="the cell's episodes, as evaluated (the batch the episode is played in)")] = 50,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
+    device: str | None = None,
+    panel: Annotated[int, typer.Option(help="pixels per panel side (16 to 512)")] = 96,
+    out: Annotated[Path, typer.Option(help="video file: .mp4, or .gif")] = Path("episode.mp4"),
+) -> None:
+    """Film one evaluation episode as the policy received it: each modality clean beside
+    received, corrupted steps on a timeline, the step's reward and the return; the same
+    paired episode `evaluate` scores (MP4, or GIF for a .gif name or without ffmpeg)."""
+    from mmbench.evaluate import Cell, Evaluator
+    from mmbench.io import check_output
+    from mmbench.record import check_out
+
+    if not 0.0 <= level <= 1.0:
+        fail(f"--level {level:g} outside [0, 1]")
+    if not 16 <= panel <= 512:
+        fail(f"--panel {panel}: must be 16 to 512 pixels")
+    with _Guard():
+        if corruption == "all":
+            raise ValueError("--corruption all: a film is of one family; name it")
+        over = _evaluate_overrides([run], corruption, set_, episodes=episodes,
+                                   persist=persist, eval_seed=eval_seed, mods=mods)
+        check_out(out)
+        check_output(out, "--out", "file")
+        ev = Evaluator(run, checkpoint, eval_seed, device)
+        cell = Cell(corruption, mods, (level,), episodes, persist, modality, over)
+        made = _created_folders(out.parent)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            res = ev.record(cell, episode, out, panel)
+        except BaseException:
+            _remove_if_empty(made)
+            raise
+    console.print(f"episode {episode} at level {level:g}: return {res['return']:.1f} over "
+                  f"{res['length']} steps; corrupted steps {res['corrupted']}, differing "
+                  f"from the clean observation {res['differed']}", highlight=False)
+    console.print(f"film: {res['path']}", highlight=False)
 
 
 def main() -> None:  # pragma: no cover

@@ -7,6 +7,7 @@ every model and seed (paired comparisons): both are functions of (evaluation see
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,10 +20,11 @@ from mmbench import store
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
-from mmbench.corruptions.schedule import ANY, CorruptionWrapper, target_candidates
-from mmbench.io import check_torch_file, load_json, load_torch
+from mmbench.corruptions.schedule import ANY, CorruptionWrapper, canary_flag, target_candidates
+from mmbench.io import atomic_write_text, check_torch_file, load_json, load_torch
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
-from mmbench.store import cell_name
+from mmbench.record import PANEL, Recorder
+from mmbench.store import FILMS_SUFFIX, cell_name
 from mmbench.tasks import make_env, task_suite
 
 
@@ -161,11 +163,18 @@ class Evaluator:
 
     ``pool``: take the envs from it and leave them open (see ``EnvPool``); without one
     they are built per cell and closed at its end. ``on_episode`` is called after each
-    episode (a progress bar)."""
+    episode (a progress bar). ``record``: film the first ``record`` episodes of each
+    corrupted level of every cell as they are scored, next to the cell's Parquet file
+    (``films``), with an index of them (``<cell>.films.json``) the HTML report reads."""
 
     def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
                  device: str | None = None, batch: int = 10, results: Path = Path("results"),
-                 pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None):
+                 pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None,
+                 record: int = 0):
+        if record < 0:
+            raise ValueError(f"--record {record}: must be >= 0")
+        self.record_first = int(record)
+        self.films: list[dict[str, Any]] = []  # what the last cell filmed
         self.run_dir = Path(run_dir)
         self.checkpoint = checkpoint
         self.eval_seed = eval_seed
@@ -193,7 +202,9 @@ class Evaluator:
         # count and crop box), with the run's own settings on top
         task_params = {**envs[0].unwrapped.task_params, **self.cfg.task.params}
         rolled = self.rollout(cell, envs, agent)
-        return self.write_cell(cell, self.rows(cell, rolled, params, task_params))
+        df = self.write_cell(cell, self.rows(cell, rolled, params, task_params))
+        self.write_films(cell, rolled)
+        return df
 
     def check(self, cell: Cell) -> None:
         """Refuse a bad request, or a run without the checkpoint, before any work."""
@@ -238,14 +249,24 @@ class Evaluator:
     def rollout(self, cell: Cell, envs: list[Any], agent: Any) -> list[tuple[float, dict]]:
         """(level, episode result) of every level in turn, on the same envs."""
         failed = True
+        self.films = []
         try:
             rolled = []
             for level in (float(x) for x in cell.levels):
                 for e in envs:
                     e.set_level(level)
-                rolled += [(level, r) for r in run_episodes(agent, envs, cell.episodes,
-                                                             self.eval_seed,
-                                                             on_episode=self.on_episode)]
+                rec = self._recorder(cell, level, envs[0])
+                try:
+                    rolled += [(level, r) for r in run_episodes(
+                        agent, envs, cell.episodes, self.eval_seed, on_episode=self.on_episode,
+                        on_step=None if rec is None else rec.on_step)]
+                except BaseException:
+                    if rec is not None:
+                        rec.abort()
+                    raise
+                if rec is not None:
+                    self.films += [{"level": level, "episode": i, "file": path.name}
+                                   for i, path in rec.finish().items()]
             failed = False
         finally:
             if self.pool is None:
@@ -254,6 +275,66 @@ class Evaluator:
             elif failed:  # envs left mid-episode by an error: not handed to the next cell
                 self.pool.close()
         return rolled
+
+    def _recorder(self, cell: Cell, level: float, env: Any) -> Recorder | None:
+        """The films of this level's first episodes (none at level 0: nothing corrupted)."""
+        if not self.record_first or level == 0.0:
+            return None
+        stem = self.cell_file(cell).removesuffix(".parquet")
+        n = min(self.record_first, cell.episodes)
+        outs = {i: self.results / f"{stem}__l{level:g}__ep{i}.mp4" for i in range(n)}
+        self.results.mkdir(parents=True, exist_ok=True)
+        return Recorder(env, outs)
+
+    def write_films(self, cell: Cell, rolled: list[tuple[float, dict]]) -> Path | None:
+        """The index of the cell's films: what each shows, for the report to find them."""
+        if not self.films:
+            return None
+        scored = {(lv, r["episode"]): r for lv, r in rolled}
+        cfg = self.cfg
+        films = [{**f, "return": scored[(f["level"], f["episode"])]["return"],
+                  "length": scored[(f["level"], f["episode"])]["length"]} for f in self.films]
+        index = {"run_id": self.meta["run_id"], "task": cfg.task.name, "variant": cfg.variant,
+                 "model": cfg.model.name, "seed": int(cfg.seed), "corruption": cell.corruption,
+                 "mods": cell.mods, "persist": cell.persist, "modality": cell.target or ANY,
+                 "checkpoint": self.checkpoint, "eval_seed": self.eval_seed, "films": films}
+        name = self.cell_file(cell).removesuffix(".parquet") + FILMS_SUFFIX
+        return atomic_write_text(self.results / name, json.dumps(index, indent=1) + "\n")
+
+    def record(self, cell: Cell, episode: int, out: Path, panel: int = PANEL) -> dict[str, Any]:
+        """Film episode ``episode`` of the cell's one level as ``evaluate`` scores it: the
+        same envs, schedule and agent, and the same batch of episodes played side by side
+        (a batched forward pass rounds otherwise than a lone one), so the film shows the
+        start state, corruption events and actions the cell's row was measured on."""
+        self.check(cell)
+        if len(cell.levels) != 1:
+            raise ValueError(f"a film is of one level, got {len(cell.levels)}")
+        if not 0 <= episode < cell.episodes:
+            raise ValueError(f"--episode {episode}: the cell's episodes are 0 to "
+                             f"{cell.episodes - 1} (--episodes {cell.episodes})")
+        params, bank = self.schedule(cell)
+        envs = self.build_envs(cell, params, bank)
+        rec: Recorder | None = None
+        try:
+            agent = self.load_agent(envs[0])
+            rec = Recorder(envs[0], {episode: Path(out)}, panel)
+            start = episode // len(envs) * len(envs)  # the batch rollout plays it in
+            res = run_episodes(agent, envs, min(len(envs), cell.episodes - start),
+                               self.eval_seed, first_episode=start, on_step=rec.on_step)
+            path = rec.finish()[episode]
+        except BaseException:
+            if rec is not None:
+                rec.abort()
+            raise
+        finally:
+            if self.pool is None:
+                for e in envs:
+                    e.close()
+        return {**next(r for r in res if r["episode"] == episode), "path": path}
+
+    def cell_file(self, cell: Cell) -> str:
+        return cell_name(self.meta["run_id"], cell.corruption, cell.mods, cell.persist,
+                         self.checkpoint, self.eval_seed, cell.target)
 
     def rows(self, cell: Cell, rolled: list[tuple[float, dict]], params: dict[str, Any],
              task_params: dict[str, Any]) -> list[dict[str, Any]]:
@@ -268,23 +349,57 @@ class Evaluator:
                  "task_params": json.dumps(task_params, sort_keys=True, default=str),
                  "corruption_params": json.dumps(params, sort_keys=True),
                  "version": meta["version"]}
+        flags = _canary_flags(cell.corruption, rolled)
         out = []
         for level, r in rolled:
             n_corrupt = sum(r["corrupted"].values())
             episode = {"level": level, "episode": r["episode"], "return": r["return"],
                        "length": r["length"], "corrupted_steps": json.dumps(r["corrupted"]),
                        # every step but the first observation can be corrupted: length chances
-                       "corrupted_rate": n_corrupt / max(1, cell.mods * r["length"])}
+                       "corrupted_rate": n_corrupt / max(1, cell.mods * r["length"]),
+                       "differed_steps": json.dumps(r["differed"]),
+                       "canary_flag": flags[level]}
             out.append(schema.row(**fixed, **episode))
         return out
 
     def write_cell(self, cell: Cell, rows: list[dict[str, Any]]) -> pd.DataFrame:
         """The cell's rows as one schema-conformed frame, written under its cell name."""
         df = schema.frame(rows)
-        name = cell_name(self.meta["run_id"], cell.corruption, cell.mods, cell.persist,
-                         self.checkpoint, self.eval_seed, cell.target)
-        store.write_cell(self.results, name, df)
+        store.write_cell(self.results, self.cell_file(cell), df)
         return df
+
+
+def _canary_flags(family: str, rolled: list[tuple[float, dict]]) -> dict[float, bool]:
+    """Per level, the canary's verdict on the cell's episodes at that level together: the
+    scheduled and the differing steps of every modality summed over them."""
+    sums: dict[float, tuple[Counter, Counter]] = {}
+    for level, r in rolled:
+        scheduled, differed = sums.setdefault(level, (Counter(), Counter()))
+        scheduled.update(r["corrupted"])
+        differed.update(r["differed"])
+    return {lv: canary_flag(family, dict(s), dict(d)) for lv, (s, d) in sums.items()}
+
+
+def canary_warnings(df: pd.DataFrame) -> list[str]:
+    """One line per flagged (cell, level) of ``df``: corruption scheduled that did not reach
+    the observations the policy received, with the counts per modality."""
+    if "canary_flag" not in df.columns:
+        return []
+    out = []
+    keys = ["run_id", "corruption", "mods", "persist", "modality", "level"]
+    for key, g in df[df["canary_flag"].fillna(False).astype(bool)].groupby(keys, sort=True):
+        scheduled: Counter = Counter()
+        differed: Counter = Counter()
+        for c, d in zip(g["corrupted_steps"], g["differed_steps"], strict=True):
+            scheduled.update(json.loads(c))
+            differed.update(json.loads(d) or {})
+        counts = ", ".join(f"{k} {scheduled[k]} scheduled / {differed[k]} differed"
+                           for k in sorted(set(scheduled) | set(differed)))
+        run, fam, mods, persist, modality, level = key
+        out.append(f"canary: {run} {fam} (mods {mods}, persist {persist}, modality "
+                   f"{modality}) at level {level:g}: the corruption did not reach the "
+                   f"observations the policy received as scheduled ({counts})")
+    return out
 
 
 def summary(df: pd.DataFrame) -> pd.DataFrame:
@@ -292,5 +407,5 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
-__all__ = ["CHECKPOINTS", "PAPER_LEVELS", "Cell", "EnvPool", "Evaluator", "checkpoint_path",
-           "summary"]
+__all__ = ["CHECKPOINTS", "FILMS_SUFFIX", "PAPER_LEVELS", "Cell", "EnvPool", "Evaluator",
+           "canary_warnings", "checkpoint_path", "summary"]

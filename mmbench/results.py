@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 
@@ -44,6 +45,13 @@ COLUMNS: tuple[Column, ...] = (
     Column("corrupted_steps", "string", "JSON object: corrupted steps per modality"),
     Column("corrupted_rate", "float64", "realised fraction of corrupted chances: corrupted "
            "steps over `mods` x `length` (the first observation is never corrupted)"),
+    Column("differed_steps", "string", "JSON object: steps per modality whose observation, "
+           "as the policy received it, differed from the clean one (the canary); `null` in "
+           "files written before it"),
+    Column("canary_flag", "boolean", "true where this level of the cell had corruption "
+           "scheduled that did not reach the policy: far fewer differing steps than "
+           "scheduled ones (beyond what the family allows), or steps differing unscheduled; "
+           "empty (unknown) in files written before the canary"),
     Column("eval_seed", "int64", "evaluation seed the start states and streams derive from"),
     Column("run_id", "string", "run folder name: task, variant, model and seed"),
     Column("config_hash", "string", "hash of the run's resolved config"),
@@ -56,6 +64,21 @@ COLUMNS: tuple[Column, ...] = (
 
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
+
+#: what a column added since the first results reads as in a file (or a frame from an older
+#: writer) without it: unknown, never a value that would pass for a measurement
+LEGACY: dict[str, Any] = {"modality": "any", "differed_steps": "null", "canary_flag": pd.NA}
+
+
+def with_legacy(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with each ``LEGACY`` column it lacks filled as unknown, in its own dtype."""
+    missing = [n for n in LEGACY if n not in df.columns]
+    if not missing:
+        return df
+    df = df.copy()
+    for n in missing:
+        df[n] = pd.Series([LEGACY[n]] * len(df), dtype=DTYPES[n], index=df.index)
+    return df
 
 
 def markdown_table() -> str:
@@ -88,6 +111,10 @@ def _cast(s: pd.Series, dtype: str) -> pd.Series:
     name = s.name
     if s.empty:
         return s.astype(dtype)
+    if dtype == "boolean":
+        if not all(v is pd.NA or isinstance(v, (bool, np.bool_)) for v in s.tolist()):
+            raise TypeError(f"result column '{name}' holds values that are not true/false")
+        return s.astype("boolean")
     if dtype == "string":
         if not all(isinstance(v, str) for v in s.tolist()):
             raise TypeError(f"result column '{name}' holds values that are not text")
@@ -112,4 +139,5 @@ def frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     return conform(pd.DataFrame(rows, columns=list(NAMES)))
 
 
-__all__ = ["COLUMNS", "DTYPES", "NAMES", "Column", "conform", "frame", "markdown_table", "row"]
+__all__ = ["COLUMNS", "DTYPES", "LEGACY", "NAMES", "Column", "conform", "frame", "markdown_table",
+           "row", "with_legacy"]

@@ -6,7 +6,7 @@ modalities are drawn uniformly) or the one modality a targeted evaluation corrup
 written before the column existed read back as ``any``. Each file is written to a
 temporary name and renamed into place, so concurrent writers and interrupted runs never
 leave a half-written table; re-evaluating a cell replaces its file, evaluating a new cell
-adds one.
+adds one. Columns added since (the canary's) read back as unknown from older files.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from mmbench.io import atomic_write, remove_dead_temporaries
 
 #: column name -> dtype, in file order (declared with their meanings in ``mmbench.results``)
 COLUMNS: dict[str, str] = dict(schema.DTYPES)
+#: beside a cell's file (``evaluate --record``): the index of its films, ``<cell>.films.json``
+FILMS_SUFFIX = ".films.json"
 
 
 def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint: str,
@@ -34,28 +36,20 @@ def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint:
 def write_cell(results: Path, name: str, df: pd.DataFrame) -> Path:
     """Write one cell checked against the schema: a missing or extra column, or a value
     its column's type cannot hold exactly, is refused before any file is touched."""
-    if "modality" not in df.columns:  # writers from before targeted corruption: uniform
-        df = df.assign(modality="any")
-    df = schema.conform(df)
+    df = schema.conform(schema.with_legacy(df))  # older writers: the newer columns unknown
     results.mkdir(parents=True, exist_ok=True)
     remove_dead_temporaries(results)  # what writers killed mid-cell left
     return atomic_write(results / name, lambda p: df.to_parquet(p, index=False))
 
 
-def _with_modality(df: pd.DataFrame) -> pd.DataFrame:
-    if "modality" not in df.columns:  # written before targeted corruption existed
-        df["modality"] = pd.Series(["any"] * len(df), dtype="string", index=df.index)
-    return df
-
-
 def read_results(results: Path) -> pd.DataFrame:
     results = Path(results)
     if results.is_file():
-        return _with_modality(pd.read_parquet(results))
+        return schema.with_legacy(pd.read_parquet(results))
     files = sorted(results.glob("*.parquet")) if results.exists() else []
     if not files:
         raise FileNotFoundError(f"no results (*.parquet) under {results}")
-    return pd.concat([_with_modality(_read_cell(f)) for f in files], ignore_index=True)
+    return pd.concat([schema.with_legacy(_read_cell(f)) for f in files], ignore_index=True)
 
 
 def _read_cell(path: Path) -> pd.DataFrame:

@@ -81,7 +81,8 @@ def result_row(**kw) -> dict:
     base = {"task": "pendulum-av", "variant": "", "model": "metricmm", "seed": 0,
             "checkpoint": "best", "checkpoint_step": 10, "corruption": "gaussian", "mods": 1,
             "persist": 1, "level": 0.5, "episode": 0, "return": -100.0, "length": 200,
-            "corrupted_steps": "{}", "corrupted_rate": 0.5, "eval_seed": 0, "run_id": "r",
+            "corrupted_steps": "{}", "corrupted_rate": 0.5, "differed_steps": "{}",
+            "canary_flag": False, "eval_seed": 0, "run_id": "r",
             "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
             "version": "0.1.0"}
     return {**base, **kw}

@@ -14,6 +14,12 @@ corrupted steps is ``level``; with K > 1 it is level K / (1 - level + level K).
 Targeted corruption (``modality``, the paper's modality ablation): the events hit that one
 modality only, instead of ``mods`` modalities drawn uniformly among those the family
 applies to (the default, ``modality=None``, written ``any`` in the results).
+
+The canary: ``info["clean"]`` carries the step's observation before corruption, so
+whoever receives the observation (``run_episodes``) can count the steps whose observation
+actually differed from the clean one (``differed_keys``) beside those scheduled, and
+``canary_flag`` tells a family that silently did nothing from one whose semantics allow an
+unchanged observation now and then.
 """
 
 from __future__ import annotations
@@ -32,6 +38,17 @@ STREAM_TAG = 0xC0DE  # separates the corruption stream from other seeded streams
 
 
 ANY = "any"  # the results' ``modality`` value of the default, uniformly drawn modalities
+
+#: the fraction of scheduled steps whose observation must differ from the clean one, below
+#: which a cell is flagged: a family may legitimately leave an observation as it was (failure
+#: on an already-zero frame, salt-and-pepper hitting no element of a short vector or only
+#: elements already at their extreme, patches on a black region, puzzle tiles that look
+#: alike, a texture on a frame with no background), so the floor is what its semantics allow
+#: with a wide margin; a family not named here (a plugin's) gets ``CANARY_FLOOR_DEFAULT``
+CANARY_FLOOR: dict[str, float] = {"gaussian": 0.5, "salt_pepper": 0.25, "patches": 0.25,
+                                  "puzzle": 0.25, "texture": 0.25, "failure": 0.1,
+                                  "hallucination": 0.5}
+CANARY_FLOOR_DEFAULT = 0.5
 
 
 def stream_rng(seed: int, episode: int, step: int) -> np.random.Generator:
@@ -57,6 +74,28 @@ def target_candidates(kinds: dict[str, str], family_name: str, modality: str | N
         raise ValueError(f"--modality '{modality}' corrupts that one modality: --mods must "
                          f"be 1, got {mods}")
     return [modality]
+
+
+def differed_keys(obs: dict[str, np.ndarray], info: dict[str, Any]) -> list[str]:
+    """The modalities of ``obs`` that differ from ``info["clean"]`` (none without it). An
+    uncorrupted modality is the clean array itself, so only corrupted ones are compared."""
+    clean = info.get("clean")
+    if clean is None or clean is obs:
+        return []
+    return [k for k, v in obs.items()
+            if v is not clean.get(k) and not np.array_equal(v, clean.get(k))]
+
+
+def canary_flag(family: str, scheduled: dict[str, int], differed: dict[str, int]) -> bool:
+    """Did corruption scheduled on a modality fail to reach the observation (far fewer
+    differing steps than ``CANARY_FLOOR`` allows, none at all), or did a modality differ on
+    more steps than were scheduled (corruption leaking onto clean steps)?"""
+    floor = CANARY_FLOOR.get(family, CANARY_FLOOR_DEFAULT)
+    for key in set(scheduled) | set(differed):
+        n, d = int(scheduled.get(key, 0)), int(differed.get(key, 0))
+        if d > n or (n > 0 and (d == 0 or d < floor * n)):
+            return True
+    return False
 
 
 class CorruptionSchedule:
@@ -107,8 +146,10 @@ class CorruptionWrapper(gym.Wrapper):
     """Apply ``family`` with probability ``level`` per step to ``mods`` modalities.
 
     ``reset(options={"episode": i})`` names the episode of the paired stream; without it
-    episodes are counted from 0. ``info["corrupted"]`` lists the keys corrupted this step
-    and ``self.counts`` the per-episode count of corrupted steps per modality.
+    episodes are counted from 0. ``info["corrupted"]`` lists the keys corrupted this step,
+    ``info["clean"]`` is the step's observation before corruption (the canary's and the
+    recorder's reference; the very dict returned when nothing was corrupted) and
+    ``self.counts`` the per-episode count of corrupted steps per modality.
 
     ``params`` should be ``params_for(task_suite(name), family, overrides)``; missing keys
     are filled from the MuJoCo table, unknown ones refused. ``bank`` (required for
@@ -126,7 +167,7 @@ class CorruptionWrapper(gym.Wrapper):
         self.seed = int(seed)
         if self.family.needs_bank and bank is None:
             raise ValueError(f"corruption '{family}' needs a bank: CorruptionWrapper(..., "
-                             "bank=make_bank(make_clean_task, seed, params))")
+                             "bank=HallucinationBank().warmup(make_task(name), episodes, seed))")
         self.bank = bank
         kinds = contract(env).modalities
         self.kinds = kinds
@@ -166,6 +207,7 @@ class CorruptionWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _corrupt(self, obs: dict[str, np.ndarray], info: dict[str, Any]):
+        clean = obs
         if self.bank is not None and hasattr(self.bank, "observe"):
             self.bank.observe(self.episode, obs)
         rng = (stream_rng(self.seed, self.episode, self.t) if self.schedule.draws(self.t)
@@ -183,4 +225,5 @@ class CorruptionWrapper(gym.Wrapper):
                 self.counts[key] += 1
         info = dict(info)
         info["corrupted"] = list(keys)
+        info["clean"] = clean
         return obs, info

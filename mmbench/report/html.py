@@ -1,11 +1,14 @@
 """One self-contained HTML page: a header saying what was run, every table with its
 statistics, the published comparison, the claims and every figure (PNG embedded as data
-URIs, inline CSS, no script, nothing fetched)."""
+URIs, inline CSS, no script, nothing fetched). Films that ``evaluate --record`` left beside
+the results (``header["results"]``: where the report read them) are embedded the same way,
+one per model and family: a GIF as an image, an MP4 as a video."""
 
 from __future__ import annotations
 
 import base64
 import html
+import json
 from pathlib import Path
 
 import pandas as pd
@@ -18,10 +21,12 @@ from mmbench.report.tables import (
     ModelStats,
     Table,
     best_mask,
+    canary_mark,
     cell_parts,
     stats_rows,
     stats_title,
 )
+from mmbench.store import FILMS_SUFFIX
 
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;
@@ -44,6 +49,8 @@ figure.wide{width:98%}
 figure img{width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.85em;color:#555}
 nav a{margin-right:1em}
+.canary{color:#b00;font-weight:bold}
+figure.film{width:auto}figure.film img,figure.film video{width:auto;max-width:100%}
 """
 
 
@@ -66,9 +73,14 @@ def _table(t: Table) -> str:
         for c in t.columns:
             p = cell_parts(t, m, c)
             s = "" if p is None else (f"{p[0]} ± {p[1]}" if p[1] else p[0])
-            out.append(f"<td>{'<b>' + _e(s) + '</b>' if best.loc[m, c] else _e(s)}</td>")
+            mark = canary_mark(t, m, c) if p is not None else ""
+            flag = (f'<sup class="canary" title="canary: the corruption did not reach the '
+                    f'policy">{_e(mark)}</sup>' if mark else "")
+            out.append(f"<td>{'<b>' + _e(s) + '</b>' if best.loc[m, c] else _e(s)}{flag}</td>")
         out.append("</tr>")
     out.append(f'</tbody></table><p class="note">{_e(t.footer)}</p>')
+    if t.flagged:
+        out.append(f'<p class="note canary">{_e(t.canary_note)}</p>')
     return "".join(out)
 
 
@@ -130,13 +142,80 @@ def _figures(paths: list[Path], tables: list[Table]) -> str:
     return "".join(out)
 
 
+#: the largest film embedded (a data URI inflates it by a third); a larger one is named only
+FILM_MAX_BYTES = 8 << 20
+
+
+def _film_choices(folder: Path) -> list[tuple[dict, dict, Path]]:
+    """(cell index, film, file) of every film whose file exists beside the results."""
+    out = []
+    for idx in sorted(folder.glob(f"*{FILMS_SUFFIX}")):
+        try:
+            meta = json.loads(idx.read_text(encoding="utf-8"))
+            films = list(meta["films"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # not an index of ours: no film rather than no report
+        for f in films:
+            path = folder / Path(str(f.get("file", ""))).name if isinstance(f, dict) else folder
+            if path.suffix in (".gif", ".mp4") and path.is_file():
+                out.append((meta, f, path))
+    return out
+
+
+def find_films(results: str | Path | None) -> list[tuple[dict, dict, Path]]:
+    """One film per (task, variant, model, family) among those ``evaluate --record`` left
+    beside the results: the lowest seed, the level nearest 0.5, the first episode."""
+    if not results:
+        return []
+    folder = Path(results)
+    folder = folder.parent if folder.is_file() else folder
+    if not folder.is_dir():
+        return []
+    best: dict[tuple, tuple[tuple, tuple[dict, dict, Path]]] = {}
+    for meta, f, path in _film_choices(folder):
+        key = tuple(str(meta.get(k, "")) for k in ("task", "variant", "model", "corruption"))
+        rank = (int(meta.get("seed", 0)), abs(float(f.get("level", 0)) - 0.5),
+                int(f.get("episode", 0)), path.name)
+        if key not in best or rank < best[key][0]:
+            best[key] = (rank, (meta, f, path))
+    return [best[k][1] for k in sorted(best)]
+
+
+def _films(found: list[tuple[dict, dict, Path]]) -> str:
+    if not found:
+        return ""
+    out = ['<h2 id="films">Episodes as the policy received them</h2>',
+           '<p class="note">Recorded by <code>mmbench evaluate --record</code> as each episode '
+           "was scored: each modality clean (left) beside what the policy received (right), "
+           "corrupted steps in red on the timeline, the step's reward and the return.</p>"]
+    for meta, f, path in found:
+        what = (f"{display(str(meta.get('model', '')))} · {meta.get('task', '')}"
+                f"{' ' + str(meta['variant']) if meta.get('variant') else ''} · "
+                f"{meta.get('corruption', '')} at level {float(f.get('level', 0)):g}, "
+                f"episode {f.get('episode', '?')} (seed {meta.get('seed', '?')}): return "
+                f"{float(f.get('return', float('nan'))):.1f} over {f.get('length', '?')} steps")
+        size = path.stat().st_size
+        if size > FILM_MAX_BYTES:
+            out.append(f"<p>{_e(what)}: {_e(path.name)} ({size >> 20} MB, not embedded)</p>")
+            continue
+        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        media = (f'<img alt="{_e(path.stem)}" src="data:image/gif;base64,{data}">'
+                 if path.suffix == ".gif" else
+                 f'<video controls loop muted playsinline title="{_e(path.stem)}" '
+                 f'src="data:video/mp4;base64,{data}"></video>')
+        out.append(f'<figure class="film">{media}<figcaption>{_e(what)}</figcaption></figure>')
+    return "".join(out)
+
+
 def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
          comparison: pd.DataFrame | None, claims: list[Claim], figure_paths: list[Path],
          header: dict[str, str]) -> str:
     meta = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in header.items())
+    films = find_films(header.get("results"))
     body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
             '<nav><a href="#tables">Tables</a><a href="#published">Published comparison</a>'
-            '<a href="#claims">Claims</a><a href="#figures">Figures</a></nav>',
+            '<a href="#claims">Claims</a><a href="#figures">Figures</a>'
+            + ('<a href="#films">Episodes</a>' if films else "") + "</nav>",
             '<h2 id="tables">Tables</h2>',
             f'<p class="note">{_e(STATS_NOTE)}</p>']
     for t in tables:
@@ -145,6 +224,7 @@ def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
     body.append(_comparison(comparison))
     body.append(_claims(claims))
     body.append(_figures(figure_paths, tables))
+    body.append(_films(films))
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             f"<title>mmbench report</title><style>{CSS}</style></head><body>"

@@ -39,6 +39,9 @@ from mmbench.report.names import (
 )
 
 KEYS = ["task", "variant", "corruption", "mods", "persist", "checkpoint"]
+#: after a cell the canary flagged (corruption scheduled that did not reach the policy)
+CANARY_MARK = "†"
+TEX_MARK = "$^\\dagger$"
 PAPER_LEVELS = list(PAPER_TABLE_LEVELS)
 PAPER_MODELS = [*BASELINE_ORDER, OURS]
 PAPER_SETTINGS = [ANY, "rgb", "depth", "points"]
@@ -65,6 +68,8 @@ class Table:
     eval_seeds: list[int] = field(default_factory=list)
     seeds: list[int] = field(default_factory=list)
     checkpoint_steps: list[int] = field(default_factory=list)  # training steps behind it
+    #: (model, column) of the cells whose rows the canary flagged (``canary_flag``)
+    flagged: frozenset[tuple[str, object]] = frozenset()
 
     @property
     def levels(self) -> list[float]:
@@ -149,6 +154,16 @@ class Table:
                 f"return; bold: best mean of the column; empty: not evaluated. Corruption "
                 f"parameters: {params}. mmbench {ver}.")
 
+    @property
+    def canary_note(self) -> str:
+        """The mark's meaning, under a table that has a flagged cell (none: empty)."""
+        if not self.flagged:
+            return ""
+        return (f"{CANARY_MARK} canary: corruption was scheduled in this cell but the "
+                "observations the policy received did not differ from the clean ones as "
+                "often as the family allows (the rows' canary_flag; `mmbench evaluate` "
+                "warned of it): its return may not measure the corruption.")
+
 
 def _params(text: str) -> str:
     try:
@@ -158,6 +173,15 @@ def _params(text: str) -> str:
     if not isinstance(d, dict):
         return str(d)
     return ", ".join(f"{k}={v}" for k, v in d.items()) or "none"
+
+
+def _flagged(g: pd.DataFrame, col: str) -> frozenset[tuple[str, object]]:
+    """(model, column) with a row the canary flagged; rows written before the canary carry
+    no verdict (missing or empty) and flag nothing."""
+    if "canary_flag" not in g.columns:
+        return frozenset()
+    hit = g["canary_flag"].astype("boolean").fillna(False).astype(bool)
+    return frozenset(zip(g.loc[hit, "model"], g.loc[hit, col], strict=True))
 
 
 def _natural(key: tuple) -> tuple:
@@ -183,7 +207,8 @@ def _make(key: dict, kind: str, g: pd.DataFrame, col: str, columns: list, models
                  sorted(v for v in g["version"].astype(str).unique() if v),
                  sorted(int(e) for e in g["eval_seed"].unique()),
                  sorted(int(s) for s in g["seed"].unique()),
-                 sorted(int(s) for s in g["checkpoint_step"].unique()))
+                 sorted(int(s) for s in g["checkpoint_step"].unique()),
+                 _flagged(g, col))
 
 
 def build_tables(df: pd.DataFrame, pad_paper: bool = True) -> list[Table]:
@@ -235,12 +260,17 @@ def cell_parts(t: Table, m: str, c) -> tuple[str, str] | None:
     return _f(mu), (_f(sd) if n and n > 1 and not pd.isna(sd) else "")
 
 
+def canary_mark(t: Table, m: str, c) -> str:
+    """The mark after a flagged cell's value (nothing after the others)."""
+    return CANARY_MARK if (m, c) in t.flagged else ""
+
+
 def _md_cell(t: Table, m: str, c, best: bool) -> str:
     p = cell_parts(t, m, c)
     if p is None:
         return " "
     s = f"{p[0]} ± {p[1]}" if p[1] else p[0]
-    return f"**{s}**" if best else s
+    return (f"**{s}**" if best else s) + canary_mark(t, m, c)
 
 
 def _tex_cell(t: Table, m: str, c, best: bool) -> str:
@@ -248,7 +278,8 @@ def _tex_cell(t: Table, m: str, c, best: bool) -> str:
     if p is None:
         return ""
     b = (lambda s: f"\\textbf{{{s}}}") if best else (lambda s: s)
-    return f"{b(p[0])} $\\pm$ {b(p[1])}" if p[1] else b(p[0])
+    mark = TEX_MARK if canary_mark(t, m, c) else ""
+    return (f"{b(p[0])} $\\pm$ {b(p[1])}" if p[1] else b(p[0])) + mark
 
 
 def tex(s: str) -> str:
@@ -275,7 +306,7 @@ def to_markdown(t: Table) -> str:
     for m in t.models:
         cells = [_md_cell(t, m, c, bool(best.loc[m, c])) for c in t.columns]
         lines.append(f"| {display(m)} | " + " | ".join(cells) + " |")
-    lines += ["", t.footer]
+    lines += ["", t.footer] + (["", t.canary_note] if t.flagged else [])
     return "\n".join(lines) + "\n"
 
 
@@ -294,7 +325,11 @@ def to_latex(t: Table) -> str:
         name = display(m, tex=True) if m in OURS_ORDER else tex(display(m))
         lines.append(f"{name} & " + " & ".join(cells) + " \\\\")
     lines += ["\\bottomrule", "\\end{tabular}",
-              f"\\par\\smallskip{{\\footnotesize {tex(t.footer)}\\par}}", "\\end{table}"]
+              f"\\par\\smallskip{{\\footnotesize {tex(t.footer)}\\par}}"]
+    if t.flagged:
+        note = tex(t.canary_note).replace(CANARY_MARK, TEX_MARK)
+        lines.append(f"{{\\footnotesize {note}\\par}}")
+    lines.append("\\end{table}")
     return "\n".join(lines) + "\n"
 
 

@@ -330,7 +330,8 @@ class Evaluator:
             if self.pool is None:
                 for e in envs:
                     e.close()
-        return {**next(r for r in res if r["episode"] == episode), "path": path}
+        return {**next(r for r in res if r["episode"] == episode), "path": path,
+                "marked": rec.marked[episode]}
 
     def cell_file(self, cell: Cell) -> str:
         return cell_name(self.meta["run_id"], cell.corruption, cell.mods, cell.persist,

@@ -283,6 +283,7 @@ class _Writer:
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float):
         self.path, self.size, self.fps = Path(path), size, float(fps)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = temp_path(self.path)
         self.frames = 0
 
@@ -315,7 +316,7 @@ class Mp4Writer(_Writer):
         super().__init__(path, size, fps)
         self._gen = imageio_ffmpeg.write_frames(
             str(self.tmp), size, fps=self.fps, codec="libx264", pix_fmt_in="rgb24",
-            pix_fmt_out="yuv420p", quality=8, macro_block_size=BLOCK,
+            pix_fmt_out="yuv420p", quality=6, macro_block_size=BLOCK,
             output_params=["-f", "mp4"], ffmpeg_log_level="error")
         self._gen.send(None)
 
@@ -367,13 +368,15 @@ def fps_of(env: Any) -> float:
 class Recorder:
     """``on_step`` of ``run_episodes`` filming the episodes named in ``outs`` (index ->
     video path); the others cost one dictionary look-up a step. ``finish`` closes the films
-    (index -> path written); ``abort`` removes what an interrupted rollout left."""
+    (index -> path written) and keeps, in ``marked``, each film's corrupted steps per
+    modality; ``abort`` removes what an interrupted rollout left."""
 
     def __init__(self, env: Any, outs: dict[int, Path], panel: int = PANEL):
         self.layout = Layout.of(env, panel)
         self.fps = fps_of(env)
         self.outs = {int(i): Path(p) for i, p in outs.items()}
         self.films: dict[int, Film] = {}
+        self.marked: dict[int, dict[str, list[int]]] = {}
 
     def on_step(self, episode: int, t: int, obs: dict[str, np.ndarray], info: dict[str, Any],
                 reward: float, ret: float) -> None:
@@ -390,6 +393,7 @@ class Recorder:
         done = {}
         for i, film in sorted(self.films.items()):
             done[i] = film.writer.close()
+            self.marked[i] = film.marked
         self.films = {}
         return done
 

@@ -297,8 +297,12 @@ class Claim:
             self.holder = read_holder(self.lock)
             os.close(fd)
             return self
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, json.dumps(holder_info()).encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps(holder_info()).encode(), 0)
+        except OSError as e:  # a full disk: name the claim file (os.pwrite names none)
+            os.close(fd)
+            raise OSError(e.errno, e.strerror, str(self.lock)) from None
         self.fd = fd
         return self
 

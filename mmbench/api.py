@@ -108,13 +108,15 @@ def report(results: str | Path | pd.DataFrame = "results", format: str = "markdo
 
 def load_results(path: str | Path = "results") -> pd.DataFrame:
     """Every result row of a results folder (or one Parquet file) as one frame, the
-    columns of ``docs/reference/results.md``; older files' missing columns filled.
+    columns of ``docs/reference/results.md``; what a file written before a column existed
+    lacks is filled, per file, as the store reads it (``mmbench.results.LEGACY``).
 
     >>> df = mmbench.load_results("results")
     >>> df.groupby(["model", "level"])["return"].mean()
     """
-    from mmbench.report.load import load_results as load
-    return load(Path(path))
+    from mmbench.report.load import normalise
+    from mmbench.store import read_results
+    return normalise(read_results(Path(path)))
 
 
 #: a modality's kind from its space, for envs that do not declare theirs

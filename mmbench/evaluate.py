@@ -22,6 +22,7 @@ from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
 from mmbench.corruptions.schedule import ANY, CorruptionWrapper, canary_flag, target_candidates
 from mmbench.io import atomic_write_text, check_torch_file, load_json, load_torch
+from mmbench.plugins import provenance
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
 from mmbench.record import PANEL, Recorder
 from mmbench.store import FILMS_SUFFIX, cell_name
@@ -349,7 +350,9 @@ class Evaluator:
                  "run_id": meta["run_id"], "config_hash": meta["config_hash"],
                  "task_params": json.dumps(task_params, sort_keys=True, default=str),
                  "corruption_params": json.dumps(params, sort_keys=True),
-                 "version": meta["version"]}
+                 "version": meta["version"],
+                 "plugins": json.dumps(provenance(task=cfg.task.name, model=cfg.model.name,
+                                                  corruption=cell.corruption), sort_keys=True)}
         flags = _canary_flags(cell.corruption, rolled)
         out = []
         for level, r in rolled:

@@ -60,6 +60,9 @@ COLUMNS: tuple[Column, ...] = (
     Column("corruption_params", "string", "JSON object: the family's parameters after "
            "the run's and the command line's overrides"),
     Column("version", "string", "mmbench version that trained the run"),
+    Column("plugins", "string", "JSON object: for the run's task, its model and the cell's "
+           "family, each that came from a plugin, its package and version as evaluated "
+           "(`{\"model\": \"my-fusion 0.1.0\"}`); `{}`: all built in"),
 )
 
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
@@ -67,7 +70,8 @@ DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
 
 #: what a column added since the first results reads as in a file (or a frame from an older
 #: writer) without it: unknown, never a value that would pass for a measurement
-LEGACY: dict[str, Any] = {"modality": "any", "differed_steps": "null", "canary_flag": pd.NA}
+LEGACY: dict[str, Any] = {"modality": "any", "differed_steps": "null", "canary_flag": pd.NA,
+                          "plugins": "{}"}  # no plugin could make results before plugins
 
 
 def with_legacy(df: pd.DataFrame) -> pd.DataFrame:

@@ -84,5 +84,5 @@ def result_row(**kw) -> dict:
             "corrupted_steps": "{}", "corrupted_rate": 0.5, "differed_steps": "{}",
             "canary_flag": False, "eval_seed": 0, "run_id": "r",
             "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
-            "version": "0.1.0"}
+            "version": "0.1.0", "plugins": "{}"}
     return {**base, **kw}

@@ -143,3 +143,52 @@ def test_an_mmbench_task_through_the_public_wrapper():
     assert env.kinds == {"image": "rgb", "sound": "vector"}
     _, hits = _frames(env, 0, 3)
     assert all(len(h) == 1 for h in hits)
+
+
+def _small_results(folder):
+    """Two models x two seeds x two families x two levels x two episodes, returns known:
+    concat's mean at level 0.5 under gaussian is -124.0."""
+    import pandas as pd
+
+    from mmbench import store
+    from tests.helpers import result_row
+    for model, offset in (("metricmm", 0.0), ("concat", -20.0)):
+        for seed in (0, 1):
+            for fam in ("gaussian", "failure"):
+                rows = [result_row(model=model, seed=seed, corruption=fam, level=level,
+                                   episode=ep, run_id=f"pendulum-av__{model}__seed{seed}",
+                                   **{"return": -100.0 + offset - 7.0 * level - ep})
+                        for level in (0.0, 0.5) for ep in (0, 1)]
+                name = store.cell_name(rows[0]["run_id"], fam, 1, 1, "best", 0)
+                store.write_cell(folder, name, pd.DataFrame(rows))  # older columns filled
+
+
+def _query_examples() -> list[str]:
+    from pathlib import Path
+    page = Path(__file__).resolve().parents[1] / "docs" / "reference" / "results.md"
+    section = page.read_text().split("## Querying", 1)[1]
+    import re
+    return re.findall(r"```python\n(.*?)```", section, re.S)
+
+
+def test_the_results_page_query_examples_run(tmp_path, monkeypatch, capsys):
+    """Each query of docs/reference/results.md, as written, on a small results folder:
+    pandas always; polars and DuckDB where installed (they are not mmbench's
+    dependencies), else the block must at least compile."""
+    import importlib.util
+    _small_results(tmp_path / "results" / "quickstart")
+    monkeypatch.chdir(tmp_path)
+    blocks = _query_examples()
+    libs = [next(line.split()[1] for line in b.splitlines() if line.startswith("import "))
+            for b in blocks]
+    assert libs == ["mmbench", "polars", "duckdb"]
+    ran = []
+    for lib, block in zip(libs, blocks, strict=True):
+        code = compile(block, f"results.md ({lib})", "exec")
+        if importlib.util.find_spec(lib) is None:
+            continue
+        exec(code, {})
+        out = capsys.readouterr().out
+        assert "concat" in out and "metricmm" in out and "-124.0" in out, (lib, out)
+        ran.append(lib)
+    assert "mmbench" in ran

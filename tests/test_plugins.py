@@ -127,6 +127,11 @@ episodes = 1
     df = pd.read_parquet(tmp_path / "results")
     assert set(df["model"]) == {"gated-attention", "metricmm", "concat"}
     assert set(df["corruption"]) == {"gaussian", "failure", "motion_blur"}
+    mine = "my-fusion 0.1.0"  # each row names the plugins it came from
+    row = df[(df["model"] == "gated-attention") & (df["corruption"] == "motion_blur")].iloc[0]
+    assert json.loads(row["plugins"]) == {"model": mine, "corruption": mine}
+    row = df[(df["model"] == "concat") & (df["corruption"] == "gaussian")].iloc[0]
+    assert json.loads(row["plugins"]) == {}
 
 
 def test_entry_points_are_listed_with_their_package(with_example):
@@ -166,7 +171,16 @@ def test_check_plugin_runs_the_contract_checks(with_example):
     assert res.stdout.count("pass  model gated-attention") == 3
     res = runner.invoke(app, ["check-plugin", "motion_blur", "--json"])
     assert res.exit_code == 0, res.output
-    assert [o["status"] for o in json.loads(res.stdout)] == ["pass"]
+    assert [(o["subject"], o["status"]) for o in json.loads(res.stdout)] == [
+        ("motion_blur on pendulum-av", "pass"), ("motion_blur on cartpole-seen", "pass")]
+    res = runner.invoke(app, ["check-plugin", "cartpole-seen", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert {o["status"] for o in out} == {"pass", "skip"}  # texture: the task has no masks
+    assert len(out) == 3 + len(CORRUPTIONS.names())
+    import gymnasium as gym
+    env = gym.make("mmbench/cartpole-seen", image_size=20)  # registered as it loaded
+    assert env.observation_space["image"].shape == (3, 20, 20)
     res = runner.invoke(app, ["check-plugin", "no-such-thing"])
     assert res.exit_code == 2 and res.stderr.count("\n") == 1
     assert "valid choices" in res.stderr and "gated-attention" in res.stderr

@@ -18,9 +18,21 @@ def test_model_contract(check):
     contracts.run_check(check, "gated-attention")
 
 
+@pytest.mark.parametrize("task", ["pendulum-av", "cartpole-seen"])
 @pytest.mark.parametrize("check", contracts.FAMILY_CHECKS, ids=lambda c: c.__name__)
-def test_family_contract(check):
-    contracts.run_check(check, "motion_blur", "pendulum-av")
+def test_family_contract(check, task):
+    contracts.run_check(check, "motion_blur", task)
+
+
+@pytest.mark.parametrize("check", contracts.TASK_CHECKS, ids=lambda c: c.__name__)
+def test_task_contract(check):
+    contracts.run_check(check, "cartpole-seen")
+
+
+def test_every_family_on_the_task():
+    """What `mmbench check-plugin cartpole-seen` runs: every family that applies to it."""
+    out = contracts.check("cartpole-seen")
+    assert not [o for o in out if o.status == "fail"], out
 
 
 def test_gates_and_weights_are_per_sample():

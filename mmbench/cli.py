@@ -622,8 +622,8 @@ def preview(
         TASKS.entry(task)
         check_option("--seed", seed)
         sets = parse_sets(set_ or [])
-        params = sets.get("task", {}).get("params", {}) if isinstance(sets.get("task"),
-                                                                        dict) else None
+        task_sets = sets.get("task", {})  # no --set at all: the task's defaults
+        params = task_sets.get("params", {}) if isinstance(task_sets, dict) else None
         if params is None or set(sets) - {"task"} or set(sets.get("task", {})) - {"params"}:
             raise ValueError("--set: corruptions preview takes task.params.<key>=<value> only")
         check_params("task.params", params, task_parameters(task), TASK_PARAMS)

@@ -113,3 +113,12 @@ def test_no_escape_codes_piped_and_no_colour_under_no_color():
                             capture_output=True, text=True, env=env)
     assert forced.returncode == 0 and "\x1b[1m" in forced.stdout  # styled: a "terminal"
     assert "\x1b[3" not in forced.stdout and "\x1b[9" not in forced.stdout  # no colours
+
+
+def test_corruptions_preview_without_set_uses_the_task_defaults(tmp_path):
+    res = runner.invoke(app, ["corruptions", "preview", "--task", "pendulum-av", "--out",
+                              str(tmp_path / "p.png"), "--set", "task.params.image_size=24"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["corruptions", "preview", "--out", str(tmp_path / "q.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "q.png").stat().st_size > 0

@@ -3,8 +3,9 @@
 A page holds a marker comment where generated text goes:
 
 * ``<!-- mmbench:cli -->``: the command-line reference, walked from the Typer app
-  (``typer.main.get_command(mmbench.cli.app)``): each command's usage line, its help and a
-  table of its arguments and options (type, default, meaning);
+  (``typer.main.get_command(mmbench.cli.app)``): the options of every command and the exit
+  codes (the app's epilog), then each command's usage line, its help and a table of its
+  arguments and options (type, default, meaning);
 * ``<!-- mmbench:results-schema -->``: the Parquet columns of a result cell, from
   ``mmbench.results.markdown_table()``.
 
@@ -65,21 +66,27 @@ def _command_markdown(cmd: Any, ctx: Any, path: str, level: int) -> list[str]:
     if cmd.help:
         out += [_md_text(cmd.help), ""]
     out += ["```text", cmd.get_usage(ctx).replace("Usage: ", "", 1).strip(), "```", ""]
-    params = [p for p in cmd.params if not getattr(p, "hidden", False)]
-    if params:
-        out += ["| argument / option | type | default | meaning |", "| --- | --- | --- | --- |"]
-        for p in params:
-            name, kind = _name_and_type(p, ctx)
-            meaning = _md_text(p.help or "")
-            if getattr(p, "required", False):
-                meaning = f"{meaning} (required)".strip()
-            out.append(f"| `{_cell(name)}` | {_cell(kind)} | {_cell(_default(p, ctx))} "
-                       f"| {_cell(meaning)} |")
-        out.append("")
+    out += _params_table(cmd, ctx)
     for name, sub in getattr(cmd, "commands", {}).items():
         sub_ctx = typer.Context(sub, info_name=name, parent=ctx)
         out += _command_markdown(sub, sub_ctx, f"{path} {name}", level + 1)
     return out
+
+
+def _params_table(cmd: Any, ctx: Any) -> list[str]:
+    """A command's arguments and options: name, type, default, meaning."""
+    params = [p for p in cmd.params if not getattr(p, "hidden", False)]
+    if not params:
+        return []
+    out = ["| argument / option | type | default | meaning |", "| --- | --- | --- | --- |"]
+    for p in params:
+        name, kind = _name_and_type(p, ctx)
+        meaning = _md_text(p.help or "")
+        if getattr(p, "required", False):
+            meaning = f"{meaning} (required)".strip()
+        out.append(f"| `{_cell(name)}` | {_cell(kind)} | {_cell(_default(p, ctx))} "
+                   f"| {_cell(meaning)} |")
+    return out + [""]
 
 
 def cli_reference() -> str:
@@ -91,6 +98,12 @@ def cli_reference() -> str:
     root = typer.main.get_command(app)
     ctx = typer.Context(root, info_name="mmbench")
     out = [_md_text(root.help or ""), ""]
+    out += ["## Options of every command", "",
+            "Given before the command's name (`mmbench --plugin my.py train ...`) or after "
+            "it (`mmbench train --plugin my.py ...`).", ""]
+    out += _params_table(root, ctx)
+    if root.epilog:
+        out += [_md_text(root.epilog), ""]
     for name, cmd in root.commands.items():
         sub_ctx = typer.Context(cmd, info_name=name, parent=ctx)
         out += _command_markdown(cmd, sub_ctx, f"mmbench {name}", 2)

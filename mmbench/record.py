@@ -36,6 +36,7 @@ PANEL = 96
 FORMATS = (".mp4", ".gif")
 HEADER = 28  # two text lines: the step, then reward and return
 HEAD = 12  # the column titles
+LABEL = 12  # above each modality's panels: its name and kind (never over the picture)
 LANE = 5  # one timeline lane per modality
 BLOCK = 16  # frame sides are multiples of this: H.264's macroblocks (and no resampling)
 BG = (255, 255, 255)
@@ -196,8 +197,12 @@ class Layout:
 
     @property
     def height(self) -> int:
-        return _ceil(HEADER + HEAD + len(self.mods) * (self.panel + 1) + 4
+        return _ceil(self.panel_top(len(self.mods)) - LABEL + 4
                      + len(self.mods) * (LANE + 1) + 2)
+
+    def panel_top(self, i: int) -> int:
+        """The first pixel row of modality ``i``'s panels."""
+        return HEADER + HEAD + i * (LABEL + self.panel + 1) + LABEL
 
     @classmethod
     def of(cls, env: Any, panel: int = PANEL) -> Layout:
@@ -230,9 +235,8 @@ class Film:
         lay = self.layout
         p = lay.panel
         img = np.full((lay.height, lay.width, 3), BG, np.uint8)
-        top = HEADER + HEAD
         for i, m in enumerate(lay.mods):
-            y = top + i * (p + 1)
+            y = lay.panel_top(i)
             for side, x0, src in (("clean", 1, clean), ("received", p + 2, obs)):
                 h = self.history.setdefault((m.key, side), deque(maxlen=p))
                 img[y:y + p, x0:x0 + p] = m.image(src[m.key], p, h)
@@ -241,7 +245,7 @@ class Film:
             if m.key in hit:  # the received panel framed in red
                 img[y:y + p, p + 2:p + 4] = img[y:y + p, 2 * p:2 * p + 2] = MARK
                 img[y:y + 2, p + 2:2 * p + 2] = img[y + p - 2:y + p, p + 2:2 * p + 2] = MARK
-        self._timeline(img, t, top + len(lay.mods) * (p + 1) + 4)
+        self._timeline(img, t, lay.panel_top(len(lay.mods)) - LABEL + 4)
         return self._text(img, t, hit, reward, ret)
 
     def _timeline(self, img: np.ndarray, t: int, y0: int) -> None:
@@ -265,14 +269,10 @@ class Film:
         d.text((3, 1), f"episode {self.episode}  step {t}/{lay.horizon}", fill=INK, font=f)
         d.text((3, 14), f"reward {reward:.2f}  return {ret:.1f}", fill=INK, font=f)
         d.text((3, HEADER), "clean", fill=INK, font=f)
-        d.text((lay.panel + 4, HEADER), "received" + (" (corrupted)" if hit else ""),
-               fill=MARK if hit else INK, font=f)
-        for i, m in enumerate(lay.mods):
-            y = HEADER + HEAD + i * (lay.panel + 1)
-            label = f"{m.key} ({m.kind})"
-            w = d.textlength(label, font=f)
-            d.rectangle((1, y, 4 + w, y + 11), fill=BG)
-            d.text((3, y), label, fill=INK, font=f)
+        d.text((lay.panel + 4, HEADER), "received", fill=MARK if hit else INK, font=f)
+        for i, m in enumerate(lay.mods):  # a corrupted modality's name in red
+            d.text((3, lay.panel_top(i) - LABEL), f"{m.key} ({m.kind})",
+                   fill=MARK if m.key in hit else INK, font=f)
         return np.asarray(im)
 
 

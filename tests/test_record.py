@@ -55,10 +55,10 @@ def decode(path: Path) -> np.ndarray:
 
 
 def panels(frame: np.ndarray, row: int, panel: int = PANEL) -> tuple[np.ndarray, np.ndarray]:
-    """The inside of the clean and the received panel of modality ``row`` (its label, the
-    red frame and the border left out)."""
-    y = R.HEADER + R.HEAD + row * (panel + 1)
-    inner = slice(y + 12, y + panel - 3)
+    """The inside of the clean and the received panel of modality ``row`` (the red frame
+    and the border left out)."""
+    y = R.Layout([None, None], panel).panel_top(row)
+    inner = slice(y + 3, y + panel - 3)
     return (frame[inner, 4:panel - 3].astype(int),
             frame[inner, panel + 5:2 * panel - 2].astype(int))
 

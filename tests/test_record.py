@@ -7,6 +7,7 @@ embedding one film per model and family."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -160,6 +161,7 @@ def test_evaluate_record_films_each_cell_and_the_html_report_embeds_them(run_dir
     page = render(pd.concat([df]), "html", source=str(res_dir), made_on=False)
     assert page.count("data:video/mp4;base64,") == 2 and 'id="films"' in page
     assert "ConCat · pendulum-av · patches at level 0.5, episode 0" in page
+    assert all(u.startswith(("data:", "#")) for u in re.findall(r'(?:src|href)="([^"]*)"', page))
     # without films beside the results the page is as before: no section
     assert 'id="films"' not in render(df, "html", made_on=False)
     bad = runner.invoke(app, ["evaluate", str(run_dir), "--record", "-1", "--results",

@@ -12,7 +12,6 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
 from packaging.requirements import Requirement
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,8 +44,8 @@ def _find_links() -> list[str]:
             for a in ("--find-links", d)]
 
 
-@pytest.mark.skipif(UV is None, reason="uv is installed by scripts/setup.sh")
 def test_the_wheel_installs_into_a_clean_venv_and_runs_without_the_repository(tmp_path):
+    assert UV is not None, "uv (the dev extra) is missing: run scripts/setup.sh"
     subprocess.run([UV, "build", "--wheel", "-q", "--out-dir", str(tmp_path / "dist"),
                     str(ROOT)], check=True, capture_output=True)
     wheel = next((tmp_path / "dist").glob("mmbench-*.whl"))

@@ -171,8 +171,10 @@ def test_check_plugin_runs_the_contract_checks(with_example):
     assert res.stdout.count("pass  model gated-attention") == 3
     res = runner.invoke(app, ["check-plugin", "motion_blur", "--json"])
     assert res.exit_code == 0, res.output
-    assert [(o["subject"], o["status"]) for o in json.loads(res.stdout)] == [
-        ("motion_blur on pendulum-av", "pass"), ("motion_blur on cartpole-seen", "pass")]
+    # on every task it applies to; other tests of this process may have loaded more tasks
+    got = {(o["subject"], o["status"]) for o in json.loads(res.stdout)}
+    assert {("motion_blur on pendulum-av", "pass"), ("motion_blur on cartpole-seen", "pass")} <= got
+    assert {status for _, status in got} == {"pass"}
     res = runner.invoke(app, ["check-plugin", "cartpole-seen", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)

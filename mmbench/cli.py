@@ -365,7 +365,7 @@ def evaluate(
         help="film the first N episodes of each corrupted level, beside the Parquet")] = 0,
 ) -> None:
     """Evaluate trained runs under a corruption family at each level."""
-    from mmbench.evaluate import EnvPool, Evaluator, canary_warnings, summary
+    from mmbench.evaluate import canary_warnings, summary
     from mmbench.io import check_output
 
     lv = _levels(levels)
@@ -376,17 +376,14 @@ def evaluate(
                                    persist=persist, eval_seed=eval_seed, mods=mods)
         plan = _evaluation_plan(runs, corruption, mods, lv, episodes, persist, modality,
                                 over, checkpoint, eval_seed, device)
+        created = _created_folders(results)
         check_output(results, "--results")
-        # the task's envs stay open from cell to cell (a GL context each on MuJoCo, Fetch)
-        with progress_bar(console=console) as bar, EnvPool() as pool:
-            t = bar.add_task("episodes", total=sum(len(lv) * episodes for _ in plan))
-            evs = {r: Evaluator(r, checkpoint, eval_seed, device, results=results, pool=pool,
-                                on_episode=lambda: bar.advance(t), record=record)
-                   for r in runs}
-            frames = []
-            for r, cell in plan:
-                bar.update(t, description=f"{r.name} {cell.corruption}")
-                frames.append((r, cell.corruption, evs[r].evaluate(cell)))
+        try:
+            frames = _run_plan(plan, results, checkpoint, eval_seed, device, record,
+                               len(lv) * episodes)
+        except BaseException:
+            _remove_if_empty(created)  # a folder this call made and could not fill
+            raise
     on = "" if modality == "any" else f", on {modality} only"
     for r, f, df in frames:
         curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in summary(df).itertuples())
@@ -394,6 +391,24 @@ def evaluate(
         for line in canary_warnings(df):
             typer.echo(f"warning: {line}", err=True)
     console.print(f"results in {results}/")
+
+
+def _run_plan(plan: list[tuple[Path, Any]], results: Path, checkpoint: str, eval_seed: int,
+              device: str | None, record: int, per_cell: int) -> list[tuple[Path, str, Any]]:
+    """Every cell of the plan, one Evaluator per run; the task's envs stay open from cell
+    to cell (a GL context each on MuJoCo and Fetch)."""
+    from mmbench.evaluate import EnvPool, Evaluator
+
+    with progress_bar(console=console) as bar, EnvPool() as pool:
+        t = bar.add_task("episodes", total=len(plan) * per_cell)
+        evs = {r: Evaluator(r, checkpoint, eval_seed, device, results=results, pool=pool,
+                            on_episode=lambda: bar.advance(t), record=record)
+               for r in dict(plan)}
+        frames = []
+        for r, cell in plan:
+            bar.update(t, description=f"{r.name} {cell.corruption}")
+            frames.append((r, cell.corruption, evs[r].evaluate(cell)))
+    return frames
 
 
 def _evaluate_overrides(runs: list[Path], corruption: str, sets: list[str] | None,

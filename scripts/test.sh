@@ -4,6 +4,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 .venv/bin/ruff check mmbench tests bench
+# `scripts/test.sh --quick`: the unit tests only (no training run, no subprocess), for the
+# edit-test loop; CI runs everything
+QUICK=(tests/test_stats.py tests/test_strict_config.py tests/test_schedule.py
+       tests/test_strict_schedule.py tests/test_corruptions.py tests/test_store.py
+       tests/test_strict_store.py tests/test_replay.py tests/test_strict_replay.py
+       tests/test_strict_audit.py tests/test_memory.py tests/test_pendulum.py
+       tests/test_strict_metricmm.py tests/test_console.py)
+if [ "${1:-}" = "--quick" ]; then
+  shift
+  set -- "${QUICK[@]}" "$@"
+fi
 # the test files spread over one worker per core (pytest-xdist; a file's tests stay together,
 # so what a module trains once is trained once); MMBENCH_TEST_WORKERS=0: one process
 workers=${MMBENCH_TEST_WORKERS:-auto}

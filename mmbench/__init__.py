@@ -22,11 +22,29 @@ first, those submodules are made callable (``_Callable``): calling one calls the
 function, and everything else they hold stays where it was (``mmbench.train.Trainer``).
 """
 
-__version__ = "0.1.0"
+import sys as _sys
+import types as _types
+from typing import Any as _Any
 
-import sys as _sys  # noqa: E402
-import types as _types  # noqa: E402
-from typing import Any as _Any  # noqa: E402
+from mmbench.registry import PluginLoader as _PluginLoader
+from mmbench.registry import Registry as _Registry
+from mmbench.version import __version__ as __version__
+
+
+class _Plugins(_PluginLoader):
+    """The registries' plugin machinery: ``mmbench.plugins``, imported on first use (it
+    sits above the registries it fills, so they cannot import it themselves)."""
+
+    def load_group(self, registry: _Any) -> None:
+        from mmbench import plugins
+        plugins.load_group(registry)
+
+    def failure_message(self, kind: str, name: str) -> str | None:
+        from mmbench import plugins
+        return plugins.failure_message(kind, name)
+
+
+_Registry.plugins = _Plugins()
 
 #: API names that are also submodules: the submodule, made callable, is the API function
 _CALLABLE_SUBMODULES = ("train", "evaluate", "report")

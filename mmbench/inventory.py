@@ -17,7 +17,7 @@ def versions() -> dict[str, str]:
     installed metadata: nothing heavy is imported)."""
     from importlib import metadata
 
-    from mmbench import __version__
+    from mmbench.version import __version__
     out = {"mmbench": __version__}
     for name in VERSIONED:
         try:
@@ -43,10 +43,11 @@ def _entry(e: Any, kind: str) -> dict[str, Any]:
 def listing() -> dict[str, Any]:
     """Every registered task, corruption family and model (plugins marked with their
     package and version), and the plugins that failed to load."""
-    from mmbench import __version__, plugins
+    from mmbench import plugins
     from mmbench.corruptions import CORRUPTIONS
     from mmbench.models import MODELS
     from mmbench.tasks import TASKS
+    from mmbench.version import __version__
     out: dict[str, Any] = {}
     for title, reg in (("tasks", TASKS), ("corruptions", CORRUPTIONS), ("models", MODELS)):
         out[title] = [_entry(e, title) for e in reg]

@@ -48,7 +48,22 @@ class Entry(Generic[T]):
         return self.meta.get("source")
 
 
+class PluginLoader:
+    """What a registry asks of the plugin machinery, installed from above
+    (``mmbench/__init__.py`` installs ``mmbench.plugins``), so that this module, which the
+    registries of models, tasks and families import, imports none of them."""
+
+    def load_group(self, registry: Registry) -> None:  # noqa: B027 - none installed: no plugins
+        pass
+
+    def failure_message(self, kind: str, name: str) -> str | None:
+        return None
+
+
 class Registry(Generic[T]):
+    #: the plugin machinery (``PluginLoader``); the package installs the real one
+    plugins: PluginLoader = PluginLoader()
+
     def __init__(self, kind: str):
         self.kind = kind
         self.group = PLUGIN_GROUPS.get(kind)
@@ -58,8 +73,7 @@ class Registry(Generic[T]):
     def _load_plugins(self) -> None:
         if not self._plugins_loaded:
             self._plugins_loaded = True  # first: a plugin may ask this registry while loading
-            from mmbench import plugins
-            plugins.load_group(self)
+            Registry.plugins.load_group(self)
 
     def register(self, name: str, obj: T, description: str, **meta: Any) -> T:
         if name in self._entries:
@@ -78,9 +92,8 @@ class Registry(Generic[T]):
     def entry(self, name: str) -> Entry[T]:
         self._load_plugins()
         if name not in self._entries:
-            from mmbench import plugins
             raise UnknownName(self.kind, name, self.names(),
-                              plugins.failure_message(self.kind, name))
+                              Registry.plugins.failure_message(self.kind, name))
         return self._entries[name]
 
     def peek(self, name: str) -> Entry[T] | None:

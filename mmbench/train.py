@@ -29,7 +29,6 @@ import numpy as np
 import pandas as pd
 import torch
 
-from mmbench import __version__
 from mmbench.agent import batch_to_torch, build_agent, obs_to_torch, pick_device, run_episodes
 from mmbench.config import Config, config_hash, describe, refusal_of_another_config
 from mmbench.corruptions.training import needs_background, replay_obs, wrap_for_training
@@ -48,6 +47,7 @@ from mmbench.progress import progress_bar
 from mmbench.protocol import VALIDATION_SEED_OFFSET, checkpoint_file
 from mmbench.replay import FrameReplay
 from mmbench.tasks import contract, make_env
+from mmbench.version import __version__
 
 __all__ = ["VALIDATION_SEED_OFFSET", "Every", "Trainer", "is_finished", "run_id", "run_status",
            "train"]

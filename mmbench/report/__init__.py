@@ -19,7 +19,6 @@ from pathlib import Path
 
 import pandas as pd
 
-from mmbench import __version__
 from mmbench import stats as S
 from mmbench.report.claims import Claim, claims_latex, claims_markdown, evaluate_claims
 from mmbench.report.figures import figures
@@ -45,6 +44,7 @@ from mmbench.report.tables import (
     to_latex,
     to_markdown,
 )
+from mmbench.version import __version__
 
 FORMATS = ("markdown", "latex", "html")
 

@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mmbench import __version__
 from mmbench.config import Config, config_hash, refusal_of_another_config, typed
 from mmbench.io import atomic_write_text, remove_dead_temporaries
+from mmbench.version import __version__
 
 LOCKS = ".locks"
 FAILED_TAIL = 12  # lines of a failure kept for ``mmbench status``

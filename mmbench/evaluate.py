@@ -7,6 +7,7 @@ every model and seed (paired comparisons): both are functions of (evaluation see
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -196,6 +197,7 @@ class Evaluator:
     def evaluate(self, cell: Cell) -> pd.DataFrame:
         """Evaluate one cell, write it to the results store and return its rows."""
         self.check(cell)
+        t0 = time.perf_counter()
         params, bank = self.schedule(cell)
         envs = self.build_envs(cell, params, bank)
         agent = self.load_agent(envs[0])
@@ -203,7 +205,8 @@ class Evaluator:
         # count and crop box), with the run's own settings on top
         task_params = {**envs[0].unwrapped.task_params, **self.cfg.task.params}
         rolled = self.rollout(cell, envs, agent)
-        df = self.write_cell(cell, self.rows(cell, rolled, params, task_params))
+        seconds = time.perf_counter() - t0
+        df = self.write_cell(cell, self.rows(cell, rolled, params, task_params, seconds))
         self.write_films(cell, rolled)
         return df
 
@@ -339,8 +342,9 @@ class Evaluator:
                          self.checkpoint, self.eval_seed, cell.target)
 
     def rows(self, cell: Cell, rolled: list[tuple[float, dict]], params: dict[str, Any],
-             task_params: dict[str, Any]) -> list[dict[str, Any]]:
-        """One result row per (level, episode), built through the schema."""
+             task_params: dict[str, Any], seconds: float = float("nan")) -> list[dict[str, Any]]:
+        """One result row per (level, episode), built through the schema; ``seconds``: the
+        cell's wall time, which each row carries with the cell's steps per second."""
         cfg, meta = self.cfg, self.meta
         fixed = {"task": cfg.task.name, "variant": cfg.variant, "model": cfg.model.name,
                  "seed": int(cfg.seed), "checkpoint": self.checkpoint,
@@ -353,6 +357,9 @@ class Evaluator:
                  "version": meta["version"],
                  "plugins": json.dumps(provenance(task=cfg.task.name, model=cfg.model.name,
                                                   corruption=cell.corruption), sort_keys=True)}
+        steps = sum(r["length"] for _, r in rolled)
+        fixed |= {"cell_seconds": float(seconds),
+                  "steps_per_second": steps / seconds if seconds > 0 else float("nan")}
         flags = _canary_flags(cell.corruption, rolled)
         out = []
         for level, r in rolled:

@@ -63,7 +63,15 @@ COLUMNS: tuple[Column, ...] = (
     Column("plugins", "string", "JSON object: for the run's task, its model and the cell's "
            "family, each that came from a plugin, its package and version as evaluated "
            "(`{\"model\": \"my-fusion 0.1.0\"}`); `{}`: all built in"),
+    Column("cell_seconds", "float64", "wall time of the whole cell (every level and episode, "
+           "the same in each of its rows); NaN in files written before it"),
+    Column("steps_per_second", "float64", "environment steps of the cell over its wall time; "
+           "NaN in files written before it"),
 )
+
+#: the columns that measure the machine, not the policy: they vary run to run, so a test
+#: that compares two evaluations for equality leaves them out (``without_timing``)
+TIMING: tuple[str, ...] = ("cell_seconds", "steps_per_second")
 
 NAMES: tuple[str, ...] = tuple(c.name for c in COLUMNS)
 DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
@@ -71,7 +79,13 @@ DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
 #: what a column added since the first results reads as in a file (or a frame from an older
 #: writer) without it: unknown, never a value that would pass for a measurement
 LEGACY: dict[str, Any] = {"modality": "any", "differed_steps": "null", "canary_flag": pd.NA,
-                          "plugins": "{}"}  # no plugin could make results before plugins
+                          "plugins": "{}",  # no plugin could make results before plugins
+                          "cell_seconds": float("nan"), "steps_per_second": float("nan")}
+
+
+def without_timing(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` less the ``TIMING`` columns it has, for comparing two evaluations' rows."""
+    return df.drop(columns=[c for c in TIMING if c in df.columns])
 
 
 def with_legacy(df: pd.DataFrame) -> pd.DataFrame:
@@ -143,5 +157,5 @@ def frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     return conform(pd.DataFrame(rows, columns=list(NAMES)))
 
 
-__all__ = ["COLUMNS", "DTYPES", "LEGACY", "NAMES", "Column", "conform", "frame", "markdown_table",
-           "row", "with_legacy"]
+__all__ = ["COLUMNS", "DTYPES", "LEGACY", "NAMES", "TIMING", "Column", "conform", "frame",
+           "markdown_table", "row", "with_legacy", "without_timing"]

@@ -147,6 +147,17 @@ def cpu_kind() -> dict[str, str]:
             "isa": torch.backends.cpu.get_cpu_capability()}
 
 
+def count_parameters(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far (Linux reports KiB, macOS bytes)."""
+    import resource
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 2**10
+
+
 class Trainer:
     """One (task, model, seed) run. Its whole mutable state is named in ``keys_to_save``
     and goes through ``snapshot`` / ``restore`` only.
@@ -226,6 +237,7 @@ class Trainer:
         self.write_config()
         if self.resume_path.exists():
             self.restore(load_torch(self.resume_path))
+        self._clock = (time.perf_counter(), self.step)  # what ``write_cost`` measures from
         from torch.utils.tensorboard import SummaryWriter
         # TensorBoard drops what an interrupted attempt logged after the point this run
         # continues from: after the snapshot's step (whose events the snapshot holds), or
@@ -364,6 +376,7 @@ class Trainer:
         if not (self.run_dir / BEST).exists():
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
+        self.write_cost()
         self.write_checksums()
         self.resume_path.unlink(missing_ok=True)
         self.close()
@@ -376,6 +389,32 @@ class Trainer:
         meta["checksums"] = {name: {"size": (self.run_dir / name).stat().st_size,
                                     "sha256": file_digest(self.run_dir / name)}
                              for name in CHECKPOINT_FILES}
+        atomic_write_text(path, json.dumps(meta, indent=2, default=str))
+
+    def write_cost(self) -> None:
+        """What the run cost into ``config.json`` under ``"cost"`` (not hashed), so results
+        compare by price as well as return; timed from this attempt's ``start``
+        (``from_step``: the step a resumed attempt began at)."""
+        t0, s0 = getattr(self, "_clock", (time.perf_counter(), self.step))
+        seconds = max(time.perf_counter() - t0, 1e-9)
+        updates = self.rounds_due(s0, self.step) * self.cfg.train.updates_per_round
+        model = self.agent.model
+        n_enc = count_parameters(model.encoders)
+        cuda = self.device.type == "cuda"
+        path = self.run_dir / "config.json"
+        meta = load_json(path)
+        meta["cost"] = {
+            "parameters": {"encoders": n_enc, "fusion": count_parameters(model) - n_enc,
+                           "actor": count_parameters(self.agent.actor),
+                           "critic": count_parameters(self.agent.critic)},
+            "train_seconds": seconds, "from_step": s0, "env_steps": self.step - s0,
+            "env_steps_per_second": (self.step - s0) / seconds,
+            "updates": updates, "updates_per_second": updates / seconds,
+            "peak_rss_mb": peak_rss_mb(),
+            "peak_gpu_mb": (torch.cuda.max_memory_allocated(self.device) / 2**20
+                            if cuda else None),
+            "gpu": torch.cuda.get_device_name(self.device) if cuda else None,
+            "cpu": cpu_kind(), "torch_threads": torch.get_num_threads()}
         atomic_write_text(path, json.dumps(meta, indent=2, default=str))
 
     def close(self) -> None:

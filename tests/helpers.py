@@ -84,5 +84,23 @@ def result_row(**kw) -> dict:
             "corrupted_steps": "{}", "corrupted_rate": 0.5, "differed_steps": "{}",
             "canary_flag": False, "eval_seed": 0, "run_id": "r",
             "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
-            "version": "0.1.0", "plugins": "{}"}
+            "version": "0.1.0", "plugins": "{}", "cell_seconds": 1.0, "steps_per_second": 200.0}
     return {**base, **kw}
+
+
+#: the options of a tiny pendulum run trained through the command line (seconds, not minutes)
+TINY_TRAIN = ["--set", "task.params.image_size=24", "--set", "train.learning_starts=40",
+              "--set", "sac.batch_size=8", "--set", "train.eval_every=200",
+              "--set", "train.eval_episodes=1", "--set", "task.params.max_steps=30",
+              "--set", "train.device=cpu", "--no-progress"]
+
+
+def train_tiny_run(out: Path, model: str = "concat", steps: int = 60) -> Path:
+    """A tiny pendulum run trained by ``mmbench train`` into ``out``; its run folder."""
+    from typer.testing import CliRunner
+
+    from mmbench.cli import app
+    res = CliRunner().invoke(app, ["train", "--task", "pendulum-av", "--model", model,
+                                   "--steps", str(steps), "--out", str(out), *TINY_TRAIN])
+    assert res.exit_code == 0, res.output
+    return out / f"pendulum-av__{model}__seed0"

@@ -17,6 +17,7 @@ from mmbench.agent import build_agent
 from mmbench.corruptions import params_for
 from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.resolve import resolve
+from mmbench.results import without_timing
 from mmbench.tasks import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,9 +104,10 @@ def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_p
         assert pool._envs == held
     assert pool._envs == []
     for a, b in zip(fresh, pooled, strict=True):
-        pd.testing.assert_frame_equal(a, b)
-    pd.testing.assert_frame_equal(again.reset_index(drop=True),
-                                  fresh[0][fresh[0]["level"] == 0.5].reset_index(drop=True))
+        pd.testing.assert_frame_equal(without_timing(a), without_timing(b))
+    pd.testing.assert_frame_equal(
+        without_timing(again.reset_index(drop=True)),
+        without_timing(fresh[0][fresh[0]["level"] == 0.5].reset_index(drop=True)))
 
 
 def test_the_pool_holds_one_task_at_a_time_and_grows_on_demand():
@@ -157,4 +159,4 @@ def test_pooled_mujoco_envs_give_the_cells_built_fresh(tmp_path):
         ev = Evaluator(run, "final", batch=2, results=tmp_path / "p", pool=pool)
         pooled = [ev.evaluate(c) for c in cells]
     for a, b in zip(fresh, pooled, strict=True):
-        pd.testing.assert_frame_equal(a, b)
+        pd.testing.assert_frame_equal(without_timing(a), without_timing(b))

@@ -10,6 +10,7 @@ import mmbench.evaluate as E
 from mmbench import results
 from mmbench.evaluate import Cell, Evaluator
 from mmbench.resolve import resolve
+from mmbench.results import without_timing
 from mmbench.store import COLUMNS, read_results
 
 TINY = {"task": {"params": {"image_size": 24, "max_steps": 30}}, "sac": {"batch_size": 16},
@@ -39,7 +40,7 @@ def test_cells_of_one_evaluator_equal_one_evaluator_each_and_read_the_checkpoint
     assert len(loads) == 1
     want = [Evaluator(run, batch=2, results=tmp_path / "b").evaluate(c) for c in CELLS]
     for a, b in zip(got, want, strict=True):
-        pd.testing.assert_frame_equal(a, b)
+        pd.testing.assert_frame_equal(without_timing(a), without_timing(b))
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(
         p.name for p in (tmp_path / "b").iterdir())
 

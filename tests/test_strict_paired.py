@@ -24,6 +24,7 @@ from mmbench.agent import episode_seed
 from mmbench.corruptions import Family
 from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.resolve import resolve
+from mmbench.results import without_timing
 from mmbench.store import read_results
 
 TINY = {"task": {"params": {"image_size": 24, "max_steps": 50}}, "sac": {"batch_size": 16},
@@ -151,7 +152,7 @@ def test_same_model_same_cell_is_reproducible(runs, monkeypatch, tmp_path):
     df1, log1, states1 = evaluate_recorded(monkeypatch, run_a, tmp_path / "1", batch=2, **kw)
     df2, log2, states2 = evaluate_recorded(monkeypatch, run_a, tmp_path / "2", batch=2, **kw)
     assert log1 == log2 and states1 == states2
-    pd.testing.assert_frame_equal(df1, df2)
+    pd.testing.assert_frame_equal(without_timing(df1), without_timing(df2))
     # another batch size: the same streams (the trajectories may differ in the last bits,
     # as a batched forward pass rounds differently)
     _, log3, _ = evaluate_recorded(monkeypatch, run_a, tmp_path / "3", batch=1, **kw)

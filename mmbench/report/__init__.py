@@ -21,6 +21,7 @@ import pandas as pd
 
 from mmbench import stats as S
 from mmbench.report.claims import Claim, claims_latex, claims_markdown, evaluate_claims
+from mmbench.report.cost import cost_frame, cost_html, cost_latex, cost_markdown
 from mmbench.report.figures import figures
 from mmbench.report.load import Run, find_runs, load_results, normalise
 from mmbench.report.published import (
@@ -85,7 +86,7 @@ def _header_lines(h: dict[str, str]) -> list[str]:
     return [f"{k}: {v}" for k, v in h.items()]
 
 
-def _markdown(r: Report, h: dict[str, str]) -> str:
+def _markdown(r: Report, h: dict[str, str], cost: pd.DataFrame) -> str:
     parts = ["# mmbench report\n\n" + "\n".join(f"- **{k}**: {v}" for k, v in h.items())
              + "\n", STATS_NOTE + "\n"]
     for t in r.tables:
@@ -95,6 +96,8 @@ def _markdown(r: Report, h: dict[str, str]) -> str:
             parts.append(s)
     if r.comparison is not None:
         parts.append(comparison_markdown(r.comparison))
+    if not cost.empty:
+        parts.append(cost_markdown(cost))
     parts.append(claims_markdown(r.claims))
     return "\n".join(parts)
 
@@ -112,7 +115,7 @@ PREAMBLE = r"""\documentclass[10pt]{article}
 """
 
 
-def _latex(r: Report, standalone: bool, h: dict[str, str]) -> str:
+def _latex(r: Report, standalone: bool, h: dict[str, str], cost: pd.DataFrame) -> str:
     parts = ["\\section*{mmbench report}\n\\begin{itemize}\n"
              + "\n".join(f"\\item \\textbf{{{tex(k)}}}: {tex(v)}" for k, v in h.items())
              + "\n\\end{itemize}\n", tex(STATS_NOTE) + "\n"]
@@ -127,6 +130,8 @@ def _latex(r: Report, standalone: bool, h: dict[str, str]) -> str:
         parts.append(comparison_latex(r.comparison))
         if standalone:
             parts.append("\\clearpage\n")
+    if not cost.empty:
+        parts.append(cost_latex(cost))
     parts.append(claims_latex(r.claims))
     text = "\n".join(parts)
     return PREAMBLE + text + "\\end{document}\n" if standalone else text
@@ -210,12 +215,13 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
     h = header(r, source, found)
     if not made_on:
         h.pop("report made on", None)
+    cost = cost_frame(found, r.df)
     if fmt == "markdown":
-        return _markdown(r, h)
+        return _markdown(r, h, cost)
     if fmt == "latex":
-        return _latex(r, standalone, h)
+        return _latex(r, standalone, h, cost)
     from mmbench.report.html import page
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
         paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None)
-        return page(r.tables, r.stats, r.comparison, r.claims, paths, h)
+        return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -66,7 +66,8 @@ def load_results(path: Path) -> pd.DataFrame:
 
 @dataclass
 class Run:
-    """One run folder: where its learning curve (``log.csv``) is."""
+    """One run folder: where its learning curve (``log.csv``) is, and what training it
+    cost (``config.json``'s ``"cost"``; empty for runs trained before it was recorded)."""
     path: Path
     run_id: str
     task: str
@@ -74,6 +75,7 @@ class Run:
     model: str
     seed: int
     log: pd.DataFrame
+    cost: dict = field(default_factory=dict)
 
 
 def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
@@ -100,5 +102,5 @@ def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
         if not {"step", "eval_return"} <= set(frame.columns):
             continue
         runs.append(Run(cfg_path.parent, rid, cfg.task.name, cfg.variant, cfg.model.name,
-                        cfg.seed, frame))
+                        cfg.seed, frame, meta.get("cost") or {}))
     return runs

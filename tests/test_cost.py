@@ -1,0 +1,80 @@
+"""What a result cost: a run folder records its parameters, time, throughput and memory
+(``config.json``'s ``"cost"``, outside the hash), each cell its wall time and speed, and
+the report turns the run folders into a cost table in each format."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mmbench.evaluate import Cell, Evaluator
+from mmbench.report import render
+from mmbench.resolve import resolve
+from mmbench.train import run_status
+
+TINY = {"task": {"params": {"image_size": 24, "max_steps": 30}}, "sac": {"batch_size": 16},
+        "train": {"steps": 90, "learning_starts": 40, "eval_every": 60, "eval_episodes": 1,
+                  "device": "cpu", "threads": 1, "buffer_size": 500}}
+MODELS = ("concat", "metricmm")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    from mmbench.train import train
+    root = tmp_path_factory.mktemp("runs")
+    out = {m: train(resolve(TINY, {"model": {"name": m}}), root, progress=False) for m in MODELS}
+    return root, out
+
+
+@pytest.fixture(scope="module")
+def results(runs, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("results")
+    frames = {m: Evaluator(d, batch=2, results=folder).evaluate(Cell("gaussian", 1, (0.5,), 2))
+              for m, d in runs[1].items()}
+    return folder, frames
+
+
+def test_a_run_records_what_it_cost_outside_its_hash(runs):
+    root, dirs = runs
+    meta = json.loads((dirs["concat"] / "config.json").read_text())
+    cost = meta["cost"]
+    assert set(cost["parameters"]) == {"encoders", "fusion", "actor", "critic"}
+    assert all(isinstance(n, int) and n > 0 for n in cost["parameters"].values())
+    assert cost["env_steps"] == 90 and cost["from_step"] == 0
+    assert cost["train_seconds"] > 0 and cost["env_steps_per_second"] > 0
+    assert cost["updates"] > 0 and cost["updates_per_second"] > 0
+    assert cost["peak_rss_mb"] > 10 and cost["peak_gpu_mb"] is None  # trained on the CPU
+    assert cost["torch_threads"] == 1 and cost["cpu"]["isa"]
+    # the record is no part of the config: the run still reads as finished under it
+    cfg = resolve(TINY, {"model": {"name": "concat"}})
+    assert run_status(dirs["concat"], cfg) == "finished"
+
+
+def test_each_cell_records_its_wall_time_and_speed(results):
+    _, frames = results
+    for df in frames.values():
+        assert df["cell_seconds"].nunique() == 1 and (df["cell_seconds"] > 0).all()
+        want = df["length"].sum() / df["cell_seconds"].iloc[0]
+        assert df["steps_per_second"].iloc[0] == pytest.approx(want)
+
+
+@pytest.mark.parametrize("fmt", ["markdown", "latex", "html"])
+def test_the_report_has_a_cost_table_per_model_and_task(runs, results, fmt):
+    from mmbench.report import load_results
+    df = load_results(results[0])
+    text = render(df, fmt, runs=runs[0], made_on=False)
+    assert "Cost" in text and "Training hours" in text
+    for name in ("ConCat", "MetricMM"):
+        assert name in text
+    assert "Cost" not in render(df, fmt, made_on=False).replace("#cost", "")  # no runs: none
+
+
+def test_the_cost_table_lists_one_row_per_model(runs, results):
+    from mmbench.report import load_results
+    from mmbench.report.cost import cost_frame
+    from mmbench.report.load import find_runs
+    cost = cost_frame(find_runs(runs[0]), load_results(results[0]))
+    assert sorted(cost["model"]) == sorted(MODELS)
+    assert (cost["seeds"] == 1).all() and (cost["parameters"] > 0).all()
+    assert (cost["eval_sps"] > 0).all() and cost["gpu_mb"].isna().all()

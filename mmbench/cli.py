@@ -467,8 +467,9 @@ def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[
 
 @app.command()
 def report(
-    results: Annotated[Path, typer.Option(help="results folder or Parquet file")] =
-        Path("results"),
+    results: Annotated[list[Path] | None, typer.Option(
+        help="results folder, Parquet file or bundle (.tar.gz); repeat to report several "
+             "side by side")] = None,
     format: Annotated[str, typer.Option(help="markdown | latex | html")] = "markdown",
     out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
     figures: Annotated[Path | None, typer.Option(
@@ -485,20 +486,25 @@ def report(
         = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
-    from mmbench.report import check_options, load_results, render
+    from mmbench.bundle import is_bundle, load_sources
+    from mmbench.report import check_options, render
 
+    sources = results or [Path("results")]
     with _Guard():  # everything is checked and made before anything is written
         check_options(format, compare, published_selection)
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         _check_report_outputs(out, figures)
-        df = load_results(results)
+        df = load_sources(sources)
+        # films are looked for beside one results folder, never beside a bundle
+        source = (str(sources[0]) if len(sources) == 1 and not is_bundle(sources[0])
+                  else ", ".join(map(str, sources)) + " (side by side)" * (len(sources) > 1))
         # the folders this call makes, removed again (with what it put in them) on failure
         made = (_created_folders(out.parent) if out is not None else []) + (
             _created_folders(figures) if figures is not None else [])
         try:
             text = render(df, format, compare_with=compare, standalone=standalone,
-                          selection=published_selection, runs=runs, source=str(results),
+                          selection=published_selection, runs=runs, source=source,
                           figures_dir=figures if format == "html" else None)
             paths = _write_report(text, df, out, figures, runs, format)
         except BaseException:
@@ -698,6 +704,30 @@ def record_cmd(
                   f"{res['length']} steps; corrupted steps {res['corrupted']}, differing "
                   f"from the clean observation {res['differed']}", highlight=False)
     console.print(f"film: {res['path']}", highlight=False)
+
+
+@app.command("bundle")
+def bundle_cmd(
+    source: Annotated[Path, typer.Argument(help="suite TOML file, results folder or "
+                                                  "Parquet file")],
+    out: Annotated[Path, typer.Option(help="the bundle to write (.tar.gz)")],
+    runs: Annotated[Path | None, typer.Option(
+        help="folder searched for the run folders (a suite's own out by default)")] = None,
+) -> None:
+    """Results, resolved run configs, versions, git commit, machine and checksums as one
+    archive, for ``report --results`` elsewhere."""
+    from mmbench.bundle import write_bundle
+    from mmbench.io import check_output
+
+    with _Guard():
+        if runs is not None and not runs.is_dir():
+            raise FileNotFoundError(f"--runs '{runs}' is not a folder")
+        check_output(out, "--out", "file")
+        manifest = write_bundle(source, out, runs)
+    n_cfg = len(manifest["runs"]) - len(manifest["runs_without_config"])
+    console.print(f"bundle: {out} ({len(manifest['files'])} files; {n_cfg} of "
+                  f"{len(manifest['runs'])} run configs; commit {manifest['git_commit']})",
+                  highlight=False)
 
 
 def main() -> None:  # pragma: no cover

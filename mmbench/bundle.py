@@ -1,0 +1,232 @@
+"""``mmbench bundle``: a suite's results as one archive another lab can report on without
+the run folders: the Parquet files, the resolved configs of the runs they came from, the
+versions and machine that made them, and a sha256 of every file, so that what is read
+back is what was packed (``read_bundle`` refuses a bundle whose files do not match).
+
+An archive holds ``manifest.json`` (what made it and the checksum of every other file),
+``manifest.sha256`` (the manifest's own checksum), ``results/*.parquet`` and
+``configs/<run_id>.json`` (each run's ``config.json``, its cost record included).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import platform
+import subprocess
+import tarfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mmbench import results as schema
+from mmbench.io import atomic_write
+from mmbench.report.load import load_results, normalise
+from mmbench.train import cpu_kind
+from mmbench.version import __version__
+
+FORMAT = 1
+MANIFEST, MANIFEST_SUM = "manifest.json", "manifest.sha256"
+PACKAGES = ("torch", "numpy", "pandas", "pyarrow", "gymnasium", "mujoco")
+SUFFIXES = (".tar.gz", ".tgz")
+
+
+def is_bundle(path: Path) -> bool:
+    return str(path).endswith(SUFFIXES)
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def source_of(arg: Path, runs: Path | None = None) -> tuple[Path, Path | None]:
+    """(results folder or file, where run folders are) for a suite file or a results path;
+    a suite's run folders are its own ``out``."""
+    if arg.suffix == ".toml":
+        from mmbench.suite import load_suite
+        suite = load_suite(arg)
+        return suite.results, runs or suite.out
+    return arg, runs
+
+
+def _git_commit() -> str:
+    """The commit of the mmbench checkout that packs, "unknown" off a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], check=True,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+def _versions() -> dict[str, str]:
+    out = {"mmbench": __version__}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _machine() -> dict[str, Any]:
+    import torch
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"platform": platform.platform(), "machine": platform.machine(),
+            "python": platform.python_version(), "cpu": cpu_kind(), "gpu": gpu}
+
+
+def _configs(run_ids: set[str], runs: Path | None) -> dict[str, bytes]:
+    """Each named run's ``config.json`` found under ``runs`` (any depth)."""
+    found: dict[str, bytes] = {}
+    if runs is None:
+        return found
+    for path in sorted(Path(runs).rglob("config.json")):
+        try:
+            rid = json.loads(path.read_text()).get("run_id", path.parent.name)
+        except (OSError, ValueError, AttributeError):
+            continue
+        if rid in run_ids and rid not in found:
+            found[rid] = path.read_bytes()
+    return found
+
+
+def _result_files(results: Path) -> list[Path]:
+    results = Path(results)
+    files = [results] if results.is_file() else sorted(results.glob("*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"no results (*.parquet) under '{results}'")
+    return files
+
+
+def _plugins(df: pd.DataFrame) -> list[str]:
+    seen: set[str] = set()
+    for text in df.get("plugins", pd.Series(dtype=str)).dropna().unique():
+        try:
+            seen |= set(json.loads(text).values())
+        except (ValueError, AttributeError):
+            continue
+    return sorted(seen)
+
+
+def members(results: Path, runs: Path | None = None) -> dict[str, bytes]:
+    """Every file of the bundle by its name in the archive, the manifest last."""
+    files = {f"results/{f.name}": f.read_bytes() for f in _result_files(results)}
+    df = load_results(results)
+    run_ids = set(df["run_id"].astype(str)) - {""}
+    configs = _configs(run_ids, runs)
+    files |= {f"configs/{rid}.json": data for rid, data in sorted(configs.items())}
+    manifest = {"format": FORMAT, "source": str(results), "versions": _versions(),
+                "plugins": _plugins(df), "git_commit": _git_commit(),
+                "machine": _machine(), "runs": sorted(run_ids),
+                "runs_without_config": sorted(run_ids - set(configs)),
+                "files": {name: _sha(data) for name, data in files.items()}}
+    text = json.dumps(manifest, indent=2, sort_keys=True).encode()
+    return {**files, MANIFEST: text, MANIFEST_SUM: (_sha(text) + "\n").encode()}
+
+
+def _write_tar(path: Path, files: dict[str, bytes]) -> None:
+    with tarfile.open(path, "w:gz") as tar:
+        for name, data in files.items():
+            info = tarfile.TarInfo(name)
+            info.size, info.mode = len(data), 0o644
+            tar.addfile(info, io.BytesIO(data))
+
+
+def write_bundle(source: Path, out: Path, runs: Path | None = None) -> dict[str, Any]:
+    """Pack ``source`` (a suite file or a results path) into ``out``, written whole or not
+    at all; the manifest."""
+    if not is_bundle(out):
+        raise ValueError(f"--out '{out}': a bundle is a .tar.gz file")
+    results, runs = source_of(Path(source), runs)
+    files = members(results, runs)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(Path(out), lambda p: _write_tar(p, files))
+    return json.loads(files[MANIFEST])
+
+
+def _read_members(path: Path) -> dict[str, bytes]:
+    """Every regular file of the archive by name; anything else in it is a refusal."""
+    files: dict[str, bytes] = {}
+    try:
+        with tarfile.open(path, "r:gz") as tar:
+            for m in tar.getmembers():
+                if not m.isfile() or m.name in files:
+                    raise ValueError(f"bundle '{path}': unexpected entry '{m.name}' (refused)")
+                fh = tar.extractfile(m)
+                files[m.name] = fh.read() if fh is not None else b""
+    except (tarfile.TarError, OSError, EOFError) as e:
+        if isinstance(e, FileNotFoundError):
+            raise FileNotFoundError(f"bundle '{path}' not found") from None
+        raise ValueError(f"bundle '{path}': not a readable .tar.gz ({e}) (refused)") from None
+    return files
+
+
+def verify(path: Path, files: dict[str, bytes]) -> dict[str, Any]:
+    """The manifest, once every file matches its checksum and nothing is missing or extra."""
+    def refuse(why: str) -> ValueError:
+        return ValueError(f"bundle '{path}': {why} (refused: tampered or not a bundle)")
+    if MANIFEST not in files or MANIFEST_SUM not in files:
+        raise refuse(f"no {MANIFEST} / {MANIFEST_SUM}")
+    if files[MANIFEST_SUM].decode(errors="replace").strip() != _sha(files[MANIFEST]):
+        raise refuse(f"{MANIFEST} does not match its checksum")
+    try:
+        manifest = json.loads(files[MANIFEST])
+        listed = dict(manifest["files"])
+    except (ValueError, KeyError, TypeError):
+        raise refuse(f"{MANIFEST} is not a bundle manifest") from None
+    if manifest.get("format") != FORMAT:
+        raise refuse(f"format {manifest.get('format')!r}, this mmbench reads {FORMAT}")
+    present = set(files) - {MANIFEST, MANIFEST_SUM}
+    for name in sorted(present ^ set(listed)):
+        raise refuse(f"'{name}' is {'not listed' if name in present else 'missing'}")
+    for name in sorted(listed):
+        if _sha(files[name]) != listed[name]:
+            raise refuse(f"checksum mismatch for '{name}'")
+    return manifest
+
+
+def read_bundle(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The bundle's result rows (normalised as a results folder's are) and its manifest,
+    after ``verify``."""
+    files = _read_members(Path(path))
+    manifest = verify(path, files)
+    frames = [pd.read_parquet(io.BytesIO(data)) for name, data in sorted(files.items())
+              if name.startswith("results/") and name.endswith(".parquet")]
+    if not frames:
+        raise ValueError(f"bundle '{path}' holds no results")
+    df = pd.concat([schema.with_legacy(f) for f in frames], ignore_index=True)
+    return normalise(df), manifest
+
+
+def label_of(path: Path) -> str:
+    name = Path(path).name
+    for s in SUFFIXES:
+        name = name.removesuffix(s)
+    return name
+
+
+def load_sources(paths: list[Path]) -> pd.DataFrame:
+    """The rows of each results folder, file or bundle; from more than one, each model
+    and run named with its source (``concat @ lab-x``), so they sit side by side."""
+    labels = [label_of(p) for p in paths]
+    for i, name in enumerate(labels):
+        if name in labels[:i]:
+            raise ValueError(f"--results {paths[labels.index(name)]} and {paths[i]}: both "
+                             f"named '{name}'; rename one to tell them apart")
+    frames = []
+    for p in paths:
+        df = read_bundle(p)[0] if is_bundle(p) else load_results(p)
+        if len(paths) > 1:
+            df = df.copy()
+            df["model"] = df["model"].astype(str) + f" @ {label_of(p)}"
+            df["run_id"] = f"{label_of(p)}/" + df["run_id"].astype(str)
+        frames.append(df)
+    return normalise(pd.concat(frames, ignore_index=True))
+
+
+__all__ = ["is_bundle", "load_sources", "read_bundle", "verify", "write_bundle"]

@@ -31,6 +31,7 @@ from mmbench.evaluate import Cell, Evaluator, canary_warnings
 from mmbench.registry import Entry
 from mmbench.tasks.base import KINDS, MultiModalEnv
 from mmbench.wrappers import FrameStack
+from tests.helpers import train_tiny_run
 
 runner = CliRunner()
 BUILTIN = [e.name for e in CORRUPTIONS.builtin()]
@@ -200,19 +201,11 @@ def test_a_step_differing_unscheduled_is_flagged_and_the_floor_allows_semantics(
 
 # -- through the Evaluator, the CLI and the report -------------------------------------------
 
-TINY = ["--set", "task.params.image_size=24", "--set", "train.learning_starts=40",
-        "--set", "sac.batch_size=8", "--set", "train.eval_every=200",
-        "--set", "train.eval_episodes=1", "--set", "task.params.max_steps=30",
-        "--set", "train.device=cpu", "--no-progress"]
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("runs")
-    res = runner.invoke(app, ["train", "--task", "pendulum-av", "--model", "concat",
-                              "--steps", "60", "--out", str(out), *TINY])
-    assert res.exit_code == 0, res.output
-    return out / "pendulum-av__concat__seed0"
+    return train_tiny_run(tmp_path_factory.mktemp("runs"))
 
 
 def evaluate(run_dir: Path, results: Path, family: str):

@@ -21,23 +21,16 @@ from mmbench.cli import app
 from mmbench.evaluate import Cell, Evaluator
 from mmbench.report import render
 from mmbench.store import FILMS_SUFFIX, read_results
+from tests.helpers import train_tiny_run
 
 runner = CliRunner()
-TINY = ["--set", "task.params.image_size=24", "--set", "train.learning_starts=40",
-        "--set", "sac.batch_size=8", "--set", "train.eval_every=200",
-        "--set", "train.eval_episodes=1", "--set", "task.params.max_steps=30",
-        "--set", "train.device=cpu", "--no-progress"]
 CELL = ["--corruption", "patches", "--modality", "image"]
 PANEL = 48
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("runs")
-    res = runner.invoke(app, ["train", "--task", "pendulum-av", "--model", "concat",
-                              "--steps", "60", "--out", str(out), *TINY])
-    assert res.exit_code == 0, res.output
-    return out / "pendulum-av__concat__seed0"
+    return train_tiny_run(tmp_path_factory.mktemp("runs"))
 
 
 def decode(path: Path) -> np.ndarray:

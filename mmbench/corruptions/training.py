@@ -37,33 +37,24 @@ def run_stream_seed(seed: int) -> int:
 class TrainingCorruption(CorruptionWrapper):
     """A ``CorruptionWrapper`` whose episode key is the episode's start seed (so the
     trainer's loop needs no episode counter) and which, for a replay that keeps clean
-    frames, hands the clean observation on in ``info["clean_obs"]``."""
+    frames, hands the clean observation (the wrapper's ``info["clean"]``) on in
+    ``info["clean_obs"]``."""
 
     def __init__(self, *args: Any, keep_clean: bool = True, **kw: Any):
         super().__init__(*args, **kw)
         self.keep_clean = keep_clean
-        self._clean: dict[str, np.ndarray] | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         opts = dict(options or {})
         if seed is not None:
             opts.setdefault("episode", int(seed))
-        self._clean = None
-        obs, info = super().reset(seed=seed, options=opts)
-        return obs, self._with_clean(info)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated, self._with_clean(info)
-
-    def _with_clean(self, info: dict[str, Any]) -> dict[str, Any]:
-        if self.keep_clean:
-            info["clean_obs"] = self._clean  # _corrupt already copied info
-        return info
+        return super().reset(seed=seed, options=opts)
 
     def _corrupt(self, obs: dict[str, np.ndarray], info: dict[str, Any]):
-        self._clean = obs
-        return super()._corrupt(obs, info)
+        obs, info = super()._corrupt(obs, info)
+        if self.keep_clean:
+            info["clean_obs"] = info["clean"]  # _corrupt already copied info
+        return obs, info
 
 
 def needs_background(cfg: Config) -> bool:

@@ -156,6 +156,14 @@ class Cell:
         return None if self.modality in (None, ANY) else str(self.modality)
 
 
+#: envs a cell steps side by side when the Evaluator is given no ``batch``, per task suite:
+#: every episode of a cell in lockstep (one batched forward pass per step) where an env is
+#: cheap, at most 10 where each env holds a GL context (50 Hopper envs took 5.9 GB and 40 s
+#: to build on the project's 2-vCPU machine); a plugin's task gets ``EVAL_BATCH_DEFAULT``
+EVAL_BATCH: dict[str, int] = {"pendulum": 100}
+EVAL_BATCH_DEFAULT = 10
+
+
 class Evaluator:
     """The evaluation of one trained run, a cell at a time, in the steps the Trainer has
     for training: ``load`` reads the run once; each cell is ``check``-ed before any work,
@@ -167,14 +175,19 @@ class Evaluator:
     they are built per cell and closed at its end. ``on_episode`` is called after each
     episode (a progress bar). ``record``: film the first ``record`` episodes of each
     corrupted level of every cell as they are scored, next to the cell's Parquet file
-    (``films``), with an index of them (``<cell>.films.json``) the HTML report reads."""
+    (``films``), with an index of them (``<cell>.films.json``) the HTML report reads.
+    ``batch``: envs side by side (None: ``EVAL_BATCH`` of the task); the batched forward
+    pass rounds with its size, so returns are bit-identical for one batch size."""
 
     def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
-                 device: str | None = None, batch: int = 10, results: Path = Path("results"),
+                 device: str | None = None, batch: int | None = None,
+                 results: Path = Path("results"),
                  pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None,
                  record: int = 0):
         if record < 0:
             raise ValueError(f"--record {record}: must be >= 0")
+        if batch is not None and batch < 1:
+            raise ValueError(f"batch {batch}: must be >= 1")
         self.record_first = int(record)
         self.films: list[dict[str, Any]] = []  # what the last cell filmed
         self.run_dir = Path(run_dir)
@@ -229,7 +242,9 @@ class Evaluator:
     def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any) -> list[Any]:
         """``batch`` envs (fewer for fewer episodes) under the cell's corruption schedule."""
         masks = CORRUPTIONS.get(cell.corruption).needs_background
-        n = min(self.batch, cell.episodes)
+        batch = self.batch or EVAL_BATCH.get(task_suite(self.cfg.task.name),
+                                             EVAL_BATCH_DEFAULT)
+        n = min(batch, cell.episodes)
         bare = (self.pool.take(self.cfg.task, masks, n) if self.pool is not None
                 else [make_env(self.cfg.task, masks) for _ in range(n)])
         return [CorruptionWrapper(e, cell.corruption, float(cell.levels[0]), cell.mods,
@@ -418,5 +433,5 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby("level")["return"].agg(["mean", "std", "count"]).reset_index()
 
 
-__all__ = ["CHECKPOINTS", "FILMS_SUFFIX", "PAPER_LEVELS", "Cell", "EnvPool", "Evaluator",
-           "canary_warnings", "checkpoint_path", "summary"]
+__all__ = ["CHECKPOINTS", "EVAL_BATCH", "FILMS_SUFFIX", "PAPER_LEVELS", "Cell", "EnvPool",
+           "Evaluator", "canary_warnings", "checkpoint_path", "summary"]

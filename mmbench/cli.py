@@ -466,6 +466,103 @@ def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[
 
 
 @app.command()
+def probe(
+    runs: Annotated[list[Path], typer.Argument(help="run folders")],
+    corruption: Annotated[str, typer.Option(help="family name, or 'all'")] = "gaussian",
+    mods: Annotated[int, typer.Option(help="modalities corrupted at once")] = 1,
+    modality: Annotated[str, typer.Option(
+        help="corrupt only this modality; 'any': draw --mods of them")] = "any",
+    levels: Annotated[str, typer.Option(help="per-step corruption probabilities")] = "0,0.5",
+    episodes: Annotated[int, typer.Option(help="episodes per level (and fitted on)")] = 10,
+    horizon: Annotated[int, typer.Option(
+        help="largest step distance of the pairs of the distance fidelity")] = 10,
+    eval_seed: Annotated[int, typer.Option(help="evaluation seed probed")] = 0,
+    fit_seed: Annotated[int, typer.Option(
+        help="evaluation seed of the clean episodes the state ridge is fitted on")] = 1,
+    results: Annotated[Path, typer.Option(
+        help="results folder: cells go to its probe/ sub-folder")] = Path("results"),
+    checkpoint: Annotated[str, typer.Option(help="best | final")] = "best",
+    device: str | None = None,
+) -> None:
+    """Probe trained runs' latents on clean and corrupted episodes (those evaluate plays):
+    distance fidelity, corruption detection, fusion weights, state decodability."""
+    from mmbench.config import SEED_MAX, check_option, check_value
+    from mmbench.io import check_output
+    from mmbench.probe import summary
+
+    lv = _levels(levels)
+    with _Guard():  # every request checked against every run before the first episode
+        for name, value in (("--episodes", episodes), ("--eval-seed", eval_seed),
+                            ("--mods", mods)):
+            check_option(name, value)
+        check_value("--fit-seed", fit_seed, int, {"ge": 0, "le": SEED_MAX})
+        plan = _probe_plan(runs, corruption, mods, modality, lv, episodes, horizon,
+                           eval_seed, fit_seed, checkpoint, device, results)
+        created = _created_folders(results)
+        check_output(results, "--results")
+        try:
+            frames = _run_probes(plan, len(lv) + 1, episodes)
+        except BaseException:
+            _remove_if_empty(created)
+            raise
+    for r, f, df in frames:
+        s = summary(df)
+        console.print(f"{r.name} {f}:", highlight=False)
+        console.print("  level  spearman  |dz|  auroc  w_corrupt  w_clean  r2  return",
+                      highlight=False)
+        for x in s.itertuples():
+            console.print(f"  {x.level:<5g}  {x.spearman:8.3f}  {x.step_norm_mean:.3g}  "
+                          f"{x.auroc:5.3f}  {x.weight_corrupted:9.3f}  {x.weight_clean:7.3f}  "
+                          f"{x.r2:.3f}  {x.mean_return:.1f}", highlight=False)
+    console.print(f"probe cells in {results}/probe/")
+
+
+def _probe_plan(runs: list[Path], corruption: str, mods: int, modality: str,
+                levels: list[float], episodes: int, horizon: int, eval_seed: int,
+                fit_seed: int, checkpoint: str, device: str | None, results: Path
+                ) -> list[tuple[Path, Any, Any]]:
+    """(run, prober, probe cell) for every family asked of every run, each checked."""
+    from mmbench.corruptions import CORRUPTIONS
+    from mmbench.corruptions.registry import families_for
+    from mmbench.probe import ProbeCell, Prober
+
+    if corruption != "all":
+        CORRUPTIONS.entry(corruption)
+    plan = []
+    for r in runs:
+        pr = Prober(r, checkpoint, eval_seed, fit_seed, device, results=results)
+        kinds = pr.ev.meta["modalities"]
+        fams = [corruption]
+        if corruption == "all":
+            fams = list(families_for(kinds, mods))
+            if modality in kinds:
+                fams = [f for f in fams if f in families_for(kinds, 1, modality)]
+            if not fams:
+                raise ValueError(f"--mods {mods}: no corruption family can corrupt {mods} "
+                                 f"modalities of {r}")
+        for f in fams:
+            pc = ProbeCell(f, mods, tuple(levels), episodes, modality, horizon)
+            pr.check(pc)
+            plan.append((r, pr, pc))
+    return plan
+
+
+def _run_probes(plan: list[tuple[Path, Any, Any]], rollouts: int, episodes: int
+                ) -> list[tuple[Path, str, Any]]:
+    from mmbench.evaluate import EnvPool
+
+    with progress_bar(console=console) as bar, EnvPool() as pool:
+        t = bar.add_task("episodes", total=len(plan) * rollouts * episodes)
+        frames = []
+        for r, pr, pc in plan:
+            pr.ev.pool = pool
+            pr.on_episode = lambda: bar.advance(t)
+            bar.update(t, description=f"{r.name} {pc.corruption}")
+            frames.append((r, pc.corruption, pr.probe(pc)))
+    return frames
+
+
+@app.command()
 def report(
     results: Annotated[list[Path] | None, typer.Option(
         help="results folder, Parquet file or bundle (.tar.gz); repeat to report several "

@@ -12,7 +12,7 @@ from gymnasium import spaces
 
 from mmbench.config import Config
 from mmbench.models.amdf import AMDF
-from mmbench.models.base import Batch, FusionModel, RepOut
+from mmbench.models.base import Batch, FusionModel, ProbeStep, RepOut
 from mmbench.models.concat import ConCat
 from mmbench.models.coral import CORAL
 from mmbench.models.curl import CURL
@@ -59,4 +59,5 @@ def build_model(cfg: Config, obs_space: spaces.Dict, kinds: dict[str, str],
     return cls(obs_space, kinds, action_dim, state_dim, model_config(cfg))
 
 
-__all__ = ["MODELS", "Batch", "FusionModel", "RepOut", "build_model", "model_config"]
+__all__ = ["MODELS", "Batch", "FusionModel", "ProbeStep", "RepOut", "build_model",
+           "model_config"]

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mmbench.config import opt, option_defaults
-from mmbench.models.base import Batch, FusionModel, RepOut
+from mmbench.models.base import Batch, FusionModel, ProbeStep, RepOut
 from mmbench.models.encoders import mlp
 
 
@@ -130,13 +130,27 @@ class AMDF(FusionModel):
                 + float(self.p["w_modality"]) * terms["L_modality"])
         return RepOut(z_t, z_t1, loss, {k: v.detach() for k, v in terms.items()})
 
-    @torch.no_grad()
-    def act(self, obs, prev_action, state, *, evaluate):
-        z = self.encode(obs)
+    def filter_step(self, z: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
+                    state: torch.Tensor | None) -> ProbeStep:
+        """One step of the filter, shared by ``act`` and ``probe_step``: the prediction from
+        the previous estimate (the uninformed prior, the mean of the modality latents, at
+        an episode's first step), the attention update and its gain on each modality
+        token (the rest of the gain is on the prediction token)."""
+        zs = self.stack(z)
         if state is None:  # first step of the episode
-            fused = self.fuse(z)
+            z_hat = zs.mean(1)
         else:
             a = prev_action if prev_action is not None else state.new_zeros(
                 state.shape[0], self.action_dim)
-            fused = self.update(self.predict(state, a), z)
-        return fused, fused
+            z_hat = self.predict(state, a)
+        fused, w = self.gain(z_hat, zs)
+        return ProbeStep(zs, fused, z_hat, w[:, 1:], fused)
+
+    @torch.no_grad()
+    def act(self, obs, prev_action, state, *, evaluate):
+        step = self.filter_step(self.encode(obs), prev_action, state)
+        return step.features, step.state
+
+    @torch.no_grad()
+    def probe_step(self, obs, prev_action, state):
+        return self.filter_step(self.encode(obs), prev_action, state)

@@ -6,6 +6,9 @@ policy features of both plus the model's own representation loss; SAC adds its a
 Acting: ``act(obs, prev_action, state, evaluate=...)`` fuses one step with a recurrent state
 that the caller resets per episode (``initial_state()``); MetricMM uses it for
 inverse-distance weighting against its transition prediction.
+Probing (``mmbench probe``): ``probe_step(obs, prev_action, state)`` is the evaluation step
+of ``act`` with what it computed on the way (``ProbeStep``): the modality latents, the
+transition prediction and the fusion weights, where the model has them.
 """
 
 from __future__ import annotations
@@ -36,6 +39,22 @@ class RepOut(NamedTuple):
     next_features: torch.Tensor  # (B, feature_dim) at t+1
     loss: torch.Tensor  # scalar representation loss (0 for models without one)
     logs: dict[str, torch.Tensor]  # detached tensors: no .item(), no host sync per update
+
+
+class ProbeStep(NamedTuple):
+    """One evaluation step as ``FusionModel.probe_step`` returns it (a batch of envs).
+
+    ``features`` and ``state`` are exactly what ``act(..., evaluate=True)`` returns for the
+    same inputs, so a probe acts as ``evaluate`` does."""
+
+    latents: torch.Tensor  # (B, N, D) the modality latents, in ``model.keys`` order
+    features: torch.Tensor  # (B, F) the fused policy features
+    #: (B, D) the transition prediction T(z_{t-1}, a_{t-1}) in the modality latents' space,
+    #: or None for a model without one there
+    prediction: torch.Tensor | None
+    #: (B, N) the fusion weight on each modality latent, or None for a model without
+    weights: torch.Tensor | None
+    state: Any  # the next recurrent state, as ``act`` returns it
 
 
 class FusionModel(nn.Module):
@@ -125,3 +144,18 @@ class FusionModel(nn.Module):
             *, evaluate: bool) -> tuple[torch.Tensor, Any]:
         """Policy features for one step (batch of envs); ``state`` is per-episode memory."""
         return self.features(obs), state
+
+    @torch.no_grad()
+    def probe_step(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
+                   state: Any) -> ProbeStep:
+        """``act(obs, prev_action, state, evaluate=True)`` and what it computed on the way,
+        for ``mmbench probe``: the one method through which a model exposes its modality
+        latents, transition prediction and fusion weights. The default has neither a
+        prediction nor weights; a model that has them overrides this and shares the math
+        with its ``act`` (MetricMM, alpha-MDF, LinearComb)."""
+        z = self.encode(obs)
+        zs = torch.stack([z[k] for k in self.keys], 1)
+        if type(self).act is FusionModel.act:  # act is fuse(encode(obs)): encode once
+            return ProbeStep(zs, self.fuse(z), None, None, state)
+        feats, state = self.act(obs, prev_action, state, evaluate=True)
+        return ProbeStep(zs, feats, None, None, state)

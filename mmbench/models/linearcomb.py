@@ -25,3 +25,11 @@ class LinearComb(FusionModel):
     def fuse(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
         zs = torch.stack([z[k] for k in self.keys], 1)  # (B, N, D)
         return torch.einsum("n,bnd->bd", self.weights.to(zs.dtype), zs)
+
+    @torch.no_grad()
+    def probe_step(self, obs, prev_action, state):
+        """The default step, with the learned weights (the same for every sample) exposed
+        as its fusion weights."""
+        step = super().probe_step(obs, prev_action, state)
+        w = self.weights.to(step.latents.dtype).expand(step.latents.shape[0], -1)
+        return step._replace(weights=w)

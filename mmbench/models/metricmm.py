@@ -14,7 +14,7 @@ from typing import Any
 import torch
 
 from mmbench.config import opt, option_defaults
-from mmbench.models.base import Batch, FusionModel
+from mmbench.models.base import Batch, FusionModel, ProbeStep
 from mmbench.models.encoders import mlp
 
 
@@ -108,19 +108,32 @@ class MetricMM(FusionModel):
         total = sum(float(weights[k]) * v for k, v in terms.items())
         return total, {k: v.detach() for k, v in terms.items()}
 
+    def idw_step(self, z: dict[str, torch.Tensor], prev_action: torch.Tensor | None,
+                 state: torch.Tensor | None) -> ProbeStep:
+        """One evaluation step of inverse-distance weighting, shared by ``act`` and
+        ``probe_step``: the modality latents, their fusion against the transition
+        prediction from the previous fused latent (``state``) and action, the prediction
+        and the weights."""
+        zs = torch.stack([z[k] for k in self.keys], 1)  # (B, N, D)
+        if state is None:  # first step of the episode: predict from the mean, null action
+            prev_z = zs.mean(1)
+            prev_action = torch.zeros(zs.shape[0], self.action_dim, device=zs.device)
+        else:
+            prev_z = state
+        z_hat = self.predict(prev_z, prev_action)
+        w = idw_weights(zs, z_hat, float(self.p["delta"]))
+        fused = (w[..., None] * zs).sum(1)
+        return ProbeStep(zs, fused, z_hat, w, fused)
+
     def act(self, obs, prev_action, state, *, evaluate):
         # a no_grad block, not the decorator: the mutation tool skips decorated functions
         with torch.no_grad():
             z = self.encode(obs)
             if not evaluate:
                 return self.fuse(z), None
-            zs = torch.stack([z[k] for k in self.keys], 1)  # (B, N, D)
-            if state is None:  # first step of the episode: predict from the mean, null action
-                prev_z = zs.mean(1)
-                prev_action = torch.zeros(zs.shape[0], self.action_dim, device=zs.device)
-            else:
-                prev_z = state
-            z_hat = self.predict(prev_z, prev_action)
-            w = idw_weights(zs, z_hat, float(self.p["delta"]))
-            fused = (w[..., None] * zs).sum(1)
-            return fused, fused
+            step = self.idw_step(z, prev_action, state)
+            return step.features, step.state
+
+    def probe_step(self, obs, prev_action, state):
+        with torch.no_grad():
+            return self.idw_step(self.encode(obs), prev_action, state)

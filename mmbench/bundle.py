@@ -23,8 +23,9 @@ from typing import Any
 import pandas as pd
 
 from mmbench import results as schema
+from mmbench.config import typed
 from mmbench.io import atomic_write
-from mmbench.report.load import load_results, normalise
+from mmbench.report.load import Run, load_results, normalise
 from mmbench.train import cpu_kind
 from mmbench.version import __version__
 
@@ -229,4 +230,34 @@ def load_sources(paths: list[Path]) -> pd.DataFrame:
     return normalise(pd.concat(frames, ignore_index=True))
 
 
-__all__ = ["is_bundle", "load_sources", "read_bundle", "verify", "write_bundle"]
+def cost_runs(paths: list[Path]) -> list[Run]:
+    """The runs packed in the bundles among ``paths`` (their configs, each with its cost
+    record), named as ``load_sources`` names their rows, for the report's cost table and
+    figure; a results folder or file adds none (its run folders are given with ``--runs``).
+    A bundle is verified again here: what is priced is what was checked."""
+    out = []
+    several = len(paths) > 1
+    for p in paths:
+        if not is_bundle(p):
+            continue
+        files = _read_members(Path(p))
+        verify(p, files)
+        label = label_of(p)
+        for name, data in sorted(files.items()):
+            if not (name.startswith("configs/") and name.endswith(".json")):
+                continue
+            try:
+                meta = json.loads(data)
+                cfg = typed(meta["config"])
+            except (ValueError, KeyError, TypeError, AttributeError):
+                continue  # not an mmbench run config: nothing to price (as ``find_runs``)
+            rid = str(meta.get("run_id", Path(name).stem))
+            out.append(Run(Path(p), f"{label}/{rid}" if several else rid, cfg.task.name,
+                           cfg.variant, cfg.model.name + (f" @ {label}" if several else ""),
+                           cfg.seed, pd.DataFrame(columns=["step", "eval_return"]),
+                           meta.get("cost") or {}))
+    return out
+
+
+__all__ = ["cost_runs", "is_bundle", "load_sources", "read_bundle", "verify",
+           "write_bundle"]

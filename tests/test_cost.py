@@ -78,3 +78,28 @@ def test_the_cost_table_lists_one_row_per_model(runs, results):
     assert sorted(cost["model"]) == sorted(MODELS)
     assert (cost["seeds"] == 1).all() and (cost["parameters"] > 0).all()
     assert (cost["eval_sps"] > 0).all() and cost["gpu_mb"].isna().all()
+
+
+def test_the_return_against_cost_figure_has_one_panel_per_task(runs, results, tmp_path):
+    from mmbench.report import figures, load_results
+    df = load_results(results[0])
+    paths = figures(df, tmp_path / "fig", runs=runs[0], pdf=False)
+    assert tmp_path / "fig" / "cost_pendulum-av.png" in paths
+    page = render(df, "html", runs=runs[0], made_on=False)
+    assert 'alt="cost_pendulum-av"' in page
+    assert "cost_pendulum-av" not in render(df, "html", made_on=False)  # no runs: none
+
+
+def test_a_bundle_carries_its_runs_cost_into_the_report(runs, results, tmp_path):
+    from mmbench.bundle import cost_runs, load_sources, write_bundle
+    for name in ("lab-x", "lab-y"):
+        write_bundle(results[0], tmp_path / f"{name}.tar.gz", runs[0])
+    one = [tmp_path / "lab-x.tar.gz"]
+    text = render(load_sources(one), "markdown", cost_runs=cost_runs(one), made_on=False)
+    assert "## Cost" in text and "| pendulum-av | ConCat | 1 |" in text
+    both = [tmp_path / "lab-x.tar.gz", tmp_path / "lab-y.tar.gz"]
+    found = cost_runs(both)
+    assert sorted(r.model for r in found) == ["concat @ lab-x", "concat @ lab-y",
+                                             "metricmm @ lab-x", "metricmm @ lab-y"]
+    text = render(load_sources(both), "markdown", cost_runs=found, made_on=False)
+    assert text.count("| pendulum-av |") >= 4 and "@ lab-y" in text.split("## Cost")[1]

@@ -201,11 +201,14 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
 def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None = None,
            standalone: bool = False, selection: str = DEFAULT_SELECTION,
            runs: Path | None = None, figures_dir: Path | None = None,
-           source: str | None = None, made_on: bool = True) -> str:
+           source: str | None = None, made_on: bool = True,
+           cost_runs: list[Run] | None = None) -> str:
     """The whole report as text, each format opening with the same header (what was run;
     ``made_on=False`` leaves out the machine line, for golden files). HTML always carries
     the published comparison and every figure (made in a temporary folder unless
-    ``figures_dir`` is given)."""
+    ``figures_dir`` is given). ``runs``: the run folders, for the learning curves and the
+    cost table and figure; ``cost_runs``: runs known only by their cost record (a
+    bundle's packed configs), added to the cost table and figure."""
     check_options(fmt, compare_with, selection)
     if fmt == "html":
         compare_with = "published"
@@ -215,7 +218,7 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
     h = header(r, source, found)
     if not made_on:
         h.pop("report made on", None)
-    cost = cost_frame(found, r.df)
+    cost = cost_frame(found + list(cost_runs or []), r.df)
     if fmt == "markdown":
         return _markdown(r, h, cost)
     if fmt == "latex":
@@ -223,5 +226,6 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
     from mmbench.report.html import page
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
-        paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None)
+        paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None,
+                        cost_runs=cost_runs)
         return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost))

@@ -8,7 +8,9 @@
 * ``pendulum_ablation_<family>`` — MetricMM against its two loss ablations;
 * ``pendulum_stochastic_<family>`` — one panel per dynamics-noise variant (sigma);
 * ``learning_<task>`` — clean validation return vs environment steps from each run's
-  ``log.csv``, mean and ± std band over seeds (needs the run folders: ``runs``).
+  ``log.csv``, mean and ± std band over seeds (needs the run folders: ``runs``);
+* ``cost_<task>`` — each run's evaluated return against what it cost to train (training
+  hours from its ``config.json`` cost record), clean and corrupted (needs the runs).
 """
 
 from __future__ import annotations
@@ -257,8 +259,53 @@ def learning_curves(runs: list[Run], out: Path, pdf: bool = True) -> list[Path]:
     return paths
 
 
+def _run_returns(df: pd.DataFrame) -> pd.DataFrame:
+    """Per run id: mean return of its clean episodes (level 0) and of its corrupted ones
+    (every family and level above 0 together)."""
+    clean = df["level"].astype(float) == 0.0
+    out = pd.DataFrame({"clean": df[clean].groupby("run_id")["return"].mean(),
+                        "corrupted": df[~clean].groupby("run_id")["return"].mean()})
+    return out
+
+
+def cost_figures(runs: list[Run], df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
+    """Return against training cost per (task, variant): one point per run (seed), filled
+    for its clean return and hollow for its mean corrupted return, the model's colour;
+    methods to the upper left buy robustness cheaply. Runs without a cost record (trained
+    before it was written) or without result rows are left out."""
+    returns = _run_returns(df) if {"run_id", "level", "return"} <= set(df.columns) else None
+    priced = [r for r in runs if r.cost.get("train_seconds") and returns is not None
+              and r.run_id in returns.index]
+    if not priced:
+        return []
+    plt = _plt()
+    paths = []
+    for task, variant in sorted({(r.task, r.variant) for r in priced}):
+        mine = [r for r in priced if (r.task, r.variant) == (task, variant)]
+        fig, ax = plt.subplots(figsize=(4.8, 3.2))
+        for m in order_models(list({r.model for r in mine})):
+            pts = [(r.cost["train_seconds"] / 3600, returns.loc[r.run_id]) for r in mine
+                   if r.model == m]
+            x = np.array([h for h, _ in pts])
+            n = len(pts)
+            ax.scatter(x, [v["clean"] for _, v in pts], color=colour(m), s=18,
+                       label=f"{display(m)} clean ({n} seed{'s' if n > 1 else ''})")
+            ax.scatter(x, [v["corrupted"] for _, v in pts], facecolors="none",
+                       edgecolors=colour(m), s=18, label=f"{display(m)} corrupted")
+        ax.set_xlabel("training hours (wall clock, per run)")
+        ax.set_ylabel("mean evaluation return")
+        ax.set_title(f"Return against training cost: {task_display(task, variant)}")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        name = "_".join(p for p in ("cost", task.replace("/", "_"), variant) if p).lower()
+        paths += _save(fig, out, name, pdf)
+        plt.close(fig)
+    return paths
+
+
 def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = None,
-            tables: list[Table] | None = None, pdf: bool = True) -> list[Path]:
+            tables: list[Table] | None = None, pdf: bool = True,
+            cost_runs: list[Run] | None = None) -> list[Path]:
     """Every figure the results (and run folders) allow, PNG and PDF, into ``out_dir``.
 
     ``runs``: a folder searched for run folders (their ``log.csv``), restricted to the runs
@@ -276,4 +323,5 @@ def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = Non
         ids = ids if ids and ids != {""} else None
         runs = find_runs(Path(runs), ids)
     paths += learning_curves(list(runs or []), out_dir, pdf)
+    paths += cost_figures(list(runs or []) + list(cost_runs or []), df, out_dir, pdf)
     return paths

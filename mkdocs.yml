@@ -58,6 +58,7 @@ nav:
   - Concepts: concepts.md
   - Suites: suites.md
   - Report and statistics: report.md
+  - Probe: probe.md
   - Architecture: architecture.md
   - Adding:
       - A model: adding/model.md

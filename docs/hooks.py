@@ -7,7 +7,9 @@ A page holds a marker comment where generated text goes:
   codes (the app's epilog), then each command's usage line, its help and a table of its
   arguments and options (type, default, meaning);
 * ``<!-- mmbench:results-schema -->``: the Parquet columns of a result cell, from
-  ``mmbench.results.markdown_table()``.
+  ``mmbench.results.markdown_table()``;
+* ``<!-- mmbench:probe-schema -->``: the Parquet columns of a probe cell, from
+  ``mmbench.probe.markdown_table()``.
 
 A marker whose generator fails fails the build (``mkdocs build --strict`` in the tests).
 """
@@ -19,6 +21,7 @@ from typing import Any
 
 CLI_MARKER = "<!-- mmbench:cli -->"
 SCHEMA_MARKER = "<!-- mmbench:results-schema -->"
+PROBE_SCHEMA_MARKER = "<!-- mmbench:probe-schema -->"
 
 
 def _md_text(text: str) -> str:
@@ -116,9 +119,17 @@ def results_schema() -> str:
     return markdown_table()
 
 
+def probe_schema() -> str:
+    from mmbench.probe import markdown_table
+
+    return markdown_table()
+
+
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
     if CLI_MARKER in markdown:
         markdown = markdown.replace(CLI_MARKER, cli_reference())
     if SCHEMA_MARKER in markdown:
         markdown = markdown.replace(SCHEMA_MARKER, results_schema())
+    if PROBE_SCHEMA_MARKER in markdown:
+        markdown = markdown.replace(PROBE_SCHEMA_MARKER, probe_schema())
     return markdown

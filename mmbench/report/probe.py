@@ -206,7 +206,8 @@ def probe_figures(df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
         # ROC curves, one panel per corrupted level
         bad = [lv for lv in levels if lv > 0]
         if bad:
-            fig, axes = plt.subplots(1, len(bad), figsize=(3.2 * len(bad), 3.1), squeeze=False)
+            fig, axes = plt.subplots(1, len(bad), figsize=(max(4.2, 3.4 * len(bad)), 3.5),
+                                     squeeze=False)
             for ax, lv in zip(axes[0], bad, strict=True):
                 for m in models:
                     gm = g[(g["model"] == m) & (g["level"] == lv)]
@@ -223,7 +224,7 @@ def probe_figures(df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
                 ax.set_ylabel("true-positive rate")
                 ax.grid(alpha=0.3)
                 ax.legend(loc="lower right")
-            fig.suptitle(f"Corruption detection (anomaly score ROC, mean over seeds): {where}")
+            fig.suptitle(f"Corruption detection: anomaly score ROC (mean over seeds)\n{where}")
             paths += _save(fig, out, f"probe_roc_{name}", pdf)
             plt.close(fig)
         paths += _trajectories(plt, g, models, levels, out, name, where, pdf)
@@ -262,7 +263,7 @@ def _trajectories(plt, g: pd.DataFrame, models: list[str], levels: list[float], 
             drawn = True
     paths: list[Path] = []
     if drawn:
-        fig.suptitle(f"Fused latent of episode 0 on the clean features' PCA plane: {where}")
+        fig.suptitle(f"Fused latent of episode 0 on the clean features' PCA plane\n{where}")
         paths = _save(fig, out, f"probe_trajectory_{name}", pdf)
     plt.close(fig)
     return paths

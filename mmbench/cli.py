@@ -585,6 +585,7 @@ def report(
     """The paper's tables, statistics, claims and figures from the results store."""
     from mmbench.bundle import is_bundle, load_sources
     from mmbench.report import check_options, render
+    from mmbench.report.probe import load_probe, probe_figures, probe_only, with_probe
 
     sources = results or [Path("results")]
     with _Guard():  # everything is checked and made before anything is written
@@ -592,7 +593,13 @@ def report(
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         _check_report_outputs(out, figures)
-        df = load_sources(sources)
+        probe = load_probe(sources)  # mmbench probe's cells, beside the results
+        try:
+            df = load_sources(sources)
+        except FileNotFoundError:
+            if probe is None:
+                raise
+            df = None  # probe cells only
         # films are looked for beside one results folder, never beside a bundle
         source = (str(sources[0]) if len(sources) == 1 and not is_bundle(sources[0])
                   else ", ".join(map(str, sources)) + " (side by side)" * (len(sources) > 1))
@@ -600,10 +607,18 @@ def report(
         made = (_created_folders(out.parent) if out is not None else []) + (
             _created_folders(figures) if figures is not None else [])
         try:
-            text = render(df, format, compare_with=compare, standalone=standalone,
-                          selection=published_selection, runs=runs, source=source,
-                          figures_dir=figures if format == "html" else None)
+            fig_dir = figures if format == "html" else None
+            if df is None:
+                text = probe_only(probe, format, source, standalone, fig_dir)
+            else:
+                text = with_probe(render(df, format, compare_with=compare,
+                                         standalone=standalone,
+                                         selection=published_selection, runs=runs,
+                                         source=source, figures_dir=fig_dir),
+                                  probe, format, fig_dir)
             paths = _write_report(text, df, out, figures, runs, format)
+            if probe is not None and figures is not None and format != "html":
+                paths += probe_figures(probe, figures)
         except BaseException:
             _remove_made(made)
             raise
@@ -641,7 +656,7 @@ def _write_report(text: str, df: Any, out: Path | None, figures: Path | None,
         return []
     if format != "html":  # the HTML page made its own, beside it
         remove_dead_temporaries(figures)
-        return make_figures(df, figures, runs)
+        return [] if df is None else make_figures(df, figures, runs)  # None: probe only
     return sorted(figures.glob("*.png")) + sorted(figures.glob("*.pdf"))
 
 

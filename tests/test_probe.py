@@ -19,7 +19,7 @@ from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS, build_model
 from mmbench.resolve import resolve
 from mmbench.tasks import make_task
-from tests.helpers import train_tiny_run
+from tests.helpers import tiny_suite, train_tiny_run
 
 # -- synthetic latents ---------------------------------------------------------------------
 
@@ -304,3 +304,94 @@ def test_cli_probe_of_a_missing_run_folder(tmp_path):
                                    str(tmp_path / "r")])
     assert res.exit_code == 2 and "not found" in res.output
     assert not (tmp_path / "r").exists()
+
+
+# -- the suite unit ------------------------------------------------------------------------
+
+PROBE_BLOCK = """
+[[probe]]
+corruptions = ["gaussian"]
+levels = [0.0, 1.0]
+episodes = 1
+horizon = 3
+"""
+
+
+def test_a_suite_probe_unit_runs_reports_and_resumes(tmp_path, monkeypatch):
+    from mmbench.suite import load_suite, plan_suite, run_suite
+    p = tiny_suite(tmp_path, '["gaussian"]', "[0.0, 1.0]", extra=PROBE_BLOCK)
+    res = CliRunner().invoke(app, ["run", str(p), "--dry-run"])
+    assert res.exit_code == 0 and "probe cells: 2 to do, 0 done" in res.output
+    report = run_suite(p)
+    plan = plan_suite(load_suite(p))
+    assert len(plan.probes) == 2 and all(u.done() for u in plan.probes)
+    files = sorted((tmp_path / "results" / "probe").glob("*.parquet"))
+    assert [f.name for f in files] == sorted(u.name for u in plan.probes)
+    assert len(list((tmp_path / "results").glob("*.parquet"))) == 2  # the eval cells alone
+    text = report.read_text()
+    assert "## Probe" in text and "Spearman" in text
+    assert "Probe" in report.with_suffix(".tex").read_text()
+    assert list(report.with_suffix("").glob("probe_distance_*.png"))
+    status = CliRunner().invoke(app, ["status", str(p)]).output
+    assert "probe cells: 2 — done 2, running 0, failed 0, left 0" in status
+    # done probe cells are skipped on a re-run
+    stamps = [f.stat().st_mtime_ns for f in files]
+
+    def no(*a, **kw):
+        raise AssertionError("a done probe cell was probed again")
+    monkeypatch.setattr(P.Prober, "probe", no)
+    run_suite(p)
+    assert [f.stat().st_mtime_ns for f in files] == stamps
+    # a changed block (more episodes) makes them stale: redone
+    monkeypatch.undo()
+    p2 = tiny_suite(tmp_path, '["gaussian"]', "[0.0, 1.0]",
+                    extra=PROBE_BLOCK.replace("episodes = 1", "episodes = 2"))
+    assert [u.state() for u in plan_suite(load_suite(p2)).probes] == ["stale", "stale"]
+
+
+@pytest.mark.parametrize("block, key", [
+    ("horizon = 0", "probe[0].horizon"),
+    ("horizonn = 3", "probe[0].horizonn: unknown key; valid choices"),
+    ("fit_seed = 0", "probe[0].fit_seed"),
+    ('corruptions = ["nope"]', "probe[0].corruptions"),
+    ("levels = [0.0, 2.0]", "probe[0].levels"),
+    ("mods = [3]", "probe[0].mods"),
+    ('modality = ["lidar"]', "probe[0].modality"),
+])
+def test_a_bad_probe_block_is_one_suite_error(tmp_path, block, key):
+    from mmbench.suite import SuiteError, load_suite
+    p = tiny_suite(tmp_path, '["gaussian"]', extra=f"\n[[probe]]\n{block}\n")
+    with pytest.raises(SuiteError) as e:
+        load_suite(p)
+    assert key in str(e.value) and "\n" not in str(e.value)
+
+
+# -- the report ----------------------------------------------------------------------------
+
+def test_report_adds_the_probe_section_and_figures(runs, tmp_path):
+    from mmbench.report import render
+    from mmbench.report.load import load_results
+    res = tmp_path / "results"
+    for m in ("metricmm", "concat"):
+        P.Prober(runs[m], results=res, batch=2).probe(P.ProbeCell("gaussian", 1, (0.0, 0.5),
+                                                                  2, horizon=3))
+    cli = CliRunner()
+    # probe cells only: the probe's section alone, in every format
+    md = cli.invoke(app, ["report", "--results", str(res), "--figures", str(tmp_path / "f")])
+    assert md.exit_code == 0, md.output
+    assert "## Probe" in md.output and "| MetricMM | 0.5 | 1 |" in md.output
+    assert "too few" not in md.output  # n stated in its column, no interval at n = 1
+    figs = {p.name for p in (tmp_path / "f").iterdir()}
+    assert {"probe_distance_pendulum-av_gaussian_m1.png", "probe_roc_pendulum-av_gaussian_m1.png",
+            "probe_trajectory_pendulum-av_gaussian_m1.png"} <= figs
+    tex = cli.invoke(app, ["report", "--results", str(res), "--format", "latex",
+                           "--standalone"]).output
+    assert "\\subsection*{Probe}" in tex and tex.rstrip().endswith("\\end{document}")
+    page = cli.invoke(app, ["report", "--results", str(res), "--format", "html"]).output
+    assert '<h2 id="probe">' in page and "data:image/png;base64" in page
+    # beside evaluation cells: the report of before, then the probe's section
+    Evaluator(runs["concat"], results=res, batch=2).evaluate(Cell("gaussian", 1, (0.0, 0.5), 2))
+    out = cli.invoke(app, ["report", "--results", str(res)]).output
+    before = render(load_results(res), "markdown", source=str(res))
+    assert out.startswith(before) and "## Probe" in out[len(before):]
+    assert "## Probe" not in before

@@ -12,6 +12,8 @@ overrides of every run, and one or more evaluation grids::
                  overrides (e.g. task.params.sigma = 0.5, train.corruption.level = 0.5)
     [evaluate]   corruptions (list or "all"), mods, persist, levels, episodes, checkpoint,
                  eval_seed, modality        (or [[evaluate]]: several grids)
+    [[probe]]    corruptions, mods, modality, levels, episodes, horizon, checkpoint,
+                 eval_seed, fit_seed        (optional: ``mmbench probe`` cells of every run)
 
 An included file's tables are merged key by key under this file's (lists and values are
 replaced, tables merged); ``suite.name`` is never inherited (it defaults to this file's
@@ -46,7 +48,7 @@ from mmbench.resolve import resolve
 from mmbench.tasks import TASKS, task_modalities
 
 OVERRIDE_SECTIONS = ("task", "train", "sac", "model", "corruption")
-TOP_KEYS = ("include", "suite", "variants", "evaluate", *OVERRIDE_SECTIONS)
+TOP_KEYS = ("include", "suite", "variants", "evaluate", "probe", *OVERRIDE_SECTIONS)
 SUITE_KEYS = {
     "name": "the suite's name (default: the file's stem); never inherited",
     "description": "one line shown by dry-run and status",
@@ -68,6 +70,13 @@ EVAL_DEFAULTS: dict[str, Any] = {
     "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
     "levels": list(PAPER_LEVELS), "checkpoint": "best", "eval_seed": 0,
     "modality": ["any"],
+}
+
+
+#: a ``[[probe]]`` block's keys and defaults (``mmbench probe``'s options)
+PROBE_DEFAULTS: dict[str, Any] = {
+    "corruptions": ["gaussian"], "mods": [1], "modality": ["any"], "levels": [0.0, 0.5],
+    "episodes": 10, "horizon": 10, "checkpoint": "best", "eval_seed": 0, "fit_seed": 1,
 }
 
 
@@ -94,6 +103,15 @@ class EvalGrid:
 
 
 @dataclass
+class ProbeGrid:
+    """One ``[[probe]]`` block: a probe cell per (corruption, mods, modality) of every run."""
+
+    grid: EvalGrid  # its corruptions, mods, modality, levels, episodes, checkpoint, eval seed
+    horizon: int
+    fit_seed: int
+
+
+@dataclass
 class Suite:
     name: str
     path: Path
@@ -108,6 +126,7 @@ class Suite:
     gpus_per_cell: float = 0.25
     files: list[Path] = field(default_factory=list)  # this file and what it includes
     stack_seeds: bool = False
+    probes: list[ProbeGrid] = field(default_factory=list)  # the [[probe]] blocks
 
 
 # -- reading and merging -------------------------------------------------------------------
@@ -250,6 +269,55 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     return grid
 
 
+def _probe_grid(path: Path, key: str, raw: Any, tasks: list[str]) -> ProbeGrid:
+    """One ``[[probe]]`` table: its keys, then the evaluation grid's checks on the keys it
+    shares with ``[evaluate]``, the horizon and the fitting seed."""
+    if not isinstance(raw, dict):
+        raise SuiteError(path, key, "must be a table")
+    for k in raw:
+        if k not in PROBE_DEFAULTS:
+            raise SuiteError(path, f"{key}.{k}", f"unknown key; valid choices: "
+                             f"{', '.join(PROBE_DEFAULTS)}")
+    pr = {**PROBE_DEFAULTS, **raw}
+    from mmbench.probe import HORIZON_MAX
+    horizon = _positive_int(path, f"{key}.horizon", pr.pop("horizon"), maximum=HORIZON_MAX)
+    fit = _positive_int(path, f"{key}.fit_seed", pr.pop("fit_seed"), 0, maximum=SEED_MAX)
+    grid = _grid(path, key, {**pr, "persist": [1]}, tasks)
+    if fit == grid.eval_seed:
+        raise SuiteError(path, f"{key}.fit_seed", f"{fit}: the ridge is fitted on another "
+                         f"evaluation seed than the probed one (eval_seed {grid.eval_seed}); "
+                         "give a different one")
+    return ProbeGrid(grid, horizon, fit)
+
+
+def _adversary(path: Path, key: str, raw: dict[str, Any], ev: dict[str, Any],
+               persist: list[int]) -> tuple[list[str], list[int]]:
+    """``adversary`` (a name or a list; ``none``: the random schedule) and ``budgets``."""
+    from mmbench.adversary import ADVERSARIES, check_budgets
+    araw = ev["adversary"]
+    names = _list(path, f"{key}.adversary", [araw] if isinstance(araw, str) else araw, str)
+    if names == ["none"]:
+        if raw.get("budgets"):
+            raise SuiteError(path, f"{key}.budgets", "budgets without an adversary; give "
+                             f"adversary = one of {', '.join(ADVERSARIES.names())}")
+        return names, []
+    for n in names:
+        if n not in ADVERSARIES:
+            raise SuiteError(path, f"{key}.adversary", f"unknown adversary '{n}'; valid "
+                             f"choices: {', '.join(ADVERSARIES.names())}")
+    if "levels" in raw:
+        raise SuiteError(path, f"{key}.levels", "an adversary spends budgets, not levels; "
+                         "give budgets only")
+    if persist != [1]:
+        raise SuiteError(path, f"{key}.persist", f"{persist}: an adversary chooses every "
+                         "corrupted step itself; valid choices: [1]")
+    budgets = _list(path, f"{key}.budgets", ev["budgets"], int)
+    try:
+        return names, check_budgets(budgets)
+    except ValueError as e:
+        raise SuiteError(path, f"{key}.budgets", str(e).removeprefix("--budget ")) from None
+
+
 def _check_grid_on(path: Path, key: str, grid: EvalGrid, task: str) -> None:
     """Refuse a grid cell that ``task`` cannot have: a modality it lacks, a family that
     cannot corrupt the named modality, more modalities at once than it or the family has."""
@@ -311,10 +379,15 @@ def load_suite(path: Path | str) -> Suite:
     stack = s.get("stack_seeds", False)
     if not isinstance(stack, bool):
         raise SuiteError(path, "suite.stack_seeds", f"{stack!r}: valid choices: true, false")
+    praw = spec.get("probe", [])
+    praw = [praw] if isinstance(praw, dict) else praw
+    if not isinstance(praw, list):
+        raise SuiteError(path, "probe", "must be a table or a list of [[probe]] tables")
+    probes = [_probe_grid(path, f"probe[{i}]", g, tasks) for i, g in enumerate(praw)]
     return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
                  Path(s.get("results", f"results/{name}")),
                  Path(s.get("report", f"reports/{name}.md")), jobs,
-                 str(s.get("description", "")), gpr, gpc, files, stack)
+                 str(s.get("description", "")), gpr, gpc, files, stack, probes)
 
 
 def _suite_table(path: Path, spec: dict[str, Any]) -> dict[str, Any]:

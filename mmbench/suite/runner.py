@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,7 @@ from mmbench.suite.loader import Suite, SuiteError, load_suite
 from mmbench.suite.units import (
     Claim,
     EvalUnit,
+    ProbeUnit,
     TrainUnit,
     describe_holder,
     group_seeds,
@@ -38,6 +39,7 @@ class Plan:
     suite: Suite
     train: list[TrainUnit]
     cells: list[EvalUnit]
+    probes: list[ProbeUnit] = field(default_factory=list)  # the [[probe]] cells
 
 
 def plan_suite(suite: Suite) -> Plan:
@@ -65,7 +67,39 @@ def plan_suite(suite: Suite) -> Plan:
                                                  "is planned twice with different levels or "
                                                  "episodes; give each cell once")
                             cells.setdefault(u.name, u)
-    return Plan(suite, train, list(cells.values()))
+    return Plan(suite, train, list(cells.values()), _plan_probes(suite, train, results))
+
+def _plan_probes(suite: Suite, train: list[TrainUnit], results: Path) -> list[ProbeUnit]:
+    """Every probe cell of the suite's ``[[probe]]`` blocks, each once."""
+    from mmbench.corruptions.registry import families_for
+    probes: dict[str, ProbeUnit] = {}
+    for i, pg in enumerate(suite.probes):
+        g = pg.grid
+        for t in train:
+            kinds = task_modalities(t.cfg.task.name)
+            for m in g.mods:
+                fams = (list(families_for(kinds, m)) if g.corruptions == "all"
+                        else g.corruptions)
+                for c in fams:
+                    for mod in g.modality:
+                        u = ProbeUnit(t, c, int(m), mod, list(g.levels), int(g.episodes),
+                                      pg.horizon, g.checkpoint, int(g.eval_seed),
+                                      pg.fit_seed, results)
+                        old = probes.get(u.name)
+                        if old is not None and (old.levels, old.episodes) != (
+                                u.levels, u.episodes):
+                            raise SuiteError(suite.path, f"probe[{i}]", f"probe cell {u.name} "
+                                             "is planned twice with different levels or "
+                                             "episodes; give each cell once")
+                        probes.setdefault(u.name, u)
+    return list(probes.values())
+
+
+def _stages(plan: Plan) -> tuple[tuple[str, str], ...]:
+    """The stages ``status`` and ``--dry-run`` show: the probe's only where it has cells."""
+    stages = (("train", "training runs"), ("eval", "evaluation cells"))
+    return stages + ((("probe", "probe cells"),) if plan.probes else ())
+
 
 
 # -- accounting ----------------------------------------------------------------------------
@@ -90,6 +124,8 @@ def account(plan: Plan) -> dict[str, list[tuple[TrainUnit | EvalUnit, dict[str, 
         out["train"].append((u, unit_state(u)))
     for u in plan.cells:
         out["eval"].append((u, unit_state(u)))
+    if plan.probes:
+        out["probe"] = [(u, unit_state(u)) for u in plan.probes]
     return out
 
 
@@ -106,7 +142,7 @@ def status_text(path: Path) -> str:
     plan = plan_suite(load_suite(path))
     acc = account(plan)
     lines = [f"suite {plan.suite.name} ({plan.suite.path})"]
-    for stage, title in (("train", "training runs"), ("eval", "evaluation cells")):
+    for stage, title in _stages(plan):
         rows = acc[stage]
         c = _counts(rows)
         lines.append(f"{title}: {len(rows)} — done {c['done']}, running {c['running']}, "
@@ -132,7 +168,7 @@ def status_data(path: Path) -> dict[str, Any]:
     plan = plan_suite(load_suite(path))
     acc = account(plan)
     out: dict[str, Any] = {"suite": plan.suite.name, "path": str(plan.suite.path)}
-    for stage in ("train", "eval"):
+    for stage, _ in _stages(plan):
         rows = acc[stage]
         units = []
         for u, st in rows:
@@ -159,11 +195,14 @@ def dry_run_text(path: Path) -> str:
     if s.description:
         lines.append(f"  {s.description}")
     episodes = sum(len(u.levels) * u.episodes for u in plan.cells)
-    for stage, title in (("train", "training runs"), ("eval", "evaluation cells")):
+    for stage, title in _stages(plan):
         c = _counts(acc[stage])
         todo = c["left"] + c["failed"]
         lines.append(f"{title}: {todo} to do, {c['done']} done, {c['running']} running")
     lines.append(f"evaluation episodes (all cells): {episodes:,}")
+    if plan.probes:  # each probe cell also plays its clean fitting episodes
+        n = sum((len(u.levels) + 1) * u.episodes for u in plan.probes)
+        lines.append(f"probe episodes (all probe cells, fitting included): {n:,}")
     todo_units = [u for st in ("train", "eval") for u, x in acc[st] if x["state"] != "done"]
     est = estimate_plan(todo_units)
     for line in est.lines():
@@ -222,7 +261,7 @@ def _replace_into(src_dir: Path, dst_dir: Path) -> None:
 def report_key(plan: Plan) -> str:
     """The report's own unit key: the keys of the done cells it is made of."""
     from mmbench.suite.units import _digest
-    return _digest(sorted((u.name, u.key) for u in plan.cells if u.done()))
+    return _digest(sorted((u.name, u.key) for u in [*plan.cells, *plan.probes] if u.done()))
 
 
 def write_report(plan: Plan, console) -> Path:
@@ -256,6 +295,7 @@ def write_report(plan: Plan, console) -> Path:
                     (tmp / "r.md").write_text(render(df, "markdown"))
                     (tmp / "r.tex").write_text(render(df, "latex"))
                     figures(df, tmp / "fig", runs=plan.suite.out.absolute())  # + learning curves
+                    _add_probe(plan, tmp)  # the [[probe]] cells done: their section
                     _replace_into(tmp / "fig", report.with_suffix(""))
                     os.replace(tmp / "r.tex", report.with_suffix(".tex"))
                     os.replace(tmp / "r.md", report)
@@ -267,6 +307,20 @@ def write_report(plan: Plan, console) -> Path:
         console.print(f"report: another runner ({describe_holder(claim.holder)}) is writing "
                       "it; waiting", highlight=False)
         _wait_free_lock(lock)
+
+
+def _add_probe(plan: Plan, tmp: Path) -> None:
+    """The probe's tables and figures added to the report being written in ``tmp``."""
+    import pandas as pd
+
+    from mmbench.report.probe import probe_figures, with_probe
+    files = [u.path for u in plan.probes if u.path.exists()]
+    if not files:
+        return
+    probe = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    for name, fmt in (("r.md", "markdown"), ("r.tex", "latex")):
+        (tmp / name).write_text(with_probe((tmp / name).read_text(), probe, fmt))
+    probe_figures(probe, tmp / "fig")
 
 
 def _wait_free_lock(lock: Path) -> None:
@@ -309,6 +363,10 @@ def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = 
                   + (f" ({len(plan.cells) - len(cells)} wait for failed runs)"
                      if len(cells) < len(plan.cells) else ""))
     failures += _stage(cells, be, "evaluate", console)
+    probes = [p for p in plan.probes if p.run.run_dir in ready]
+    if probes:
+        console.print(f"probing {sum(not p.done() for p in probes)} cell(s)")
+        failures += _stage(probes, be, "probe", console)
     report = write_report(plan, console) if any(u.done() for u in plan.cells) else None
     if failures:
         names = ", ".join(f["name"] for f in failures[:3]) + (" ..." if len(failures) > 3 else "")

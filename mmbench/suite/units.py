@@ -260,8 +260,96 @@ class EvalUnit:
                 "results": str(self.results)}
 
 
-def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit | SeedGroup:
+@dataclass
+class ProbeUnit:
+    """A probe cell (``mmbench probe``): done when its Parquet under ``<results>/probe/``
+    holds rows of this run's config and code version, these levels and this episode count
+    and the corruption parameters evaluation would resolve."""
+
+    run: TrainUnit
+    corruption: str
+    mods: int
+    modality: str
+    levels: list[float]
+    episodes: int
+    horizon: int
+    checkpoint: str
+    eval_seed: int
+    fit_seed: int
+    results: Path
+    kind: str = "probe"
+    _params: dict[str, Any] | None = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        from mmbench.probe import probe_cell_name
+        from mmbench.train import run_id
+        return probe_cell_name(run_id(self.run.cfg), self.corruption, self.mods,
+                               self.modality, self.checkpoint, self.eval_seed, self.fit_seed,
+                               self.horizon)
+
+    @property
+    def path(self) -> Path:
+        from mmbench.probe import probe_folder
+        return probe_folder(self.results) / self.name
+
+    @property
+    def lock(self) -> Path:
+        return self.path.parent / LOCKS / f"{self.name}.lock"
+
+    params = EvalUnit.params
+
+    @property
+    def key(self) -> str:
+        return _digest({"run": self.run.key, "probe": self.name, "levels": self.levels,
+                        "episodes": self.episodes, "params": self.params})
+
+    def state(self) -> str:
+        """``new``, ``stale`` (rows of another config, version, level list, episode count or
+        corruption parameters: redone) or ``done``."""
+        if not self.path.exists():
+            return "new"
+        import pyarrow.parquet as pq
+        try:
+            d = pq.read_table(self.path, columns=["config_hash", "version", "level",
+                                                  "episodes", "corruption_params"]).to_pydict()
+        except Exception:  # noqa: BLE001 - unreadable: redo it
+            return "stale"
+        same = (set(d["config_hash"]) == {config_hash(self.run.cfg)}
+                and set(d["version"]) == {__version__}
+                and sorted(set(d["level"])) == sorted(float(x) for x in self.levels)
+                and set(d["episodes"]) == {self.episodes}
+                and {json.loads(p) == self.params for p in set(d["corruption_params"])}
+                == {True})
+        return "done" if same else "stale"
+
+    def done(self) -> bool:
+        return self.state() == "done"
+
+    def progress(self) -> str:
+        return ""
+
+    def run_eval(self) -> None:
+        from mmbench.probe import ProbeCell, Prober
+        Prober(self.run.run_dir, self.checkpoint, self.eval_seed, self.fit_seed,
+               results=self.results).probe(ProbeCell(
+                   self.corruption, self.mods, tuple(self.levels), self.episodes,
+                   self.modality, self.horizon))
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": "probe", "run": self.run.spec(), "corruption": self.corruption,
+                "mods": self.mods, "modality": self.modality, "levels": self.levels,
+                "episodes": self.episodes, "horizon": self.horizon,
+                "checkpoint": self.checkpoint, "eval_seed": self.eval_seed,
+                "fit_seed": self.fit_seed, "results": str(self.results)}
+
+
+def unit_from_spec(spec: dict[str, Any]) -> TrainUnit | EvalUnit | SeedGroup | ProbeUnit:
     """Units travel to workers as plain dicts (picklable, readable in Ray's dashboard)."""
+    if spec["kind"] == "probe":
+        s = {k: v for k, v in spec.items() if k not in ("kind", "run")}
+        return ProbeUnit(run=unit_from_spec(spec["run"]),
+                         **{**s, "results": Path(s["results"])})
     if spec["kind"] == "train":
         return TrainUnit(typed(spec["cfg"]), Path(spec["run_dir"]))
     if spec["kind"] == "train_seeds":
@@ -387,7 +475,7 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
         if unit.done():
             return {**out, "outcome": "done"}
         try:
-            unit.run_eval() if isinstance(unit, EvalUnit) else unit.run()
+            unit.run_eval() if isinstance(unit, EvalUnit | ProbeUnit) else unit.run()
         except Exception as e:  # noqa: BLE001 - recorded for `mmbench status`
             tail = traceback.format_exc().strip().splitlines()[-FAILED_TAIL:]
             for part in parts:

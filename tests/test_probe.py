@@ -5,6 +5,7 @@ episodes are ``evaluate``'s), its command line and its suite unit."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -395,3 +396,15 @@ def test_report_adds_the_probe_section_and_figures(runs, tmp_path):
     before = render(load_results(res), "markdown", source=str(res))
     assert out.startswith(before) and "## Probe" in out[len(before):]
     assert "## Probe" not in before
+
+
+def test_the_probe_page_holds_the_generated_columns():
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    assert "<!-- mmbench:probe-schema -->" in (root / "docs" / "probe.md").read_text()
+    spec = importlib.util.spec_from_file_location("hooks", root / "docs" / "hooks.py")
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    page = hooks.on_page_markdown("<!-- mmbench:probe-schema -->", None, None, None)
+    assert all(f"`{c.name}`" in page for c in P.COLUMNS)

@@ -363,34 +363,75 @@ def evaluate(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
     record: Annotated[int, typer.Option(
         help="film the first N episodes of each corrupted level, beside the Parquet")] = 0,
+    adversary: Annotated[str | None, typer.Option(
+        help="a budgeted adversary instead of the random schedule: random | action | "
+             "critic (docs/adversary.md)")] = None,
+    budget: Annotated[str | None, typer.Option(
+        help="with --adversary: corrupted steps per episode, e.g. 5,20,50")] = None,
+    ctx: typer.Context = None,  # type: ignore[assignment]
 ) -> None:
-    """Evaluate trained runs under a corruption family at each level."""
+    """Evaluate trained runs under a corruption family at each level, or against a
+    budgeted adversary at each budget."""
     from mmbench.evaluate import canary_warnings, summary
     from mmbench.io import check_output
 
     lv = _levels(levels)
     if record < 0:
         fail(f"--record {record}: must be >= 0 (0: no films)")
+    budgets = _adversary_options(ctx, adversary, budget, record)
     with _Guard():  # every request checked against every run before the first episode
         over = _evaluate_overrides(runs, corruption, set_, episodes=episodes,
                                    persist=persist, eval_seed=eval_seed, mods=mods)
         plan = _evaluation_plan(runs, corruption, mods, lv, episodes, persist, modality,
-                                over, checkpoint, eval_seed, device)
+                                over, checkpoint, eval_seed, device, adversary, budgets)
         created = _created_folders(results)
         check_output(results, "--results")
         try:
             frames = _run_plan(plan, results, checkpoint, eval_seed, device, record,
-                               len(lv) * episodes)
+                               episodes if budgets else len(lv) * episodes)
         except BaseException:
             _remove_if_empty(created)  # a folder this call made and could not fill
             raise
     on = "" if modality == "any" else f", on {modality} only"
     for r, f, df in frames:
-        curve = "  ".join(f"{row.level:g}: {row.mean:.1f}" for row in summary(df).itertuples())
-        console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
+        if budgets:  # one cell per budget
+            b, mean = int(df["budget"].iloc[0]), float(df["return"].mean())
+            console.print(f"{r.name} {f} (mods {mods}{on}), {adversary} adversary at budget "
+                          f"{b}: {mean:.1f}", highlight=False)
+        else:
+            curve = "  ".join(f"{row.level:g}: {row.mean:.1f}"
+                              for row in summary(df).itertuples())
+            console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
         for line in canary_warnings(df):
             typer.echo(f"warning: {line}", err=True)
     console.print(f"results in {results}/")
+
+
+def _adversary_options(ctx: Any, adversary: str | None, budget: str | None,
+                       record: int) -> list[int]:
+    """``--adversary`` and ``--budget`` checked together, before any work: the budgets
+    (none without an adversary)."""
+    from mmbench.adversary import ADVERSARIES, parse_budgets
+
+    if adversary is None:
+        if budget is not None:
+            fail(f"--budget {budget} needs --adversary; valid choices: "
+                 f"{', '.join(ADVERSARIES.names())}")
+        return []
+    with _Guard():
+        ADVERSARIES.entry(adversary)
+        if budget is None:
+            fail(f"--adversary {adversary} needs --budget (corrupted steps per episode, "
+                 "e.g. --budget 5,20,50)")
+        budgets = parse_budgets(budget)
+    source = ctx.get_parameter_source("levels") if ctx is not None else None
+    if source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP"):
+        fail("--levels with --adversary: an adversary spends a budget, not a probability; "
+             "give --budget only")
+    if record:
+        fail(f"--record {record} with --adversary: films are of the random schedule's "
+             "episodes; valid choices with --adversary: 0")
+    return budgets
 
 
 def _run_plan(plan: list[tuple[Path, Any]], results: Path, checkpoint: str, eval_seed: int,
@@ -440,9 +481,11 @@ def _evaluate_overrides(runs: list[Path], corruption: str, sets: list[str] | Non
 def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[float],
                      episodes: int, persist: int, modality: str,
                      over: dict[str, Any] | None, checkpoint: str, eval_seed: int,
-                     device: str | None) -> list[tuple[Path, Any]]:
+                     device: str | None, adversary: str | None = None,
+                     budgets: list[int] | None = None) -> list[tuple[Path, Any]]:
     """(run, cell) for every family asked of every run, each checked (``all``: the
-    families that can corrupt ``mods`` of the run's modalities, or the named one)."""
+    families that can corrupt ``mods`` of the run's modalities, or the named one); with
+    an adversary, one cell per budget."""
     from mmbench.corruptions.registry import families_for
     from mmbench.evaluate import Cell, Evaluator
 
@@ -459,9 +502,11 @@ def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[
             if modality in kinds:  # the families that apply to it (one it lacks: the
                 fams = [f for f in fams if f in families_for(kinds, 1, modality)]  # check)
         for f in fams:
-            cell = Cell(f, mods, tuple(levels), episodes, persist, modality, over)
-            ev.check(cell)
-            plan.append((r, cell))
+            for b in budgets or [None]:
+                cell = Cell(f, mods, tuple(levels), episodes, persist, modality, over,
+                            adversary if budgets else None, b)
+                ev.check(cell)
+                plan.append((r, cell))
     return plan
 
 

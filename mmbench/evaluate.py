@@ -1,4 +1,5 @@
-"""``mmbench evaluate``: returns of a trained run under a corruption family at each level.
+"""``mmbench evaluate``: returns of a trained run under a corruption family at each level,
+or against a budgeted adversary at one budget (``Cell.adversary``, ``mmbench.adversary``).
 
 Every episode index ``i`` has the same start state and the same corruption stream for
 every model and seed (paired comparisons): both are functions of (evaluation seed, i).
@@ -18,6 +19,7 @@ import pandas as pd
 
 from mmbench import results as schema
 from mmbench import store
+from mmbench.adversary import ADVERSARIES, NONE, check_budgets, run_adversary
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
@@ -150,10 +152,18 @@ class Cell:
     modality: str = ANY
     #: ``corruption.<family>.<key>`` values; None: the run's own
     overrides: dict[str, Any] | None = field(default=None, hash=False)
+    #: a budgeted adversary (``mmbench.adversary.ADVERSARIES``) instead of the random
+    #: schedule: it corrupts ``budget`` steps per episode (``levels`` and ``persist`` unused)
+    adversary: str | None = None
+    budget: int | None = None
 
     @property
     def target(self) -> str | None:
         return None if self.modality in (None, ANY) else str(self.modality)
+
+    @property
+    def adversarial(self) -> bool:
+        return self.adversary not in (None, NONE)
 
 
 #: envs a cell steps side by side when the Evaluator is given no ``batch``, per task suite:
@@ -227,6 +237,11 @@ class Evaluator:
         """Refuse a bad request, or a run without the checkpoint, before any work."""
         check_request(self.meta, cell.corruption, cell.mods, [float(x) for x in cell.levels],
                       cell.persist, self.checkpoint, cell.target)
+        if cell.adversarial:
+            check_adversary(cell.adversary, cell.budget, cell.persist)
+        elif cell.budget is not None:
+            raise ValueError(f"budget {cell.budget} without an adversary; valid adversaries: "
+                             f"{', '.join(ADVERSARIES.names())}")
         checkpoint_path(self.run_dir, self.checkpoint)
 
     def schedule(self, cell: Cell) -> tuple[dict[str, Any], Any]:
@@ -247,7 +262,8 @@ class Evaluator:
         n = min(batch, cell.episodes)
         bare = (self.pool.take(self.cfg.task, masks, n) if self.pool is not None
                 else [make_env(self.cfg.task, masks) for _ in range(n)])
-        return [CorruptionWrapper(e, cell.corruption, float(cell.levels[0]), cell.mods,
+        level = 0.0 if cell.adversarial else float(cell.levels[0])  # an adversary's own
+        return [CorruptionWrapper(e, cell.corruption, level, cell.mods,
                                   cell.persist, params, seed=self.eval_seed, bank=bank,
                                   modality=cell.target) for e in bare]
 
@@ -271,7 +287,11 @@ class Evaluator:
         self.films = []
         try:
             rolled = []
-            for level in (float(x) for x in cell.levels):
+            if cell.adversarial:  # one budget, no level: the wrappers stay at level 0
+                rolled = [(float("nan"), r) for r in run_adversary(
+                    agent, envs, cell.episodes, self.eval_seed, str(cell.adversary),
+                    int(cell.budget), cell.mods, on_episode=self.on_episode)]
+            for level in ([] if cell.adversarial else (float(x) for x in cell.levels)):
                 for e in envs:
                     e.set_level(level)
                 rec = self._recorder(cell, level, envs[0])
@@ -326,6 +346,9 @@ class Evaluator:
         (a batched forward pass rounds otherwise than a lone one), so the film shows the
         start state, corruption events and actions the cell's row was measured on."""
         self.check(cell)
+        if cell.adversarial:
+            raise ValueError("a film is of the random schedule's episodes; an adversary's "
+                             "cells have none")
         if len(cell.levels) != 1:
             raise ValueError(f"a film is of one level, got {len(cell.levels)}")
         if not 0 <= episode < cell.episodes:
@@ -354,7 +377,8 @@ class Evaluator:
 
     def cell_file(self, cell: Cell) -> str:
         return cell_name(self.meta["run_id"], cell.corruption, cell.mods, cell.persist,
-                         self.checkpoint, self.eval_seed, cell.target)
+                         self.checkpoint, self.eval_seed, cell.target,
+                         cell.adversary if cell.adversarial else None, cell.budget)
 
     def rows(self, cell: Cell, rolled: list[tuple[float, dict]], params: dict[str, Any],
              task_params: dict[str, Any], seconds: float = float("nan")) -> list[dict[str, Any]]:
@@ -376,6 +400,10 @@ class Evaluator:
         fixed |= {"cell_seconds": float(seconds),
                   "steps_per_second": steps / seconds if seconds > 0 else float("nan")}
         flags = _canary_flags(cell.corruption, rolled)
+        adv = {"adversary": str(cell.adversary) if cell.adversarial else NONE,
+               "budget": int(cell.budget) if cell.adversarial else -1}
+        if cell.adversarial:  # one verdict over the cell's episodes (no level to split by)
+            flag = _canary_flags(cell.corruption, [(0.0, r) for _, r in rolled]).get(0.0, False)
         out = []
         for level, r in rolled:
             n_corrupt = sum(r["corrupted"].values())
@@ -384,8 +412,9 @@ class Evaluator:
                        # every step but the first observation can be corrupted: length chances
                        "corrupted_rate": n_corrupt / max(1, cell.mods * r["length"]),
                        "differed_steps": json.dumps(r["differed"]),
-                       "canary_flag": flags[level]}
-            out.append(schema.row(**fixed, **episode))
+                       "canary_flag": flag if cell.adversarial else flags[level],
+                       "adversary_steps": json.dumps(r.get("adversary_steps"))}
+            out.append(schema.row(**fixed, **adv, **episode))
         return out
 
     def write_cell(self, cell: Cell, rows: list[dict[str, Any]]) -> pd.DataFrame:
@@ -393,6 +422,18 @@ class Evaluator:
         df = schema.frame(rows)
         store.write_cell(self.results, self.cell_file(cell), df)
         return df
+
+
+def check_adversary(adversary: str | None, budget: int | None, persist: int = 1) -> None:
+    """Refuse a bad adversary request before any work: one line naming the valid choices."""
+    ADVERSARIES.entry(str(adversary))  # unknown: UnknownName, listing the known ones
+    if budget is None:
+        raise ValueError(f"adversary '{adversary}' needs a budget (corrupted steps per "
+                         "episode, e.g. --budget 5,20,50)")
+    check_budgets([budget])
+    if persist != 1:
+        raise ValueError(f"--persist {persist}: an adversary chooses every corrupted step "
+                         "itself; valid choices with --adversary: 1")
 
 
 def _canary_flags(family: str, rolled: list[tuple[float, dict]]) -> dict[float, bool]:
@@ -413,7 +454,11 @@ def canary_warnings(df: pd.DataFrame) -> list[str]:
         return []
     out = []
     keys = ["run_id", "corruption", "mods", "persist", "modality", "level"]
-    for key, g in df[df["canary_flag"].fillna(False).astype(bool)].groupby(keys, sort=True):
+    adversarial = "budget" in df.columns and bool((df["budget"] >= 0).any())
+    if adversarial:  # an adversary's rows have no level: one verdict per budget
+        keys = [*keys[:-1], "adversary", "budget"]
+    flagged = df[df["canary_flag"].fillna(False).astype(bool)]
+    for key, g in flagged.groupby(keys, sort=True, dropna=False):
         scheduled: Counter = Counter()
         differed: Counter = Counter()
         for c, d in zip(g["corrupted_steps"], g["differed_steps"], strict=True):
@@ -421,9 +466,11 @@ def canary_warnings(df: pd.DataFrame) -> list[str]:
             differed.update(json.loads(d) or {})
         counts = ", ".join(f"{k} {scheduled[k]} scheduled / {differed[k]} differed"
                            for k in sorted(set(scheduled) | set(differed)))
-        run, fam, mods, persist, modality, level = key
+        run, fam, mods, persist, modality, *at = key
+        where = (f"the {at[0]} adversary at budget {at[1]}" if adversarial
+                 else f"level {at[0]:g}")
         out.append(f"canary: {run} {fam} (mods {mods}, persist {persist}, modality "
-                   f"{modality}) at level {level:g}: the corruption did not reach the "
+                   f"{modality}) at {where}: the corruption did not reach the "
                    f"observations the policy received as scheduled ({counts})")
     return out
 

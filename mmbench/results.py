@@ -37,7 +37,12 @@ COLUMNS: tuple[Column, ...] = (
     Column("modality", "string", "the one modality corrupted, or `any`: `mods` of them "
            "drawn uniformly (files written before the column read back as `any`)"),
     Column("level", "float64", "probability that a corruption event starts at a step "
-           "with none running"),
+           "with none running; NaN in an adversary's rows (`budget` instead)"),
+    Column("adversary", "string", "who chose the corrupted steps: `none` (the random "
+           "schedule at `level`) or a budgeted adversary (`random`, `action`, `critic`; "
+           "docs/adversary.md); files written before the column read back as `none`"),
+    Column("budget", "int64", "an adversary's corrupted steps per episode (each on `mods` "
+           "modalities); -1 for the random schedule (and files written before the column)"),
     Column("episode", "int64", "evaluation episode index: the same start state and "
            "corruption stream for every model and seed"),
     Column("return", "float64", "undiscounted return of the episode"),
@@ -52,6 +57,9 @@ COLUMNS: tuple[Column, ...] = (
            "scheduled that did not reach the policy: far fewer differing steps than "
            "scheduled ones (beyond what the family allows), or steps differing unscheduled; "
            "empty (unknown) in files written before the canary"),
+    Column("adversary_steps", "string", "JSON object: the steps an adversary spent its "
+           "budget on, per modality (`corrupted_steps` counts them); `null` for the random "
+           "schedule"),
     Column("eval_seed", "int64", "evaluation seed the start states and streams derive from"),
     Column("run_id", "string", "run folder name: task, variant, model and seed"),
     Column("config_hash", "string", "hash of the run's resolved config"),
@@ -80,6 +88,8 @@ DTYPES: dict[str, str] = {c.name: c.dtype for c in COLUMNS}
 #: writer) without it: unknown, never a value that would pass for a measurement
 LEGACY: dict[str, Any] = {"modality": "any", "differed_steps": "null", "canary_flag": pd.NA,
                           "plugins": "{}",  # no plugin could make results before plugins
+                          # adversaries came after the random schedule: older files hold it
+                          "adversary": "none", "budget": -1, "adversary_steps": "null",
                           "cell_seconds": float("nan"), "steps_per_second": float("nan")}
 
 

@@ -6,7 +6,8 @@ modalities are drawn uniformly) or the one modality a targeted evaluation corrup
 written before the column existed read back as ``any``. Each file is written to a
 temporary name and renamed into place, so concurrent writers and interrupted runs never
 leave a half-written table; re-evaluating a cell replaces its file, evaluating a new cell
-adds one. Columns added since (the canary's) read back as unknown from older files.
+adds one. Columns added since (the canary's, the adversary's) read back as unknown from older
+files (the adversary's as ``none``, budget -1: the random schedule).
 """
 
 from __future__ import annotations
@@ -25,11 +26,14 @@ FILMS_SUFFIX = ".films.json"
 
 
 def cell_name(run_id: str, corruption: str, mods: int, persist: int, checkpoint: str,
-              eval_seed: int, modality: str | None = None) -> str:
+              eval_seed: int, modality: str | None = None, adversary: str | None = None,
+              budget: int | None = None) -> str:
     """The cell's file name; a targeted modality adds ``__on<name>`` (the default ``any``
-    keeps the names of earlier results, so suites still skip them)."""
+    keeps the names of earlier results, so suites still skip them), an adversary
+    ``__adv<name>__b<budget>`` (one cell per budget; the random schedule's names stay)."""
     target = "" if modality in (None, "any") else f"__on{modality}"
-    return (f"{run_id}__{corruption}__m{mods}__k{persist}{target}__{checkpoint}"
+    adv = "" if adversary in (None, "none") else f"__adv{adversary}__b{int(budget)}"
+    return (f"{run_id}__{corruption}__m{mods}__k{persist}{target}{adv}__{checkpoint}"
             f"__e{eval_seed}.parquet")
 
 

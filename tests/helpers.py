@@ -84,7 +84,8 @@ def result_row(**kw) -> dict:
             "corrupted_steps": "{}", "corrupted_rate": 0.5, "differed_steps": "{}",
             "canary_flag": False, "eval_seed": 0, "run_id": "r",
             "config_hash": "abc", "task_params": "{}", "corruption_params": "{}",
-            "version": "0.1.0", "plugins": "{}", "cell_seconds": 1.0, "steps_per_second": 200.0}
+            "version": "0.1.0", "plugins": "{}", "cell_seconds": 1.0, "steps_per_second": 200.0,
+            "adversary": "none", "budget": -1, "adversary_steps": "null"}
     return {**base, **kw}
 
 

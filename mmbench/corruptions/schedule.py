@@ -214,16 +214,25 @@ class CorruptionWrapper(gym.Wrapper):
                else None)
         keys = self.schedule.step(rng, self.t)
         if keys:
-            obs = dict(obs)
-            background = info.get("background", {})
+            obs = self.apply(obs, info, keys, rng)
             for key in keys:
-                low, high = self._bounds[key]
-                ctx = Context(kind=self.kinds[key], low=low, high=high,
-                              background=background.get(key), bank=self.bank, key=key,
-                              extra={"episode": self.episode})
-                obs[key] = self.family(obs[key], self.params, rng, ctx)
                 self.counts[key] += 1
         info = dict(info)
         info["corrupted"] = list(keys)
         info["clean"] = clean
         return obs, info
+
+    def apply(self, obs: dict[str, np.ndarray], info: dict[str, Any], keys: list[str],
+              rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """A copy of ``obs`` with the family applied to ``keys`` in turn (one ``rng``, drawn
+        from in that order), each within its modality's bounds: the one family call of the
+        random schedule and of the adversaries (``mmbench.adversary``). Counts nothing."""
+        obs = dict(obs)
+        background = info.get("background", {})
+        for key in keys:
+            low, high = self._bounds[key]
+            ctx = Context(kind=self.kinds[key], low=low, high=high,
+                          background=background.get(key), bank=self.bank, key=key,
+                          extra={"episode": self.episode})
+            obs[key] = self.family(obs[key], self.params, rng, ctx)
+        return obs

@@ -20,6 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from mmbench import stats as S
+from mmbench.report import adversary as adv_report
 from mmbench.report.claims import Claim, claims_latex, claims_markdown, evaluate_claims
 from mmbench.report.cost import cost_frame, cost_html, cost_latex, cost_markdown
 from mmbench.report.figures import figures
@@ -62,6 +63,8 @@ class Report:
     comparison: pd.DataFrame | None
     claims: list[Claim]
     selection: str
+    #: the budgeted adversaries' rows (``report.adversary``), kept out of the tables above
+    adversarial: pd.DataFrame | None = None
 
 
 def check_options(fmt: str, compare_with: str | None,
@@ -75,11 +78,13 @@ def check_options(fmt: str, compare_with: str | None,
 
 def build(df: pd.DataFrame, compare_with: str | None = None,
           selection: str = DEFAULT_SELECTION) -> Report:
-    df = normalise(df)
+    df, adv = adv_report.split(normalise(df))
+    if df.empty and not adv.empty:  # adversaries only: their section, the header from them
+        return Report(adv, [], {}, None, [], selection, adv)
     tables = build_tables(df)  # no rows: no table (the CLI refuses an empty store first)
     stats = {t.label: table_stats(t) for t in tables}
     comp = compare(tables, selection) if compare_with == "published" else None
-    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), selection)
+    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), selection, adv)
 
 
 def _header_lines(h: dict[str, str]) -> list[str]:
@@ -98,6 +103,8 @@ def _markdown(r: Report, h: dict[str, str], cost: pd.DataFrame) -> str:
         parts.append(comparison_markdown(r.comparison))
     if not cost.empty:
         parts.append(cost_markdown(cost))
+    if r.adversarial is not None and not r.adversarial.empty:
+        parts.append(adv_report.markdown(r.adversarial))
     parts.append(claims_markdown(r.claims))
     return "\n".join(parts)
 
@@ -132,6 +139,8 @@ def _latex(r: Report, standalone: bool, h: dict[str, str], cost: pd.DataFrame) -
             parts.append("\\clearpage\n")
     if not cost.empty:
         parts.append(cost_latex(cost))
+    if r.adversarial is not None and not r.adversarial.empty:
+        parts.append(adv_report.latex(r.adversarial))
     parts.append(claims_latex(r.claims))
     text = "\n".join(parts)
     return PREAMBLE + text + "\\end{document}\n" if standalone else text
@@ -172,7 +181,13 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
     h["models"] = ", ".join(sorted(df["model"].unique()))
     h["seeds"] = ", ".join(str(s) for s in sorted(df["seed"].unique()))
     h["corruptions"] = ", ".join(sorted(df["corruption"].unique()))
-    h["levels"] = ", ".join(f"{x:g}" for x in sorted(df["level"].unique()))
+    h["levels"] = ", ".join(f"{x:g}" for x in sorted(df["level"].dropna().unique()))
+    adv = r.adversarial
+    if adv is not None and not adv.empty:  # absent without an adversary's rows
+        if not h["levels"]:
+            h.pop("levels")
+        h["adversaries"] = ", ".join(adv_report._adversaries(adv))
+        h["adversary budgets"] = ", ".join(str(b) for b in sorted(adv["budget"].unique()))
     h["persistence K"] = ", ".join(str(k) for k in sorted(df["persist"].unique()))
     h["checkpoints"] = ", ".join(sorted(df["checkpoint"].unique()))
     vers = sorted(set(df["version"].astype(str)) - {""})
@@ -184,7 +199,8 @@ def header(r: Report, source: str | None = None, runs: list[Run] | None = None
     n = df.groupby(["task", "variant", "model"])["seed"].nunique()
     h["seeds per model"] = (f"n = {int(n.min())}" if n.min() == n.max()
                             else f"n = {int(n.min())}-{int(n.max())}")
-    eps = df.groupby(["run_id", "corruption", "mods", "persist", "modality", "level"]).size()
+    eps = df.groupby(["run_id", "corruption", "mods", "persist", "modality", "level",
+                      "adversary", "budget"], dropna=False).size()  # an adversary's: no level
     h["episodes per seed and cell"] = (f"{int(eps.min())}" if eps.min() == eps.max()
                                        else f"{int(eps.min())}-{int(eps.max())}")
     steps = sorted(int(s) for s in df["checkpoint_step"].unique() if s >= 0)
@@ -228,4 +244,7 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
         paths = figures(r.df, folder, found, tables=r.tables, pdf=figures_dir is not None,
                         cost_runs=cost_runs)
-        return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost))
+        adv = adv_report.html_section(r.adversarial if r.adversarial is not None
+                                      else r.df.iloc[0:0], figures_dir)
+        return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost),
+                    adversaries=adv)

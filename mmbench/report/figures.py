@@ -311,8 +311,12 @@ def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = Non
     ``runs``: a folder searched for run folders (their ``log.csv``), restricted to the runs
     the results came from, or a list of already-found runs. ``pdf=False``: PNG only.
     """
+    from mmbench.report.adversary import fingerprint_figures, split
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    df, adv = split(df)  # an adversary's rows: the reliance fingerprint only
+    if df.empty:
+        return fingerprint_figures(adv, out_dir, pdf)
     tables = build_tables(df) if tables is None else tables
     paths = severity_figures(tables, out_dir, pdf)
     paths += mujoco_grid(tables, out_dir, pdf)
@@ -324,4 +328,5 @@ def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = Non
         runs = find_runs(Path(runs), ids)
     paths += learning_curves(list(runs or []), out_dir, pdf)
     paths += cost_figures(list(runs or []) + list(cost_runs or []), df, out_dir, pdf)
+    paths += fingerprint_figures(adv, out_dir, pdf)
     return paths

@@ -24,14 +24,15 @@ def normalise(df: pd.DataFrame) -> pd.DataFrame:
     df = df.copy()
     defaults = {"variant": "", "modality": ANY, "persist": 1, "checkpoint": "best",
                 "episode": 0, "eval_seed": 0, "corruption_params": "", "version": "",
-                "run_id": "", "checkpoint_step": -1}
+                "run_id": "", "checkpoint_step": -1, "adversary": "none", "budget": -1}
     for col, val in defaults.items():
         if col not in df.columns:
             df[col] = val
         df[col] = df[col].fillna(val)
     for col in ("variant", "modality", "checkpoint", "task", "model", "corruption"):
         df[col] = df[col].astype(str)
-    for col in ("seed", "mods", "persist", "episode", "eval_seed", "checkpoint_step"):
+    df["adversary"] = df["adversary"].astype(str)
+    for col in ("seed", "mods", "persist", "episode", "eval_seed", "checkpoint_step", "budget"):
         df[col] = df[col].astype("int64")
     df["level"] = df["level"].astype(float)
     df["return"] = df["return"].astype(float)

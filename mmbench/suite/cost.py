@@ -91,6 +91,22 @@ def _ep_len(cfg: Config) -> int:
     return int(_params(cfg)["max_steps"])
 
 
+def _adversary_passes(unit) -> int:
+    """Forward passes per step of an adversary's cell, in units of the policy's own: one
+    for ``random``; for a scoring adversary also the clean and every candidate observation
+    (a batch 1 + candidates times larger, counted as that many passes)."""
+    from mmbench.adversary import ADVERSARIES, candidate_sets
+    from mmbench.corruptions import CORRUPTIONS
+    from mmbench.tasks import task_modalities
+    if not ADVERSARIES.get(unit.adversary).scored:
+        return 1
+    kinds = task_modalities(unit.run.cfg.task.name)
+    cands = CORRUPTIONS.get(unit.corruption).candidates(kinds)
+    if unit.modality != "any":
+        cands = [unit.modality]
+    return 2 + len(candidate_sets(cands, unit.mods))
+
+
 def unit_seconds(unit, machine: dict[str, Any]) -> tuple[float | None, bool]:
     """Estimated seconds of one unit on one measured machine, and whether every term was
     measured for exactly this configuration."""
@@ -101,6 +117,9 @@ def unit_seconds(unit, machine: dict[str, Any]) -> tuple[float | None, bool]:
         return None, False
     ep = _ep_len(cfg)
     if unit.kind == "eval":
+        if getattr(unit, "adversary", "none") != "none":  # one budget: one pass of episodes
+            steps = unit.episodes * ep
+            return steps * (env + act * _adversary_passes(unit) / ACT_BATCH), e1 and e2
         steps = len(unit.levels) * unit.episodes * ep
         return steps * (env + act / ACT_BATCH), e1 and e2
     t = cfg.train

@@ -12,6 +12,8 @@ overrides of every run, and one or more evaluation grids::
                  overrides (e.g. task.params.sigma = 0.5, train.corruption.level = 0.5)
     [evaluate]   corruptions (list or "all"), mods, persist, levels, episodes, checkpoint,
                  eval_seed, modality        (or [[evaluate]]: several grids)
+                 adversary (a name or a list) and budgets: a budgeted adversary's cells
+                 (one per budget) instead of levels (docs/adversary.md)
     [[probe]]    corruptions, mods, modality, levels, episodes, horizon, checkpoint,
                  eval_seed, fit_seed        (optional: ``mmbench probe`` cells of every run)
 
@@ -69,7 +71,7 @@ SUITE_KEYS = {
 EVAL_DEFAULTS: dict[str, Any] = {
     "corruptions": ["gaussian"], "mods": [1], "persist": [1], "episodes": 50,
     "levels": list(PAPER_LEVELS), "checkpoint": "best", "eval_seed": 0,
-    "modality": ["any"],
+    "modality": ["any"], "adversary": ["none"], "budgets": [],
 }
 
 
@@ -100,6 +102,16 @@ class EvalGrid:
     checkpoint: str
     eval_seed: int
     modality: list[str]
+    #: budgeted adversaries (``none``: the random schedule at ``levels``) and their budgets
+    adversary: list[str] = field(default_factory=lambda: ["none"])
+    budgets: list[int] = field(default_factory=list)
+
+    def adversarial(self) -> list[tuple[str | None, int | None]]:
+        """(adversary, budget) of each cell of a (corruption, mods, persist, modality):
+        ``(None, None)`` for the random schedule's one cell."""
+        if self.adversary == ["none"]:
+            return [(None, None)]
+        return [(a, b) for a in self.adversary for b in self.budgets]
 
 
 @dataclass
@@ -263,7 +275,9 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     if any(mod != "any" for mod in modality) and mods != [1]:
         raise SuiteError(path, f"{key}.mods", f"{mods}: a named evaluate.modality is the "
                          "one modality corrupted; valid choices: [1]")
-    grid = EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality)
+    adversary, budgets = _adversary(path, key, raw, ev, persist)
+    grid = EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality,
+                    adversary, budgets)
     for task in tasks:  # impossible combinations, before any work
         _check_grid_on(path, key, grid, task)
     return grid

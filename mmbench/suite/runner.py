@@ -56,10 +56,13 @@ def plan_suite(suite: Suite) -> Plan:
                         else g.corruptions)
                 for c in fams:
                     for k in g.persist:
-                        for mod in g.modality:
-                            u = EvalUnit(t, c, int(m), int(k), mod, list(g.levels),
-                                         int(g.episodes), g.checkpoint, int(g.eval_seed),
-                                         results)
+                        for mod, (adv, b) in ((mod, ab) for mod in g.modality
+                                              for ab in g.adversarial()):
+                            u = EvalUnit(t, c, int(m), int(k), mod,
+                                         [] if adv else list(g.levels), int(g.episodes),
+                                         g.checkpoint, int(g.eval_seed), results,
+                                         adversary=adv or "none", budget=-1 if adv is None
+                                         else int(b))
                             old = cells.get(u.name)
                             if old is not None and (old.levels, old.episodes) != (
                                     u.levels, u.episodes):

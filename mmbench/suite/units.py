@@ -160,9 +160,14 @@ def group_seeds(units: list[TrainUnit]) -> list[TrainUnit | SeedGroup]:
 
 
 def cell_file_name(run_id: str, corruption: str, mods: int, persist: int, modality: str,
-                   checkpoint: str, eval_seed: int) -> str:
-    """The store's cell name; the modality joins it where the store knows modalities."""
+                   checkpoint: str, eval_seed: int, adversary: str = "none",
+                   budget: int = -1) -> str:
+    """The store's cell name; the modality joins it where the store knows modalities, an
+    adversary and its budget where there is one."""
     from mmbench.store import cell_name
+    if adversary != "none":
+        return cell_name(run_id, corruption, mods, persist, checkpoint, eval_seed,
+                         modality=modality, adversary=adversary, budget=budget)
     if "modality" in inspect.signature(cell_name).parameters:
         return cell_name(run_id, corruption, mods, persist, checkpoint, eval_seed,
                          modality=modality)
@@ -186,12 +191,16 @@ class EvalUnit:
     results: Path
     kind: str = "eval"
     _params: dict[str, Any] | None = field(default=None, repr=False)
+    #: a budgeted adversary's cell at one budget (``none``, -1: the random schedule's)
+    adversary: str = "none"
+    budget: int = -1
 
     @property
     def name(self) -> str:
         from mmbench.train import run_id
         return cell_file_name(run_id(self.run.cfg), self.corruption, self.mods, self.persist,
-                              self.modality, self.checkpoint, self.eval_seed)
+                              self.modality, self.checkpoint, self.eval_seed,
+                              self.adversary, self.budget)
 
     @property
     def path(self) -> Path:
@@ -232,6 +241,9 @@ class EvalUnit:
         d = t.to_pydict()
         want = {(lv, e) for lv in self.levels for e in range(self.episodes)}
         got = list(zip(d["level"], d["episode"], strict=True))
+        if self.adversary != "none":  # no level: one budget, every episode
+            want = set(range(self.episodes))
+            got = list(d["episode"])
         same = (set(d["config_hash"]) == {config_hash(self.run.cfg)}
                 and set(d["version"]) == {__version__}
                 and len(got) == len(want) and set(got) == want
@@ -250,14 +262,18 @@ class EvalUnit:
         Evaluator(self.run.run_dir, self.checkpoint, self.eval_seed,
                   results=self.results).evaluate(Cell(
                       self.corruption, self.mods, tuple(self.levels), self.episodes,
-                      self.persist, self.modality))
+                      self.persist, self.modality,
+                      adversary=None if self.adversary == "none" else self.adversary,
+                      budget=None if self.adversary == "none" else self.budget))
 
     def spec(self) -> dict[str, Any]:
         return {"kind": "eval", "run": self.run.spec(), "corruption": self.corruption,
                 "mods": self.mods, "persist": self.persist, "modality": self.modality,
                 "levels": self.levels, "episodes": self.episodes,
                 "checkpoint": self.checkpoint, "eval_seed": self.eval_seed,
-                "results": str(self.results)}
+                "results": str(self.results),
+                **({} if self.adversary == "none" else {"adversary": self.adversary,
+                                                        "budget": self.budget})}
 
 
 @dataclass

@@ -408,3 +408,17 @@ def test_the_probe_page_holds_the_generated_columns():
     spec.loader.exec_module(hooks)
     page = hooks.on_page_markdown("<!-- mmbench:probe-schema -->", None, None, None)
     assert all(f"`{c.name}`" in page for c in P.COLUMNS)
+
+
+def test_a_probe_unit_travels_as_a_spec_and_asks_a_cells_gpu_share(tmp_path):
+    from mmbench.suite import load_suite, plan_suite
+    from mmbench.suite.backends import RayBackend
+    from mmbench.suite.units import ProbeUnit, unit_from_spec
+    p = tiny_suite(tmp_path, '["gaussian"]', extra=PROBE_BLOCK)
+    u = plan_suite(load_suite(p)).probes[0]
+    back = unit_from_spec(u.spec())
+    assert isinstance(back, ProbeUnit) and (back.name, back.key) == (u.name, u.key)
+    assert back.path == tmp_path / "results" / "probe" / u.name and back.state() == "new"
+    spec = u.spec()
+    spec["run"]["cfg"]["train"]["device"] = "cuda"
+    assert RayBackend(gpus_per_run=0.5, gpus_per_cell=0.25).resources(spec, 1)["num_gpus"] == 0.25

@@ -111,7 +111,8 @@ class RayBackend:
         g = 0.0
         if _wants_gpu(spec, cluster_gpus):
             # a seed group is one process, its stack on one share of a device
-            g = self.gpus_per_cell if spec["kind"] == "eval" else self.gpus_per_run
+            # a probe cell plays a cell's episodes: a cell's share
+            g = self.gpus_per_cell if spec["kind"] in ("eval", "probe") else self.gpus_per_run
         return {"num_cpus": 1, "num_gpus": g}
 
     def run(self, specs: list[dict[str, Any]], on_done: Progress) -> list[Outcome]:

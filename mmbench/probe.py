@@ -490,8 +490,8 @@ class ProbeCell:
     @property
     def cell(self) -> Cell:
         """The evaluation cell whose episodes the probe plays."""
-        return Cell(self.corruption, self.mods, tuple(self.levels), self.episodes, 1,
-                    self.modality)
+        return Cell(corruption=self.corruption, mods=self.mods, levels=tuple(self.levels),
+                    episodes=self.episodes, persist=1, modality=self.modality)
 
 
 def probe_cell_name(run_id: str, corruption: str, mods: int, modality: str, checkpoint: str,

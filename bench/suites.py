@@ -27,18 +27,19 @@ def facts(path: Path) -> dict:
     s = load_suite(path)
     plan = plan_suite(s)
     tr, ev = estimate_plan(plan.train), estimate_plan(plan.cells)
-    steps = {int(r["train"]["steps"]) for r in s.runs}
+    steps = {int(r.train.steps) for r in s.runs}
     return {
         "file": path.name, "runs": len(plan.train), "cells": len(plan.cells),
-        "episodes": sum(len(u.levels) * u.episodes for u in plan.cells),
+        # an adversary's cell is one budget: its episodes once (it has no levels)
+        "episodes": sum((len(u.levels) or 1) * u.episodes for u in plan.cells),
         "steps": "/".join(f"{x:,}" for x in sorted(steps)),
         "cpu": (tr.hours.get("cpu"), ev.hours.get("cpu")),
         "gpu": (tr.hours.get("cuda"), ev.hours.get("cuda")), "out": str(s.out),
-        "dims": (f"{len({r['task']['name'] for r in s.runs})} task(s) x "
-                 f"{len({r['model']['name'] for r in s.runs})} model(s) x "
-                 f"{len({r['seed'] for r in s.runs})} seed(s)"
-                 + (f" x {len({r['variant'] for r in s.runs})} variants"
-                    if len({r['variant'] for r in s.runs}) > 1 else "")),
+        "dims": (f"{len({r.task.name for r in s.runs})} task(s) x "
+                 f"{len({r.model.name for r in s.runs})} model(s) x "
+                 f"{len({r.seed for r in s.runs})} seed(s)"
+                 + (f" x {len({r.variant for r in s.runs})} variants"
+                    if len({r.variant for r in s.runs}) > 1 else "")),
     }
 
 

@@ -59,6 +59,7 @@ nav:
   - Suites: suites.md
   - Report and statistics: report.md
   - Probe: probe.md
+  - Budgeted adversaries: adversary.md
   - Architecture: architecture.md
   - Adding:
       - A model: adding/model.md

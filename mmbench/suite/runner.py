@@ -197,7 +197,8 @@ def dry_run_text(path: Path) -> str:
              f"{len(plan.cells)} evaluation cells"]
     if s.description:
         lines.append(f"  {s.description}")
-    episodes = sum(len(u.levels) * u.episodes for u in plan.cells)
+    # an adversary's cell (no levels) plays its episodes once
+    episodes = sum(max(1, len(u.levels)) * u.episodes for u in plan.cells)
     for stage, title in _stages(plan):
         c = _counts(acc[stage])
         todo = c["left"] + c["failed"]

@@ -25,18 +25,13 @@ import pandas as pd
 from mmbench import results as schema
 from mmbench.config import typed
 from mmbench.io import atomic_write
-from mmbench.report.load import Run, load_results, normalise
+from mmbench.report.load import Run, is_bundle, label_of, load_results, normalise
 from mmbench.train import cpu_kind
 from mmbench.version import __version__
 
 FORMAT = 1
 MANIFEST, MANIFEST_SUM = "manifest.json", "manifest.sha256"
 PACKAGES = ("torch", "numpy", "pandas", "pyarrow", "gymnasium", "mujoco")
-SUFFIXES = (".tar.gz", ".tgz")
-
-
-def is_bundle(path: Path) -> bool:
-    return str(path).endswith(SUFFIXES)
 
 
 def _sha(data: bytes) -> str:
@@ -202,13 +197,6 @@ def read_bundle(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
         raise ValueError(f"bundle '{path}' holds no results")
     df = pd.concat([schema.with_legacy(f) for f in frames], ignore_index=True)
     return normalise(df), manifest
-
-
-def label_of(path: Path) -> str:
-    name = Path(path).name
-    for s in SUFFIXES:
-        name = name.removesuffix(s)
-    return name
 
 
 def load_sources(paths: list[Path]) -> pd.DataFrame:

@@ -15,6 +15,23 @@ from mmbench.report.names import ANY
 REQUIRED = ["task", "model", "seed", "corruption", "mods", "level", "return"]
 
 
+#: the names a result bundle (``mmbench bundle``) may end with
+SUFFIXES = (".tar.gz", ".tgz")
+
+
+def is_bundle(path: Path) -> bool:
+    return str(path).endswith(SUFFIXES)
+
+
+def label_of(path: Path) -> str:
+    """What names a results source beside others (``concat @ lab-x``): its file or folder
+    name without a bundle's suffix."""
+    name = Path(path).name
+    for s in SUFFIXES:
+        name = name.removesuffix(s)
+    return name
+
+
 def normalise(df: pd.DataFrame) -> pd.DataFrame:
     """Fill what older or partial result rows lack: ``modality`` = ``any`` (results written
     before the modality ablation), an empty variant, persistence 1, the best checkpoint."""

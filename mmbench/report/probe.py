@@ -274,7 +274,7 @@ def _trajectories(plt, g: pd.DataFrame, models: list[str], levels: list[float], 
 def load_probe(sources: list[Path]) -> pd.DataFrame | None:
     """The probe cells beside each results folder (none beside a file or a bundle); from
     more than one source, each model named with its source, as ``load_sources`` does."""
-    from mmbench.bundle import label_of
+    from mmbench.report.load import label_of
     frames = []
     for p in sources:
         if not Path(p).is_dir():

@@ -309,3 +309,44 @@ def test_bad_adversary_blocks_are_one_line_suite_errors(tmp_path, block, says):
     from mmbench.suite import SuiteError, load_suite
     with pytest.raises(SuiteError, match=says.replace("[", r"\[")):
         load_suite(_suite(tmp_path, block))
+
+
+# -- the report --------------------------------------------------------------------------
+
+def _adv_rows() -> pd.DataFrame:
+    from tests.helpers import result_row
+    rows = []
+    for model in ("metricmm", "concat"):
+        for seed in range(3):
+            for adv, split in (("random", (1, 1)), ("action", (2, 0)), ("critic", (1, 1))):
+                for e in range(2):
+                    ret = -100.0 - 10 * (model == "concat") - 5 * (adv != "random") - seed
+                    img = split[0] if model == "concat" else split[1]
+                    rows.append(result_row(model=model, seed=seed, run_id=f"{model}{seed}",
+                                           corruption="failure", level=float("nan"),
+                                           episode=e, adversary=adv, budget=2, modality="any",
+                                           corrupted_steps=json.dumps(
+                                               {"image": img, "sound": 2 - img}),
+                                           **{"return": ret}))
+    return pd.DataFrame(rows)
+
+
+def test_the_report_has_the_worst_case_and_the_fingerprint_in_every_format(tmp_path):
+    from mmbench.report import render
+    from mmbench.report.adversary import fingerprint, worst_case
+    from tests.helpers import result_row
+    df = _adv_rows()
+    wc = worst_case(df)
+    cell = wc[(wc["model"] == "concat") & (wc["adversary"] == "action")].iloc[0]
+    assert cell["n"] == 3 and cell["lo"] < cell["point"] == -116.0 < cell["hi"]
+    fp = fingerprint(df).set_index(["model", "adversary", "key"])["share"]
+    assert fp[("concat", "action", "image")] == 1.0 and fp[("metricmm", "action", "image")] == 0
+    md = render(df, "markdown")
+    assert "### Worst case: pendulum-av, failure, mods 1" in md
+    assert "| ConCat | 2 | 3 | -111.0 [" in md
+    assert "| ConCat | action | 100% | 0% | 12 |" in md
+    assert "Reliance fingerprint" in render(df, "latex")
+    page = render(df, "html")
+    assert 'id="adversaries"' in page and "data:image/png;base64" in page
+    schedule = pd.DataFrame([result_row(modality="any")])
+    assert "Budgeted adversaries" not in render(schedule, "markdown")

@@ -166,8 +166,9 @@ def _gap_curve(g: pd.DataFrame) -> np.ndarray:
 
 
 def probe_figures(df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
-    """Every probe figure the rows allow, PNG (and PDF) into ``out``."""
-    from mmbench.report.figures import _plt, _save, colour
+    """Every probe figure the rows allow, PNG (and PDF) into ``out``: per (task, family,
+    mods, modality), latent against step distance, the ROC curves and the trajectories."""
+    from mmbench.report.figures import _plt
     plt = _plt()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -180,54 +181,69 @@ def probe_figures(df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
         name = _stem(task, variant, fam, f"m{mods}", "" if modality == "any" else modality)
         where = (f"{task_display(task, variant)}, {family_display(fam)}"
                  + ("" if modality == "any" else f" on {modality}"))
-        # latent distance against step distance
-        fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.0))
-        for m in models:
-            for lv, style in ((levels[0], "-"), (levels[-1], "--")):
-                curve = _gap_curve(g[(g["model"] == m) & (g["level"] == lv)])
-                x = np.arange(1, len(curve) + 1)
-                lab = f"{display(m)} level {lv:g}"
-                axes[0].plot(x, curve, style, color=colour(m), marker="o", ms=2.5, label=lab)
-                axes[1].plot(x, curve / curve[0], style, color=colour(m), marker="o", ms=2.5)
-            if len(levels) == 1:
-                break
-        hmax = int(g["horizon"].max())
-        axes[1].plot([1, hmax], [1, hmax], ":", color="#888", lw=1, label="|i - j|")
-        axes[0].set_ylabel("mean ‖z_i − z_j‖")
-        axes[1].set_ylabel("relative to step distance 1")
-        for ax in axes:
-            ax.set_xlabel("step distance |i − j|")
-            ax.grid(alpha=0.3)
-        axes[0].legend()
-        axes[1].legend()
-        fig.suptitle(f"Latent distance against step distance: {where} (mean over seeds)")
-        paths += _save(fig, out, f"probe_distance_{name}", pdf)
-        plt.close(fig)
-        # ROC curves, one panel per corrupted level
-        bad = [lv for lv in levels if lv > 0]
-        if bad:
-            fig, axes = plt.subplots(1, len(bad), figsize=(max(4.2, 3.4 * len(bad)), 3.5),
-                                     squeeze=False)
-            for ax, lv in zip(axes[0], bad, strict=True):
-                for m in models:
-                    gm = g[(g["model"] == m) & (g["level"] == lv)]
-                    tprs = [json.loads(x) for x in gm["roc_tpr"]]
-                    tprs = [t for t in tprs if t is not None]
-                    if not tprs:
-                        continue
-                    auc = np.nanmean(gm["auroc"].to_numpy(float))
-                    ax.plot(FPR_GRID, np.mean(tprs, axis=0), color=colour(m),
-                            label=f"{display(m)} (AUROC {auc:.2f})")
-                ax.plot([0, 1], [0, 1], ":", color="#888", lw=1)
-                ax.set_title(f"level {lv:g}")
-                ax.set_xlabel("false-positive rate")
-                ax.set_ylabel("true-positive rate")
-                ax.grid(alpha=0.3)
-                ax.legend(loc="lower right")
-            fig.suptitle(f"Corruption detection: anomaly score ROC (mean over seeds)\n{where}")
-            paths += _save(fig, out, f"probe_roc_{name}", pdf)
-            plt.close(fig)
+        paths += _distances(plt, g, models, levels, out, name, where, pdf)
+        paths += _rocs(plt, g, models, levels, out, name, where, pdf)
         paths += _trajectories(plt, g, models, levels, out, name, where, pdf)
+    return paths
+
+
+def _distances(plt, g: pd.DataFrame, models: list[str], levels: list[float], out: Path,
+               name: str, where: str, pdf: bool) -> list[Path]:
+    """Mean latent distance at each step distance, raw and relative to distance 1, clean
+    (the lowest level) and corrupted (the highest), against the identity a metric gives."""
+    from mmbench.report.figures import _save, colour
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.0))
+    for m in models:
+        for lv, style in ((levels[0], "-"), (levels[-1], "--")):
+            curve = _gap_curve(g[(g["model"] == m) & (g["level"] == lv)])
+            x = np.arange(1, len(curve) + 1)
+            lab = f"{display(m)} level {lv:g}"
+            axes[0].plot(x, curve, style, color=colour(m), marker="o", ms=2.5, label=lab)
+            axes[1].plot(x, curve / curve[0], style, color=colour(m), marker="o", ms=2.5)
+        if len(levels) == 1:
+            break
+    hmax = int(g["horizon"].max())
+    axes[1].plot([1, hmax], [1, hmax], ":", color="#888", lw=1, label="|i - j|")
+    axes[0].set_ylabel("mean ‖z_i − z_j‖")
+    axes[1].set_ylabel("relative to step distance 1")
+    for ax in axes:
+        ax.set_xlabel("step distance |i − j|")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    axes[1].legend()
+    fig.suptitle(f"Latent distance against step distance: {where} (mean over seeds)")
+    paths = _save(fig, out, f"probe_distance_{name}", pdf)
+    plt.close(fig)
+    return paths
+
+
+def _rocs(plt, g: pd.DataFrame, models: list[str], levels: list[float], out: Path,
+          name: str, where: str, pdf: bool) -> list[Path]:
+    """The anomaly score's ROC curve per model, one panel per corrupted level."""
+    from mmbench.report.figures import _save, colour
+    bad = [lv for lv in levels if lv > 0]
+    if not bad:
+        return []
+    fig, axes = plt.subplots(1, len(bad), figsize=(max(4.2, 3.4 * len(bad)), 3.5),
+                             squeeze=False)
+    for ax, lv in zip(axes[0], bad, strict=True):
+        for m in models:
+            gm = g[(g["model"] == m) & (g["level"] == lv)]
+            tprs = [t for t in (json.loads(x) for x in gm["roc_tpr"]) if t is not None]
+            if not tprs:
+                continue
+            auc = np.nanmean(gm["auroc"].to_numpy(float))
+            ax.plot(FPR_GRID, np.mean(tprs, axis=0), color=colour(m),
+                    label=f"{display(m)} (AUROC {auc:.2f})")
+        ax.plot([0, 1], [0, 1], ":", color="#888", lw=1)
+        ax.set_title(f"level {lv:g}")
+        ax.set_xlabel("false-positive rate")
+        ax.set_ylabel("true-positive rate")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    fig.suptitle(f"Corruption detection: anomaly score ROC (mean over seeds)\n{where}")
+    paths = _save(fig, out, f"probe_roc_{name}", pdf)
+    plt.close(fig)
     return paths
 
 

@@ -62,12 +62,16 @@ def evaluate(run: str | Path, corruption: str = "gaussian", *,
              levels: Sequence[float] = PAPER_LEVELS, episodes: int = 50, mods: int = 1,
              persist: int = 1, modality: str = "any", checkpoint: str = "best",
              eval_seed: int = 0, params: dict[str, Any] | None = None,
-             results: str | Path = "results", device: str | None = None) -> pd.DataFrame:
+             results: str | Path = "results", device: str | None = None,
+             adversary: str | None = None, budgets: Sequence[int] = ()) -> pd.DataFrame:
     """Evaluate a trained run under a corruption family (``"all"``: every family that can
     corrupt ``mods`` of its modalities) at each level, as ``mmbench evaluate`` does; the
     rows written to ``results`` (one Parquet file per cell), returned as one frame.
+    ``adversary`` (``random``, ``action``, ``critic``; docs/adversary.md): a budgeted
+    adversary at each of ``budgets`` instead of the levels, one cell per budget.
 
     >>> df = mmbench.evaluate(run, "failure", levels=[0, 0.5, 0.99], episodes=10)
+    >>> worst = mmbench.evaluate(run, "failure", adversary="critic", budgets=[5, 20])
     """
     from mmbench.corruptions.registry import families_for
     from mmbench.evaluate import Cell, Evaluator
@@ -77,8 +81,12 @@ def evaluate(run: str | Path, corruption: str = "gaussian", *,
         fams = list(families_for(ev.meta["modalities"], mods,
                                  None if modality == "any" else modality))
     over = {f: params for f in fams} if params else None
-    cells = [Cell(f, mods, tuple(float(x) for x in levels), episodes, persist, modality, over)
-             for f in fams]
+    if adversary is None and budgets:
+        raise ValueError(f"budgets {list(budgets)} without an adversary")
+    if adversary is not None and not budgets:
+        raise ValueError(f"adversary '{adversary}' needs budgets (corrupted steps per episode)")
+    cells = [Cell(f, mods, tuple(float(x) for x in levels), episodes, persist, modality, over,
+                  adversary, b) for f in fams for b in (list(budgets) or [None])]
     for cell in cells:  # every cell checked before the first episode
         ev.check(cell)
     return pd.concat([ev.evaluate(cell) for cell in cells], ignore_index=True)

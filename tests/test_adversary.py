@@ -350,3 +350,12 @@ def test_the_report_has_the_worst_case_and_the_fingerprint_in_every_format(tmp_p
     assert 'id="adversaries"' in page and "data:image/png;base64" in page
     schedule = pd.DataFrame([result_row(modality="any")])
     assert "Budgeted adversaries" not in render(schedule, "markdown")
+
+
+def test_the_python_api_evaluates_against_an_adversary(tiny_run, tmp_path):
+    from mmbench import api
+    df = api.evaluate(tiny_run, "failure", episodes=1, adversary="random", budgets=[2, 4],
+                      results=tmp_path)
+    assert sorted(df["budget"]) == [2, 4] and set(df["adversary"]) == {"random"}
+    with pytest.raises(ValueError, match="without an adversary"):
+        api.evaluate(tiny_run, "failure", budgets=[2], results=tmp_path)

@@ -621,14 +621,15 @@ def report(
     standalone: Annotated[bool, typer.Option(
         help="LaTeX: a whole document that compiles")] = False,
     runs: Annotated[Path | None, typer.Option(
-        help="folder searched for run folders (log.csv): learning curves")] = None,
+        help="folder searched for run folders (log.csv): learning curves, the cost table "
+             "and the return-against-cost figure (a bundle carries its runs' costs)")] = None,
     published_selection: Annotated[str, typer.Option(
         help="top3: ours and the paper's each as their best 3 seeds (as the authors' "
              "make_tables.py kept) | all: every seed of ours, the paper's as 5-seed means")]
         = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
-    from mmbench.bundle import is_bundle, load_sources
+    from mmbench.bundle import cost_runs, is_bundle, load_sources
     from mmbench.report import check_options, render
     from mmbench.report.probe import load_probe, probe_figures, probe_only, with_probe
 
@@ -659,7 +660,8 @@ def report(
                 text = with_probe(render(df, format, compare_with=compare,
                                          standalone=standalone,
                                          selection=published_selection, runs=runs,
-                                         source=source, figures_dir=fig_dir),
+                                         source=source, figures_dir=fig_dir,
+                                         cost_runs=cost_runs(sources)),
                                   probe, format, fig_dir)
             paths = _write_report(text, df, out, figures, runs, format)
             if probe is not None and figures is not None and format != "html":

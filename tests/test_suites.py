@@ -139,6 +139,10 @@ def test_tiny_suite_runs_skips_what_is_done_and_redoes_a_changed_cell(tmp_path):
     text = report.read_text()
     assert "ConCat" in text and "MetricMM" in text and "hallucination" in text
     assert report.with_suffix(".tex").exists() and list(report.with_suffix("").glob("*.png"))
+    # what each model cost, from the suite's own run folders: a table and a figure
+    assert "## Cost" in text and "Training hours" in text
+    assert "Cost." in report.with_suffix(".tex").read_text()
+    assert (report.with_suffix("") / "cost_pendulum-av.png").exists()
     cells = sorted((tmp_path / "results").glob("*.parquet"))
     assert len(cells) == 2 * 7  # two runs x every family that applies to pendulum-av
     status = CliRunner().invoke(app, ["status", str(p)]).output

@@ -72,6 +72,7 @@ def plan_suite(suite: Suite) -> Plan:
                             cells.setdefault(u.name, u)
     return Plan(suite, train, list(cells.values()), _plan_probes(suite, train, results))
 
+
 def _plan_probes(suite: Suite, train: list[TrainUnit], results: Path) -> list[ProbeUnit]:
     """Every probe cell of the suite's ``[[probe]]`` blocks, each once."""
     from mmbench.corruptions.registry import families_for
@@ -102,7 +103,6 @@ def _stages(plan: Plan) -> tuple[tuple[str, str], ...]:
     """The stages ``status`` and ``--dry-run`` show: the probe's only where it has cells."""
     stages = (("train", "training runs"), ("eval", "evaluation cells"))
     return stages + ((("probe", "probe cells"),) if plan.probes else ())
-
 
 
 # -- accounting ----------------------------------------------------------------------------
@@ -296,9 +296,10 @@ def write_report(plan: Plan, console) -> Path:
                 remove_dead_temporaries(report.with_suffix(""))
                 tmp = temp_dir(report.parent, "report")
                 try:
-                    (tmp / "r.md").write_text(render(df, "markdown"))
-                    (tmp / "r.tex").write_text(render(df, "latex"))
-                    figures(df, tmp / "fig", runs=plan.suite.out.absolute())  # + learning curves
+                    runs = plan.suite.out.absolute()  # the cost table and learning curves
+                    (tmp / "r.md").write_text(render(df, "markdown", runs=runs))
+                    (tmp / "r.tex").write_text(render(df, "latex", runs=runs))
+                    figures(df, tmp / "fig", runs=runs)  # + learning curves, cost figure
                     _add_probe(plan, tmp)  # the [[probe]] cells done: their section
                     _replace_into(tmp / "fig", report.with_suffix(""))
                     os.replace(tmp / "r.tex", report.with_suffix(".tex"))

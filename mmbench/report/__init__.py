@@ -105,7 +105,8 @@ def _markdown(r: Report, h: dict[str, str], cost: pd.DataFrame) -> str:
         parts.append(cost_markdown(cost))
     if r.adversarial is not None and not r.adversarial.empty:
         parts.append(adv_report.markdown(r.adversarial))
-    parts.append(claims_markdown(r.claims))
+    if r.tables or r.adversarial is None or r.adversarial.empty:  # adversaries alone: none
+        parts.append(claims_markdown(r.claims))
     return "\n".join(parts)
 
 
@@ -141,7 +142,8 @@ def _latex(r: Report, standalone: bool, h: dict[str, str], cost: pd.DataFrame) -
         parts.append(cost_latex(cost))
     if r.adversarial is not None and not r.adversarial.empty:
         parts.append(adv_report.latex(r.adversarial))
-    parts.append(claims_latex(r.claims))
+    if r.tables or r.adversarial is None or r.adversarial.empty:  # adversaries alone: none
+        parts.append(claims_latex(r.claims))
     text = "\n".join(parts)
     return PREAMBLE + text + "\\end{document}\n" if standalone else text
 

@@ -162,16 +162,16 @@ def latex(adv: pd.DataFrame) -> str:
     if adv.empty:
         return ""
     from mmbench.report.tables import tex
-    parts = ["\\section*{Budgeted adversaries}\n" + tex(NOTE) + "\n"]
+    parts = ["\\section*{Budgeted adversaries}\n" + tex(NOTE.replace("`", "")) + "\n"]
     for title, head, body in _tables(adv):
         cols = "l" + "c" * (len(head) - 1)
-        lines = ["\\begin{table}[ht]\\centering\\small", f"\\caption*{{{tex(title)}}}",
+        lines = ["\\begin{table}[ht]\\centering\\small", f"\\caption{{{tex(title)}}}",
                  f"\\begin{{tabular}}{{{cols}}}", "\\toprule",
                  " & ".join(tex(h) for h in head) + " \\\\", "\\midrule"]
         lines += [" & ".join(tex(c) for c in r) + " \\\\" for r in body]
         lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
         parts.append("\n".join(lines) + "\n")
-    parts.append(tex(FP_NOTE) + "\n")
+    parts.append(tex(FP_NOTE.replace("`", "")) + "\n")
     return "\n".join(parts)
 
 

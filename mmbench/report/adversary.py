@@ -202,7 +202,8 @@ def fingerprint_figures(adv: pd.DataFrame, out_dir: Path, pdf: bool = True) -> l
     stacked bar per adversary of the share of its spent budget on each modality."""
     if adv.empty:
         return []
-    from mmbench.report.figures import _plt, _save
+    from mmbench.report.plot import pyplot as _plt
+    from mmbench.report.plot import save as _save
     plt = _plt()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mmbench.report.adversary import fingerprint_figures, split
 from mmbench.report.load import Run, find_runs
 from mmbench.report.names import (
-    BASELINE_ORDER,
     MUJOCO_ORDER,
     OURS_ORDER,
     display,
@@ -30,27 +30,10 @@ from mmbench.report.names import (
     order_models,
     task_display,
 )
+from mmbench.report.plot import colour
+from mmbench.report.plot import pyplot as _plt
+from mmbench.report.plot import save as _save
 from mmbench.report.tables import Table, build_tables
-
-_PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-            "#bcbd22", "#17becf", "#d62728"]
-
-
-def colour(model: str) -> str:
-    known = BASELINE_ORDER + OURS_ORDER
-    if model == "metricmm":
-        return "#d62728"  # ours: red in every figure
-    i = known.index(model) if model in known else len(known) + sum(map(ord, model))
-    return _PALETTE[i % (len(_PALETTE) - 1)]
-
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    plt.rcParams.update({"font.size": 8, "axes.titlesize": 8, "legend.fontsize": 7,
-                         "pdf.fonttype": 42, "svg.fonttype": "none"})
-    return plt
 
 
 def _curve(ax, t: Table, models: list[str] | None = None, style: str = "-",
@@ -67,18 +50,6 @@ def _curve(ax, t: Table, models: list[str] | None = None, style: str = "-",
         ax.fill_between(x[ok], (mu - sd)[ok], (mu + sd)[ok], color=colour(m), alpha=0.15,
                         lw=0)
     ax.grid(alpha=0.3)
-
-
-def _save(fig, out: Path, name: str, pdf: bool, rect: tuple | None = None, dpi: int = 130
-          ) -> list[Path]:
-    """PNG, and PDF unless ``pdf`` is off (the HTML page embeds only the PNGs)."""
-    fig.tight_layout(rect=rect) if rect else fig.tight_layout()
-    paths = [out / f"{name}.png"] + ([out / f"{name}.pdf"] if pdf else [])
-    from mmbench.io import atomic_write  # a temporary name, renamed: never half a figure
-    atomic_write(paths[0], lambda p: fig.savefig(p, dpi=dpi, format="png"))
-    if pdf:
-        atomic_write(paths[1], lambda p: fig.savefig(p, format="pdf"))
-    return paths
 
 
 def _legend(fig, axes) -> None:
@@ -309,9 +280,10 @@ def figures(df: pd.DataFrame, out_dir: Path, runs: Path | list[Run] | None = Non
     """Every figure the results (and run folders) allow, PNG and PDF, into ``out_dir``.
 
     ``runs``: a folder searched for run folders (their ``log.csv``), restricted to the runs
-    the results came from, or a list of already-found runs. ``pdf=False``: PNG only.
+    the results came from, or a list of already-found runs. ``cost_runs``: more runs that
+    carry only a cost record (a bundle's configs), for the cost figure. An adversary's rows
+    give the reliance fingerprint. ``pdf=False``: PNG only.
     """
-    from mmbench.report.adversary import fingerprint_figures, split
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     df, adv = split(df)  # an adversary's rows: the reliance fingerprint only

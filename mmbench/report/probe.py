@@ -168,7 +168,7 @@ def _gap_curve(g: pd.DataFrame) -> np.ndarray:
 def probe_figures(df: pd.DataFrame, out: Path, pdf: bool = True) -> list[Path]:
     """Every probe figure the rows allow, PNG (and PDF) into ``out``: per (task, family,
     mods, modality), latent against step distance, the ROC curves and the trajectories."""
-    from mmbench.report.figures import _plt
+    from mmbench.report.plot import pyplot as _plt
     plt = _plt()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -191,7 +191,8 @@ def _distances(plt, g: pd.DataFrame, models: list[str], levels: list[float], out
                name: str, where: str, pdf: bool) -> list[Path]:
     """Mean latent distance at each step distance, raw and relative to distance 1, clean
     (the lowest level) and corrupted (the highest), against the identity a metric gives."""
-    from mmbench.report.figures import _save, colour
+    from mmbench.report.plot import colour
+    from mmbench.report.plot import save as _save
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.0))
     for m in models:
         for lv, style in ((levels[0], "-"), (levels[-1], "--")):
@@ -220,7 +221,8 @@ def _distances(plt, g: pd.DataFrame, models: list[str], levels: list[float], out
 def _rocs(plt, g: pd.DataFrame, models: list[str], levels: list[float], out: Path,
           name: str, where: str, pdf: bool) -> list[Path]:
     """The anomaly score's ROC curve per model, one panel per corrupted level."""
-    from mmbench.report.figures import _save, colour
+    from mmbench.report.plot import colour
+    from mmbench.report.plot import save as _save
     bad = [lv for lv in levels if lv > 0]
     if not bad:
         return []
@@ -251,7 +253,7 @@ def _trajectories(plt, g: pd.DataFrame, models: list[str], levels: list[float], 
                   name: str, where: str, pdf: bool) -> list[Path]:
     """Episode 0 of the lowest seed per model on the PCA plane of its clean features,
     clean (the lowest level) beside corrupted (the highest)."""
-    from mmbench.report.figures import _save
+    from mmbench.report.plot import save as _save
     shown = [levels[0]] + ([levels[-1]] if len(levels) > 1 else [])
     fig, axes = plt.subplots(len(models), len(shown), figsize=(3.3 * len(shown),
                              2.9 * len(models)), squeeze=False)

@@ -296,6 +296,42 @@ def _scores(agent: Any, adv: Adversary, envs: list[CorruptionWrapper], live: lis
     return sc.float().cpu().numpy(), cand_obs
 
 
+def _step_envs(active: list[CorruptionWrapper], actions: np.ndarray, done: np.ndarray,
+               eps: list[_Episode], obs_list: list[dict[str, np.ndarray]]
+               ) -> tuple[list[Any], list[dict[str, Any]], list[int]]:
+    """Every live env steps once with its action: the clean observations, their infos and
+    the envs whose new observation will be acted on (the episode's last is never)."""
+    clean: list[Any] = list(obs_list)
+    infos: list[dict[str, Any]] = [{} for _ in active]
+    live = []
+    for j, e in enumerate(active):
+        if done[j]:
+            continue
+        o, r, term, trunc, info = e.step(actions[j])
+        clean[j], infos[j] = o, info
+        eps[j].ret += float(r)
+        eps[j].length += 1
+        done[j] = term or trunc
+        if not done[j]:  # the last observation is never acted on: never spent on
+            live.append(j)
+    return clean, infos, live
+
+
+def _spend(ep: _Episode, env: CorruptionWrapper, clean: dict[str, np.ndarray],
+           info: dict[str, Any], keys: tuple[str, ...], c: int,
+           scored: dict[str, np.ndarray] | None, eval_seed: int) -> dict[str, np.ndarray]:
+    """Candidate set ``c`` spent on at this step: the corrupted observation (the one
+    scored, else made now with the candidate's own noise), counted for the rows and the
+    canary."""
+    o = scored if scored is not None else env.apply(
+        clean, info, list(keys), candidate_rng(eval_seed, ep.index, ep.length, c))
+    for k in keys:
+        ep.steps.setdefault(k, []).append(ep.length)
+    for k in differed_keys(o, info):
+        ep.differed[k] = ep.differed.get(k, 0) + 1
+    return o
+
+
 def _run_batch(agent: Any, active: list[CorruptionWrapper], ids: list[int], eval_seed: int,
                adv: Adversary, budget: int, mods: int) -> list[dict[str, Any]]:
     e0 = active[0]
@@ -316,19 +352,7 @@ def _run_batch(agent: Any, active: list[CorruptionWrapper], ids: list[int], eval
         _, act_t, state = _forward(agent, obs_list, prev_a, state)
         actions = act_t.cpu().numpy()
         prev_a = act_t
-        clean: list[Any] = list(obs_list)
-        infos: list[dict[str, Any]] = [{} for _ in ids]
-        live = []
-        for j, e in enumerate(active):
-            if done[j]:
-                continue
-            o, r, term, trunc, info = e.step(actions[j])
-            clean[j], infos[j] = o, info
-            eps[j].ret += float(r)
-            eps[j].length += 1
-            done[j] = term or trunc
-            if not done[j]:  # the last observation is never acted on: never spent on
-                live.append(j)
+        clean, infos, live = _step_envs(active, actions, done, eps, obs_list)
         scores, cand_obs = None, None
         ask = [j for j in live if eps[j].plan.spent < eps[j].plan.budget]
         if adv.scored and ask:
@@ -337,20 +361,10 @@ def _run_batch(agent: Any, active: list[CorruptionWrapper], ids: list[int], eval
         for j in live:
             obs_list[j] = clean[j]
         for n, j in enumerate(ask):
-            ep = eps[j]
-            c = ep.plan.choose(ep.length, None if scores is None else scores[n])
-            if c is None:
-                continue
-            if cand_obs is not None:
-                o = cand_obs[n][c]
-            else:
-                o = active[j].apply(clean[j], infos[j], list(sets[c]),
-                                    candidate_rng(eval_seed, ep.index, ep.length, c))
-            for k in sets[c]:
-                ep.steps.setdefault(k, []).append(ep.length)
-            for k in differed_keys(o, infos[j]):
-                ep.differed[k] = ep.differed.get(k, 0) + 1
-            obs_list[j] = o
+            c = eps[j].plan.choose(eps[j].length, None if scores is None else scores[n])
+            if c is not None:
+                obs_list[j] = _spend(eps[j], active[j], clean[j], infos[j], sets[c], c,
+                                     None if cand_obs is None else cand_obs[n][c], eval_seed)
     kinds = e0.kinds
     return [{"episode": ep.index, "return": ep.ret, "length": ep.length,
              "corrupted": {k: len(ep.steps.get(k, [])) for k in kinds},

@@ -372,7 +372,6 @@ def evaluate(
 ) -> None:
     """Evaluate trained runs under a corruption family at each level, or against a
     budgeted adversary at each budget."""
-    from mmbench.evaluate import canary_warnings, summary
     from mmbench.io import check_output
 
     lv = _levels(levels)
@@ -392,9 +391,17 @@ def evaluate(
         except BaseException:
             _remove_if_empty(created)  # a folder this call made and could not fill
             raise
+    _print_cells(frames, mods, modality, adversary if budgets else None)
+    console.print(f"results in {results}/")
+
+
+def _print_cells(frames: list[Any], mods: int, modality: str, adversary: str | None) -> None:
+    """Each cell's line: the robustness curve, or an adversary's mean return at its
+    budget; and the canary's warnings on stderr."""
+    from mmbench.evaluate import canary_warnings, summary
     on = "" if modality == "any" else f", on {modality} only"
     for r, f, df in frames:
-        if budgets:  # one cell per budget
+        if adversary is not None:  # one cell per budget
             b, mean = int(df["budget"].iloc[0]), float(df["return"].mean())
             console.print(f"{r.name} {f} (mods {mods}{on}), {adversary} adversary at budget "
                           f"{b}: {mean:.1f}", highlight=False)
@@ -404,7 +411,6 @@ def evaluate(
             console.print(f"{r.name} {f} (mods {mods}{on}): {curve}", highlight=False)
         for line in canary_warnings(df):
             typer.echo(f"warning: {line}", err=True)
-    console.print(f"results in {results}/")
 
 
 def _adversary_options(ctx: Any, adversary: str | None, budget: str | None,
@@ -629,9 +635,8 @@ def report(
         = "top3",
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
-    from mmbench.bundle import cost_runs, is_bundle, load_sources
-    from mmbench.report import check_options, render
-    from mmbench.report.probe import load_probe, probe_figures, probe_only, with_probe
+    from mmbench.report import check_options
+    from mmbench.report.probe import probe_figures
 
     sources = results or [Path("results")]
     with _Guard():  # everything is checked and made before anything is written
@@ -639,30 +644,14 @@ def report(
         if runs is not None and not runs.is_dir():
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         _check_report_outputs(out, figures)
-        probe = load_probe(sources)  # mmbench probe's cells, beside the results
-        try:
-            df = load_sources(sources)
-        except FileNotFoundError:
-            if probe is None:
-                raise
-            df = None  # probe cells only
-        # films are looked for beside one results folder, never beside a bundle
-        source = (str(sources[0]) if len(sources) == 1 and not is_bundle(sources[0])
-                  else ", ".join(map(str, sources)) + " (side by side)" * (len(sources) > 1))
+        df, probe, source = _report_sources(sources)
         # the folders this call makes, removed again (with what it put in them) on failure
         made = (_created_folders(out.parent) if out is not None else []) + (
             _created_folders(figures) if figures is not None else [])
         try:
             fig_dir = figures if format == "html" else None
-            if df is None:
-                text = probe_only(probe, format, source, standalone, fig_dir)
-            else:
-                text = with_probe(render(df, format, compare_with=compare,
-                                         standalone=standalone,
-                                         selection=published_selection, runs=runs,
-                                         source=source, figures_dir=fig_dir,
-                                         cost_runs=cost_runs(sources)),
-                                  probe, format, fig_dir)
+            text = _report_text(df, probe, sources, source, format, compare, standalone,
+                                published_selection, runs, fig_dir)
             paths = _write_report(text, df, out, figures, runs, format)
             if probe is not None and figures is not None and format != "html":
                 paths += probe_figures(probe, figures)
@@ -675,6 +664,40 @@ def report(
         console.print(f"report: {out}")
     for p in paths:
         console.print(f"figure: {p}", highlight=False)
+
+
+def _report_sources(sources: list[Path]) -> tuple[Any, Any, str]:
+    """The result rows (None where there are probe cells only), the probe's cells beside
+    them, and how the report's header names where they came from."""
+    from mmbench.bundle import is_bundle, load_sources
+    from mmbench.report.probe import load_probe
+    probe = load_probe(sources)  # mmbench probe's cells, beside the results
+    try:
+        df = load_sources(sources)
+    except FileNotFoundError:
+        if probe is None:
+            raise
+        df = None  # probe cells only
+    # films are looked for beside one results folder, never beside a bundle
+    source = (str(sources[0]) if len(sources) == 1 and not is_bundle(sources[0])
+              else ", ".join(map(str, sources)) + " (side by side)" * (len(sources) > 1))
+    return df, probe, source
+
+
+def _report_text(df: Any, probe: Any, sources: list[Path], source: str, format: str,
+                 compare: str | None, standalone: bool, selection: str, runs: Path | None,
+                 fig_dir: Path | None) -> str:
+    """The whole report in ``format``: the results' (with the runs' costs, a bundle's
+    included) and the probe's section, or the probe's alone."""
+    from mmbench.bundle import cost_runs
+    from mmbench.report import render
+    from mmbench.report.probe import probe_only, with_probe
+    if df is None:
+        return probe_only(probe, format, source, standalone, fig_dir)
+    return with_probe(render(df, format, compare_with=compare, standalone=standalone,
+                             selection=selection, runs=runs, source=source,
+                             figures_dir=fig_dir, cost_runs=cost_runs(sources)),
+                      probe, format, fig_dir)
 
 
 def _check_report_outputs(out: Path | None, figures: Path | None) -> None:

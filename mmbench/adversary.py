@@ -56,10 +56,16 @@ import numpy as np
 import torch
 
 from mmbench.agent import episode_seed, obs_to_torch
+from mmbench.corruptions.families import gaussian_sigma
 from mmbench.corruptions.schedule import CorruptionWrapper, differed_keys
 from mmbench.registry import Registry
 
 ADV_TAG = 0xAD5E  # separates the adversaries' streams from the schedule's and the bank's
+#: the gradient attack's steps, and its step size as a fraction of its radius (Madry et
+#: al.'s 2.5 / steps: the radius can be crossed from the start, and back)
+PGD_STEPS, PGD_STEP_SIZE = 5, 2.5 / 5
+#: the kinds the gradient attack perturbs; a points modality gets the family's own draw
+PGD_KINDS = frozenset({"rgb", "depth", "vector"})
 #: the ``adversary`` value of result rows of the random schedule (no adversary)
 NONE = "none"
 
@@ -163,8 +169,8 @@ class _ThresholdPlan(Plan):
 class ScoredAdversary(Adversary):
     scored = True
 
-    def __init__(self, score: str, white_box: bool):
-        self.score, self.white_box = score, white_box
+    def __init__(self, score: str, white_box: bool, families: frozenset[str] | None = None):
+        self.score, self.white_box, self.families = score, white_box, families
 
     def plan(self, budget, horizon, n_sets, seed, episode):
         return _ThresholdPlan(budget, horizon, n_sets)
@@ -177,6 +183,18 @@ ADVERSARIES.register("action", ScoredAdversary("action", False), "black box: the
                      "modality where the policy's action moves most under the corruption")
 ADVERSARIES.register("critic", ScoredAdversary("critic", True), "white box: the steps and "
                      "modality where the agent's own critic drops most under the corruption")
+ADVERSARIES.register("pgd", ScoredAdversary("pgd", True, frozenset({"gaussian"})),
+                     "white box, gaussian only: each candidate's noise replaced by a "
+                     f"{PGD_STEPS}-step projected gradient descent on the agent's critic within "
+                     "+-sigma per element, then spent as the critic adversary spends")
+
+
+def check_family(adversary: str, family: str) -> None:
+    """Refuse an adversary on a family it cannot attack: one line naming the valid ones."""
+    fams = getattr(ADVERSARIES.get(adversary), "families", None)
+    if fams is not None and family not in fams:
+        raise ValueError(f"adversary '{adversary}' attacks {', '.join(sorted(fams))} only "
+                         f"(a continuous parameter to descend on), not '{family}'")
 
 
 def check_budgets(budgets: list[int]) -> list[int]:
@@ -272,6 +290,8 @@ def _scores(agent: Any, adv: Adversary, envs: list[CorruptionWrapper], live: lis
                                candidate_rng(eval_seed, episodes[j].index,
                                              episodes[j].length, c))
                  for c, s in enumerate(sets)] for j in live]
+    if adv.score == "pgd":  # the family's draws are where the descent starts
+        cand_obs = pgd(agent, envs, live, clean, infos, sets, cand_obs, prev_a, state, batch)
     n = len(sets)
     rows = live + [j for j in live for _ in range(n)]
     idx = torch.as_tensor(rows, device=agent.device)
@@ -284,16 +304,89 @@ def _scores(agent: Any, adv: Adversary, envs: list[CorruptionWrapper], live: lis
         if adv.score == "action":
             sc = (ac - a0[:, None]).norm(dim=-1)
         else:
-            if agent.encoders_in_critic:
-                x = feats[:m].float()
-            else:
-                x = torch.as_tensor(np.stack([np.asarray(infos[j]["state"], np.float32)
-                                              for j in live]), device=agent.device)
+            x = _critic_input(agent, feats[:m], infos, live)
             q0 = torch.min(*agent.critic(x, a0))
             xr = x[:, None].expand(m, n, x.shape[-1]).reshape(m * n, -1)
             qc = torch.min(*agent.critic(xr, ac.reshape(m * n, -1))).reshape(m, n)
             sc = q0[:, None] - qc
     return sc.float().cpu().numpy(), cand_obs
+
+
+def _critic_input(agent: Any, clean_feats: torch.Tensor, infos: list[dict[str, Any]],
+                  live: list[int]) -> torch.Tensor:
+    """What the critic judges an action in: the true state where it was trained on it,
+    else the fused features of the clean observation."""
+    if agent.encoders_in_critic:
+        return clean_feats.detach().float()
+    return torch.as_tensor(np.stack([np.asarray(infos[j]["state"], np.float32)
+                                     for j in live]), device=agent.device)
+
+
+def pgd(agent: Any, envs: list[CorruptionWrapper], live: list[int],
+        clean: list[dict[str, np.ndarray]], infos: list[dict[str, Any]],
+        sets: list[tuple[str, ...]], start: list[list[dict[str, np.ndarray]]],
+        prev_a: torch.Tensor | None, state: Any, batch: int
+        ) -> list[list[dict[str, np.ndarray]]]:
+    """Each (live env, candidate set)'s observation after ``PGD_STEPS`` of projected
+    gradient descent on ``min(Q1, Q2)(s, pi(o + delta))``, from the family's own draw
+    (``start``), with every element of ``delta`` within +-sigma of the gaussian family on
+    that modality (so its RMS never exceeds the random noise's) and ``o + delta`` within
+    the modality's range; the model steps through ``FusionModel.step`` on a copy of its
+    recurrent state. Cast back as the family casts (uint8 images rounded)."""
+    dev, m, n = agent.device, len(live), len(sets)
+    rows = [j for j in live for _ in range(n)]
+    idx = torch.as_tensor(rows, device=dev)
+    keys = list(clean[live[0]])
+    x0 = {k: torch.from_numpy(np.stack([clean[j][k] for j in rows])).to(dev).float()
+          for k in keys}
+    pa = None if prev_a is None else prev_a.index_select(0, idx)
+    st = _rows(state, idx, batch)
+    with torch.no_grad():
+        # copies: an encoder scales its float input in place
+        feats, _ = agent.model.act({k: v.clone() for k, v in x0.items()}, pa, st,
+                                   evaluate=True)
+    x_crit = _critic_input(agent, feats, infos, rows)
+    e0 = envs[live[0]]
+    attacked = [k for k in keys if e0.kinds[k] in PGD_KINDS and any(k in s for s in sets)]
+    box: dict[str, tuple[torch.Tensor, ...]] = {}
+    delta: dict[str, torch.Tensor] = {}
+    for k in attacked:
+        ctx = e0.context(k, infos[live[0]])
+        eps = torch.as_tensor(np.asarray(gaussian_sigma(e0.params, ctx), np.float32), device=dev)
+        low = torch.as_tensor(np.asarray(ctx.low, np.float32), device=dev)
+        high = torch.as_tensor(np.asarray(ctx.high, np.float32), device=dev)
+        on = torch.tensor([k in sets[c] for _ in live for c in range(n)], device=dev)
+        on = on.reshape(-1, *([1] * (x0[k].dim() - 1))).float()
+        s0 = torch.from_numpy(np.stack([start[a][c][k] for a in range(m) for c in range(n)]))
+        d = torch.maximum(torch.minimum(s0.to(dev).float() - x0[k], eps), -eps) * on
+        box[k], delta[k] = (eps, low, high, on), d.requires_grad_(True)
+    for _ in range(PGD_STEPS if delta else 0):
+        with torch.enable_grad():
+            obs = {k: x0[k] + delta[k] if k in delta else x0[k] for k in keys}
+            f, _ = agent.model.step(obs, pa, st, evaluate=True)
+            q = torch.min(*agent.critic(x_crit, agent.actor.deterministic(f))).sum()
+            if not q.requires_grad:
+                raise ValueError(f"adversary 'pgd': model '{type(agent.model).__name__}' "
+                                 "computes its features without autograd (its `step`)")
+            grads = torch.autograd.grad(q, [delta[k] for k in attacked])
+        with torch.no_grad():
+            for k, g in zip(attacked, grads, strict=True):
+                eps, low, high, on = box[k]
+                d = delta[k] - PGD_STEP_SIZE * eps * g.sign() * on
+                d = torch.maximum(torch.minimum(d, eps), -eps)
+                delta[k] = (torch.minimum(torch.maximum(x0[k] + d, low), high)
+                            - x0[k]).requires_grad_(True)
+    out = [[dict(start[a][c]) for c in range(n)] for a in range(m)]
+    for k in attacked:
+        x = (x0[k] + delta[k].detach()).cpu().numpy()
+        dtype = clean[live[0]][k].dtype
+        if np.issubdtype(dtype, np.integer):
+            x = np.rint(x)
+        for a in range(m):
+            for c in range(n):
+                if k in sets[c]:
+                    out[a][c][k] = x[a * n + c].astype(dtype)
+    return out
 
 
 def _step_envs(active: list[CorruptionWrapper], actions: np.ndarray, done: np.ndarray,
@@ -372,5 +465,6 @@ def _run_batch(agent: Any, active: list[CorruptionWrapper], ids: list[int], eval
              "adversary_steps": {k: ep.steps.get(k, []) for k in kinds}} for ep in eps]
 
 
-__all__ = ["ADVERSARIES", "NONE", "Adversary", "Plan", "candidate_rng", "candidate_sets",
-           "check_budgets", "horizon", "parse_budgets", "run_adversary"]
+__all__ = ["ADVERSARIES", "NONE", "PGD_STEPS", "Adversary", "Plan", "candidate_rng",
+           "candidate_sets", "check_budgets", "check_family", "horizon", "parse_budgets",
+           "pgd", "run_adversary"]

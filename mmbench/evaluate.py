@@ -19,7 +19,7 @@ import pandas as pd
 
 from mmbench import results as schema
 from mmbench import store
-from mmbench.adversary import ADVERSARIES, NONE, check_budgets, run_adversary
+from mmbench.adversary import ADVERSARIES, NONE, check_budgets, check_family, run_adversary
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
@@ -238,7 +238,7 @@ class Evaluator:
         check_request(self.meta, cell.corruption, cell.mods, [float(x) for x in cell.levels],
                       cell.persist, self.checkpoint, cell.target)
         if cell.adversarial:
-            check_adversary(cell.adversary, cell.budget, cell.persist)
+            check_adversary(cell.adversary, cell.budget, cell.persist, cell.corruption)
         elif cell.budget is not None:
             raise ValueError(f"budget {cell.budget} without an adversary; valid adversaries: "
                              f"{', '.join(ADVERSARIES.names())}")
@@ -424,9 +424,12 @@ class Evaluator:
         return df
 
 
-def check_adversary(adversary: str | None, budget: int | None, persist: int = 1) -> None:
+def check_adversary(adversary: str | None, budget: int | None, persist: int = 1,
+                    family: str | None = None) -> None:
     """Refuse a bad adversary request before any work: one line naming the valid choices."""
     ADVERSARIES.entry(str(adversary))  # unknown: UnknownName, listing the known ones
+    if family is not None:
+        check_family(str(adversary), family)
     if budget is None:
         raise ValueError(f"adversary '{adversary}' needs a budget (corrupted steps per "
                          "episode, e.g. --budget 5,20,50)")

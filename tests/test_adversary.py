@@ -86,7 +86,7 @@ def test_bad_budgets_and_names_are_refused_naming_the_value():
         parse_budgets("5,x")
     with pytest.raises(ValueError, match="twice"):
         parse_budgets("5,5")
-    with pytest.raises(UnknownName, match="valid choices: action, critic, random"):
+    with pytest.raises(UnknownName, match="valid choices: action, critic, pgd, random"):
         ADVERSARIES.get("worst")
 
 
@@ -304,6 +304,10 @@ def test_a_suite_runs_adversary_cells_and_resumes_them(tmp_path):
     ('[evaluate]\nadversary = "action"\nbudgets = [-1]', "budgets: -1"),
     ('[evaluate]\nadversary = "action"\nbudgets = [5]\nlevels = [0.1]', "not levels"),
     ('[evaluate]\nadversary = "action"\nbudgets = [5]\npersist = [2]', "persist"),
+    ('[evaluate]\nadversary = "pgd"\nbudgets = [5]\ncorruptions = ["failure"]',
+     "attacks gaussian only"),
+    ('[evaluate]\nadversary = ["critic", "pgd"]\nbudgets = [5]\ncorruptions = "all"',
+     "attacks gaussian only"),
 ])
 def test_bad_adversary_blocks_are_one_line_suite_errors(tmp_path, block, says):
     from mmbench.suite import SuiteError, load_suite
@@ -359,3 +363,90 @@ def test_the_python_api_evaluates_against_an_adversary(tiny_run, tmp_path):
     assert sorted(df["budget"]) == [2, 4] and set(df["adversary"]) == {"random"}
     with pytest.raises(ValueError, match="without an adversary"):
         api.evaluate(tiny_run, "failure", budgets=[2], results=tmp_path)
+
+
+# -- the gradient attack (white box, gaussian) ---------------------------------------------
+
+def _pgd_setup(critic_input: str = "state"):
+    """A tiny untrained MetricMM on a short pendulum, 3 envs one step into their episodes,
+    with every candidate set's random gaussian draw (where the descent starts)."""
+    from mmbench.adversary import candidate_rng, candidate_sets
+    cfg = resolve({"task": {"name": "pendulum-av", "params": {"image_size": 24,
+                                                              "max_steps": 12}},
+                   "model": {"name": "metricmm"}, "sac": {"critic_input": critic_input},
+                   "train": {"device": "cpu"}})
+    torch.manual_seed(0)
+    envs = [CorruptionWrapper(make_env(cfg.task, False), "gaussian", 0.0, 1) for _ in range(3)]
+    agent = build_agent(cfg, envs[0], torch.device("cpu"), train=False)
+    clean, infos = [], []
+    for i, e in enumerate(envs):
+        e.reset(seed=i, options={"episode": i})
+        o, *_, info = e.step(np.zeros(1, np.float32))
+        clean.append(o)
+        infos.append(info)
+    sets = candidate_sets(envs[0].schedule.candidates, 1)
+    start = [[envs[j].apply(clean[j], infos[j], list(s), candidate_rng(0, j, 1, c))
+              for c, s in enumerate(sets)] for j in range(3)]
+    return agent, envs, clean, infos, sets, start
+
+
+def _q(agent, infos, cands):
+    from mmbench.agent import obs_to_torch
+    obs = {k: np.stack([o[k] for o in cands]) for k in cands[0]}
+    with torch.no_grad():
+        f, _ = agent.model.act(obs_to_torch(obs, agent.device), None, None, evaluate=True)
+        x = torch.as_tensor(np.stack([i["state"] for i in infos]))
+        return torch.min(*agent.critic(x, agent.actor.deterministic(f))).numpy()
+
+
+def test_the_gradient_attack_stays_within_the_familys_scale_and_its_modality():
+    from mmbench.adversary import pgd
+    from mmbench.corruptions.families import gaussian_sigma
+    agent, envs, clean, infos, sets, start = _pgd_setup()
+    out = pgd(agent, envs, [0, 1, 2], clean, infos, sets, start, None, None, 3)
+    for j in range(3):
+        for c, keys in enumerate(sets):
+            for k, x in out[j][c].items():
+                assert x.dtype == clean[j][k].dtype and x.shape == clean[j][k].shape
+                if k not in keys:  # the other modality: as the family's draw left it (clean)
+                    np.testing.assert_array_equal(x, clean[j][k])
+                    continue
+                ctx = envs[j].context(k, infos[j])
+                sigma = np.asarray(gaussian_sigma(envs[j].params, ctx), np.float64)
+                d = x.astype(np.float64) - clean[j][k].astype(np.float64)
+                assert (np.abs(d) <= sigma + 1e-5).all()  # every element within +-sigma
+                assert (x >= np.asarray(ctx.low) - 1e-6).all()
+                assert (x <= np.asarray(ctx.high) + 1e-6).all()
+                assert np.abs(d).max() > 0  # it did move the observation
+
+
+def test_the_gradient_attack_lowers_the_critic_below_the_random_draw_it_starts_from():
+    from mmbench.adversary import pgd
+    agent, envs, clean, infos, sets, start = _pgd_setup()
+    out = pgd(agent, envs, [0, 1, 2], clean, infos, sets, start, None, None, 3)
+    for c in range(len(sets)):
+        q_start = _q(agent, infos, [start[j][c] for j in range(3)])
+        q_pgd = _q(agent, infos, [out[j][c] for j in range(3)])
+        assert q_pgd.mean() < q_start.mean(), (sets[c], q_start, q_pgd)
+
+
+def test_the_gradient_adversary_spends_its_budget_and_is_deterministic():
+    agent, envs, *_ = _pgd_setup()
+    a = run_adversary(agent, envs, 3, 0, "pgd", 4)
+    assert all(sum(r["corrupted"].values()) == 4 for r in a)  # 11 chances per episode
+    b = run_adversary(agent, envs, 3, 0, "pgd", 4)
+    assert [r["return"] for r in a] == [r["return"] for r in b]
+    assert [r["adversary_steps"] for r in a] == [r["adversary_steps"] for r in b]
+
+
+def test_the_gradient_adversary_attacks_gaussian_only(tiny_run, tmp_path):
+    from mmbench.adversary import check_family
+    check_family("pgd", "gaussian")
+    check_family("critic", "failure")  # the others attack any family
+    with pytest.raises(ValueError, match="attacks gaussian only.*not 'failure'"):
+        check_family("pgd", "failure")
+    res = CliRunner().invoke(app, ["evaluate", str(tiny_run), "--corruption", "patches",
+                                   "--adversary", "pgd", "--budget", "5",
+                                   "--results", str(tmp_path / "res")])
+    assert res.exit_code == 2 and "attacks gaussian only" in res.output
+    assert not (tmp_path / "res").exists()

@@ -102,7 +102,7 @@ def _spatial(x: np.ndarray, name: str) -> tuple[int, int]:
 
 
 # -- gaussian --------------------------------------------------------------------------
-def _sigma(params: dict[str, Any], ctx: Context) -> float | np.ndarray:
+def gaussian_sigma(params: dict[str, Any], ctx: Context) -> float | np.ndarray:
     """Vectors: the task's ``sigma_vector`` (scalar or one per dimension); points:
     ``sigma_points`` in coordinate units; images: ``sigma`` on a 0-255 scale, converted to
     the modality's range (exactly ``sigma`` for uint8 images)."""
@@ -139,7 +139,7 @@ def gaussian(x: np.ndarray, params: dict[str, Any], rng: np.random.Generator,
     Point clouds of width 6 are xyz + rgb: only the coordinates are perturbed, and padding
     rows (all zeros, ``mmbench/tasks/pointcloud.py``) stay padding: noise moves points, it
     does not create them."""
-    sigma = _sigma(params, ctx)
+    sigma = gaussian_sigma(params, ctx)
     mean = params.get("mean_vector", 0.0)
     if ctx.kind == "vector" and (np.any(mean) or not params.get("clip", True)):
         return _shifted_normal(x, sigma, mean, rng, ctx, clip=bool(params.get("clip", True)))

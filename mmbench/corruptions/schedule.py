@@ -228,11 +228,14 @@ class CorruptionWrapper(gym.Wrapper):
         from in that order), each within its modality's bounds: the one family call of the
         random schedule and of the adversaries (``mmbench.adversary``). Counts nothing."""
         obs = dict(obs)
-        background = info.get("background", {})
         for key in keys:
-            low, high = self._bounds[key]
-            ctx = Context(kind=self.kinds[key], low=low, high=high,
-                          background=background.get(key), bank=self.bank, key=key,
-                          extra={"episode": self.episode})
-            obs[key] = self.family(obs[key], self.params, rng, ctx)
+            obs[key] = self.family(obs[key], self.params, rng, self.context(key, info))
         return obs
+
+    def context(self, key: str, info: dict[str, Any]) -> Context:
+        """What the family is told of modality ``key`` at this step: its kind, its valid
+        range, its background mask, the bank."""
+        low, high = self._bounds[key]
+        return Context(kind=self.kinds[key], low=low, high=high,
+                       background=info.get("background", {}).get(key), bank=self.bank,
+                       key=key, extra={"episode": self.episode})

@@ -146,8 +146,7 @@ class AMDF(FusionModel):
         fused, w = self.gain(z_hat, zs)
         return ProbeStep(zs, fused, z_hat, w[:, 1:], fused)
 
-    @torch.no_grad()
-    def act(self, obs, prev_action, state, *, evaluate):
+    def step(self, obs, prev_action, state, *, evaluate):
         step = self.filter_step(self.encode(obs), prev_action, state)
         return step.features, step.state
 

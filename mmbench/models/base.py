@@ -139,10 +139,18 @@ class FusionModel(nn.Module):
     def initial_state(self) -> Any:
         return None
 
-    @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None, state: Any,
             *, evaluate: bool) -> tuple[torch.Tensor, Any]:
-        """Policy features for one step (batch of envs); ``state`` is per-episode memory."""
+        """Policy features for one step (batch of envs); ``state`` is per-episode memory.
+        ``step`` without autograd: a model overrides ``step``, not this."""
+        with torch.no_grad():
+            return self.step(obs, prev_action, state, evaluate=evaluate)
+
+    def step(self, obs: dict[str, torch.Tensor], prev_action: torch.Tensor | None, state: Any,
+             *, evaluate: bool) -> tuple[torch.Tensor, Any]:
+        """``act``'s computation with autograd as the caller has it: acting runs it without
+        gradients (``act``); a white-box attack differentiates the critic through it with
+        respect to the observation (``mmbench.adversary``'s ``pgd``)."""
         return self.features(obs), state
 
     @torch.no_grad()
@@ -155,7 +163,7 @@ class FusionModel(nn.Module):
         with its ``act`` (MetricMM, alpha-MDF, LinearComb)."""
         z = self.encode(obs)
         zs = torch.stack([z[k] for k in self.keys], 1)
-        if type(self).act is FusionModel.act:  # act is fuse(encode(obs)): encode once
+        if type(self).step is FusionModel.step:  # act is fuse(encode(obs)): encode once
             return ProbeStep(zs, self.fuse(z), None, None, state)
         feats, state = self.act(obs, prev_action, state, evaluate=True)
         return ProbeStep(zs, feats, None, None, state)

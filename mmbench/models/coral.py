@@ -127,8 +127,7 @@ class CORAL(FusionModel):
                 + float(self.p["w_contrastive"]) * terms["L_nce"])
         return RepOut(z_t, z_t1, loss, {k: v.detach() for k, v in terms.items()})
 
-    @torch.no_grad()
-    def act(self, obs, prev_action, state, *, evaluate):
+    def step(self, obs, prev_action, state, *, evaluate):
         z = self.encode(obs)
         fused = self.aggregate(z, state, prev_action if state is not None else None)
         return fused, fused

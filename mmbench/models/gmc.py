@@ -81,8 +81,7 @@ class GMC(FusionModel):
         total, terms = self.gmc_loss(z)
         return total, {f"ntxent_{k}": v.detach() for k, v in terms.items()}
 
-    @torch.no_grad()
-    def act(self, obs, prev_action, state, *, evaluate):
+    def step(self, obs, prev_action, state, *, evaluate):
         """The training fusion in training and evaluation alike, unless asked otherwise."""
         z = self.encode(obs)
         if evaluate and self.p["eval_fusion"] == "modality_mean":

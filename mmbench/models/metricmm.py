@@ -125,14 +125,12 @@ class MetricMM(FusionModel):
         fused = (w[..., None] * zs).sum(1)
         return ProbeStep(zs, fused, z_hat, w, fused)
 
-    def act(self, obs, prev_action, state, *, evaluate):
-        # a no_grad block, not the decorator: the mutation tool skips decorated functions
-        with torch.no_grad():
-            z = self.encode(obs)
-            if not evaluate:
-                return self.fuse(z), None
-            step = self.idw_step(z, prev_action, state)
-            return step.features, step.state
+    def step(self, obs, prev_action, state, *, evaluate):
+        z = self.encode(obs)
+        if not evaluate:
+            return self.fuse(z), None
+        step = self.idw_step(z, prev_action, state)
+        return step.features, step.state
 
     def probe_step(self, obs, prev_action, state):
         with torch.no_grad():

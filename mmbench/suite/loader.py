@@ -275,7 +275,7 @@ def _grid(path: Path, key: str, raw: Any, tasks: list[str]) -> EvalGrid:
     if any(mod != "any" for mod in modality) and mods != [1]:
         raise SuiteError(path, f"{key}.mods", f"{mods}: a named evaluate.modality is the "
                          "one modality corrupted; valid choices: [1]")
-    adversary, budgets = _adversary(path, key, raw, ev, persist)
+    adversary, budgets = _adversary(path, key, raw, ev, persist, fams)
     grid = EvalGrid(fams, mods, persist, levels, episodes, ev["checkpoint"], seed, modality,
                     adversary, budgets)
     for task in tasks:  # impossible combinations, before any work
@@ -305,9 +305,9 @@ def _probe_grid(path: Path, key: str, raw: Any, tasks: list[str]) -> ProbeGrid:
 
 
 def _adversary(path: Path, key: str, raw: dict[str, Any], ev: dict[str, Any],
-               persist: list[int]) -> tuple[list[str], list[int]]:
+               persist: list[int], fams: list[str] | str) -> tuple[list[str], list[int]]:
     """``adversary`` (a name or a list; ``none``: the random schedule) and ``budgets``."""
-    from mmbench.adversary import ADVERSARIES, check_budgets
+    from mmbench.adversary import ADVERSARIES, check_budgets, check_family
     araw = ev["adversary"]
     names = _list(path, f"{key}.adversary", [araw] if isinstance(araw, str) else araw, str)
     if names == ["none"]:
@@ -319,6 +319,12 @@ def _adversary(path: Path, key: str, raw: dict[str, Any], ev: dict[str, Any],
         if n not in ADVERSARIES:
             raise SuiteError(path, f"{key}.adversary", f"unknown adversary '{n}'; valid "
                              f"choices: {', '.join(ADVERSARIES.names())}")
+    for n in names:
+        for f in CORRUPTIONS.names() if fams == "all" else fams:
+            try:
+                check_family(n, f)
+            except ValueError as e:
+                raise SuiteError(path, f"{key}.adversary", str(e)) from None
     if "levels" in raw:
         raise SuiteError(path, f"{key}.levels", "an adversary spends budgets, not levels; "
                          "give budgets only")

@@ -365,7 +365,7 @@ def evaluate(
         help="film the first N episodes of each corrupted level, beside the Parquet")] = 0,
     adversary: Annotated[str | None, typer.Option(
         help="a budgeted adversary instead of the random schedule: random | action | "
-             "critic (docs/adversary.md)")] = None,
+             "critic | pgd (gaussian only) (docs/adversary.md)")] = None,
     budget: Annotated[str | None, typer.Option(
         help="with --adversary: corrupted steps per episode, e.g. 5,20,50")] = None,
     ctx: typer.Context = None,  # type: ignore[assignment]

@@ -30,16 +30,18 @@ from mmbench import stats as S
 from mmbench.report.names import display
 
 #: the order adversaries are shown in: the matched baseline first
-ORDER = ["random", "action", "critic"]
+ORDER = ["random", "action", "critic", "pgd"]
 GROUP = ["task", "variant", "corruption", "mods", "modality"]
-WHITE_BOX = {"critic"}
+WHITE_BOX = {"critic", "pgd"}
 
 NOTE = ("Mean return against a budgeted adversary (B corrupted steps per episode, each on "
         "`mods` modalities, with the family's own parameters; the random schedule at "
         "probability p = B / (H - 1) spends as many on average), over seeds, each seed's "
         "value its mean over the cell's episodes, with a 95% Student-t interval over seeds "
         f"(none below {S.MIN_SEEDS} seeds). `random` is the matched baseline; `action` is "
-        "black box (the policy's action), `critic` white box (the agent's own critic).")
+        "black box (the policy's action), `critic` white box (the agent's own critic), "
+        "`pgd` white box (gradient descent on that critic within the gaussian family's "
+        "scale).")
 FP_NOTE = ("Share of the spent budget that each adversary put on each modality (all budgets "
            "and seeds together); `spent` counts the corrupted steps. Where the family "
            "applies to one modality only, every adversary spends it all there.")

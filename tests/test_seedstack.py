@@ -106,7 +106,7 @@ def test_seed_k_in_a_stack_updates_as_it_would_alone(tmp_path, model, critic, ta
 
 
 def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):
-    cfg = _cfg(steps=150)
+    cfg = _cfg(steps=100)  # two episodes, updates from step 20, one validation
     dirs = train_seeds(cfg, [0, 1], tmp_path / "stack", progress=False, stack=True)
     lone = T.train(cfg.with_seed(1), tmp_path / "alone", progress=False)
     assert [d.name for d in dirs] == ["pendulum-av__concat__seed0", "pendulum-av__concat__seed1"]
@@ -120,7 +120,7 @@ def test_stacked_seeds_write_the_run_folders_of_lone_runs(tmp_path):
     ca = torch.load(dirs[1] / "checkpoint_final.pt", weights_only=False)
     cb = torch.load(lone / "checkpoint_final.pt", weights_only=False)
     assert ca.keys() == cb.keys() and ca["agent"].keys() == cb["agent"].keys()
-    assert ca["step"] == cb["step"] == 150
+    assert ca["step"] == cb["step"] == 100
     meta = load_json(dirs[1] / "config.json")
     assert meta["stacks"] == [{"from_step": 0, "seeds": [0, 1]}]
     assert "stacks" not in load_json(lone / "config.json")
@@ -174,7 +174,9 @@ def _final(monkeypatch, cfg, out, crash_seed=None):
 
 def test_an_interrupted_stack_resumes_stacked_and_ends_exactly_as_an_uninterrupted_one(
         tmp_path, monkeypatch, capsys):
-    cfg = _cfg(steps=250)
+    # a validation (and snapshot) every 50 steps: the crash at step 100, after the second
+    # snapshot and 80 updates, then 50 steps to the end
+    cfg = _cfg(steps=150, eval_every=50)
     whole = _final(monkeypatch, cfg, tmp_path / "whole")
     cut = _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=1)  # both at one step
     assert "one after another" not in capsys.readouterr().err
@@ -183,7 +185,7 @@ def test_an_interrupted_stack_resumes_stacked_and_ends_exactly_as_an_uninterrupt
 
 
 def test_snapshots_at_different_steps_finish_one_after_another(tmp_path, monkeypatch, capsys):
-    cfg = _cfg(steps=250)
+    cfg = _cfg(steps=150, eval_every=50)
     _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=0)  # seed 1 is one snapshot behind
     assert "snapshots are at different steps" in capsys.readouterr().err
     for d in (tmp_path / "cut").iterdir():

@@ -63,7 +63,7 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
         assert (run / "resume.pt").exists() and not (run / "checkpoint_final.pt").exists()
         assert T.run_status(run, cfg) == "resume"
         snap = torch.load(run / "resume.pt", weights_only=False)
-        assert tuple(snap) == T.Trainer.keys_to_save and 0 < snap["step"] < 300
+        assert tuple(snap) == T.Trainer.keys_to_save and 0 < snap["step"] < cfg.train.steps
     T.train(cfg, out, progress=False)
     return seen["state"]
 
@@ -71,8 +71,11 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
 @pytest.mark.parametrize("model,envs", [("concat", 1), ("amdf", 1), ("concat", 2)])
 def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model,
                                                               envs):
-    # amdf: a recurrent model, its state carried in collection
-    cfg = override(_cfg(envs=envs), {"model": {"name": model}})
+    # amdf: a recurrent model, its state carried in collection. 25-step episodes and a
+    # snapshot every 50 steps: the crash comes after the second snapshot (step 100), with
+    # updates before it (from step 60) and 50 steps after it, for one env or two
+    cfg = override(_cfg(envs=envs, steps=150, eval_every=50),
+                   {"model": {"name": model}, "task": {"params": {"max_steps": 25}}})
     whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
     cut = _final_state(monkeypatch, cfg, tmp_path / "cut", crash_after_snapshots=2)
     assert set(whole) == set(T.Trainer.keys_to_save)
@@ -87,7 +90,7 @@ def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypa
     la = pd.read_csv(tmp_path / "whole" / T.run_id(cfg) / "log.csv")
     lb = pd.read_csv(tmp_path / "cut" / T.run_id(cfg) / "log.csv")
     pd.testing.assert_frame_equal(la, lb)
-    assert la["episode"].tolist() == list(range(len(la))) and la["step"].iloc[-1] == 300
+    assert la["episode"].tolist() == list(range(len(la))) and la["step"].iloc[-1] == 150
     assert not (tmp_path / "cut" / T.run_id(cfg) / "resume.pt").exists()
     assert not list((tmp_path / "cut" / T.run_id(cfg)).glob("*.tmp"))
 

@@ -18,7 +18,8 @@ from mmbench import stats as S
 from mmbench.cli import app
 from mmbench.coverage import published_world, redraw_published, true_sigma
 from mmbench.report import build, build_tables, figures, render
-from mmbench.report.published import published
+from mmbench.report.load import normalise
+from mmbench.report.published import compare, published
 from mmbench.store import COLUMNS, cell_name, write_cell
 
 PAPER_MODELS = ["linearcomb", "concat", "curl", "gmc", "amdf", "coral", "metricmm"]
@@ -209,11 +210,11 @@ def _published_results(shift: float = 0.0, seeds: int = 5, rng_seed: int = 0,
 def test_results_built_from_the_published_numbers_are_consistent_with_them():
     """Our seeds drawn around the published cells (the paper's side fixed at its numbers):
     no cell flagged after BH, and few raw p < 0.05 (fewer than 5%: only our side varies)."""
-    c = build(_published_results(), "published").comparison
+    df = _published_results()
+    c = build(df, "published").comparison
     assert len(c) == 1092 and int(c["differs"].sum()) == 0
     assert float((c["p"] < S.ALPHA).mean()) < 0.05
-    assert "Overall: underpowered" in render(_published_results(), "markdown",
-                                             compare_with="published")
+    assert "Overall: underpowered" in render(df, "markdown", compare_with="published")
 
 
 def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states(
@@ -236,8 +237,13 @@ def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states
     for i in range(reps):
         paper = redraw_published(real[real["table"] == table], rng)
         monkeypatch.setattr(P, "published", lambda paper=paper: paper)
-        c = build(_published_results(shift, rng_seed=100 + i, table=table),
-                  "published").comparison
+        df = _published_results(shift, rng_seed=100 + i, table=table)
+        # the report's comparison without the per-table statistics and claims that
+        # ``build`` also computes (the comparison reads neither): the first experiment
+        # checks it is ``build(df, "published").comparison``
+        c = compare(build_tables(normalise(df)))
+        if i == 0:
+            pd.testing.assert_frame_equal(c, build(df, "published").comparison)
         t = c[c["model"] == "metricmm"].set_index("level")
         for lv in target.index:
             found[lv] += bool(t.loc[lv, "p"] < S.ALPHA)
@@ -417,14 +423,15 @@ def test_the_papers_27_tables_regenerate_from_results_with_its_numbers():
     comparison where every cell agrees at zero distance."""
     pub = published()
     z = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) / np.std([-2, -1, 0, 1, 2], ddof=1)
-    frames = []
-    for r in pub.itertuples():
-        frames.append(pd.DataFrame({
-            "task": r.task, "variant": "", "model": r.model, "seed": range(5),
-            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
-            "level": r.level, "episode": 0, "return": r.mean + r.std * z,
-            "modality": r.modality}))
-    rep = build(pd.concat(frames, ignore_index=True), "published", selection="all")
+    cells = pub.loc[pub.index.repeat(5)].reset_index(drop=True)  # 5 seeds per cell
+    df = pd.DataFrame({
+        "task": cells["task"], "variant": "", "model": cells["model"],
+        "seed": np.tile(np.arange(5), len(pub)), "checkpoint": "best",
+        "corruption": cells["corruption"], "mods": cells["mods"], "persist": 1,
+        "level": cells["level"], "episode": 0,
+        "return": cells["mean"].to_numpy(float) + cells["std"].to_numpy(float)
+        * np.tile(z, len(pub)), "modality": cells["modality"]})
+    rep = build(df, "published", selection="all")
     labels = {t.label for t in rep.tables}
     assert set(pub["table"]) <= labels and len(set(pub["table"])) == 27
     for t in rep.tables:

@@ -226,6 +226,17 @@ def check_torch_file(path: Path) -> Path:
     return Path(path)
 
 
+def read_parquet(path: Path, what: str = "results") -> Any:
+    """One Parquet file as a frame; a damaged one is one line naming it (``what``: the
+    kind of file, for the message), whatever pyarrow raised."""
+    import pandas as pd
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:  # pyarrow raises several types for a damaged file
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise ValueError(f"corrupt {what} file '{path}': {first}") from None
+
+
 def load_json(path: Path) -> Any:
     path = Path(path)
     try:

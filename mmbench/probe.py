@@ -47,7 +47,7 @@ from scipy import stats as _st
 from mmbench.agent import episode_seed, obs_to_torch
 from mmbench.corruptions.schedule import ANY
 from mmbench.evaluate import Cell, EnvPool, Evaluator
-from mmbench.io import atomic_write, remove_dead_temporaries
+from mmbench.io import atomic_write, read_parquet, remove_dead_temporaries
 from mmbench.protocol import CHECKPOINTS
 from mmbench.results import Column, _cast
 
@@ -619,14 +619,7 @@ def read_probe(results: Path) -> pd.DataFrame | None:
     files = sorted(folder.glob("*.parquet")) if folder.is_dir() else []
     if not files:
         return None
-    frames = []
-    for f in files:
-        try:
-            frames.append(pd.read_parquet(f))
-        except Exception as e:  # pyarrow raises several types for a damaged file
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-            raise ValueError(f"corrupt probe file '{f}': {first}") from None
-    return pd.concat(frames, ignore_index=True)
+    return pd.concat([read_parquet(f, "probe") for f in files], ignore_index=True)
 
 
 def summary(df: pd.DataFrame) -> pd.DataFrame:

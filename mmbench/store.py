@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from mmbench import results as schema
-from mmbench.io import atomic_write, remove_dead_temporaries
+from mmbench.io import atomic_write, read_parquet, remove_dead_temporaries
 
 #: column name -> dtype, in file order (declared with their meanings in ``mmbench.results``)
 COLUMNS: dict[str, str] = dict(schema.DTYPES)
@@ -57,7 +57,4 @@ def read_results(results: Path) -> pd.DataFrame:
 
 
 def _read_cell(path: Path) -> pd.DataFrame:
-    try:
-        return pd.read_parquet(path)
-    except Exception as e:  # pyarrow raises its own error types for a damaged file
-        raise ValueError(f"{path}: truncated or corrupt Parquet file ({e})") from None
+    return read_parquet(path)

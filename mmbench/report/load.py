@@ -9,6 +9,7 @@ from pathlib import Path
 import pandas as pd
 
 from mmbench.config import typed
+from mmbench.io import read_parquet
 from mmbench.report.names import ANY
 
 #: a result row needs these to sit in a table; the rest of store.COLUMNS is optional
@@ -69,14 +70,7 @@ def load_results(path: Path) -> pd.DataFrame:
                                 "or one Parquet file)")
     if not files:
         raise FileNotFoundError(f"no results (*.parquet) under '{path}'")
-    frames = []
-    for f in files:
-        try:
-            frames.append(pd.read_parquet(f))
-        except Exception as e:  # pyarrow raises several types for a damaged file
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-            raise ValueError(f"corrupt results file '{f}': {first}") from None
-    df = pd.concat(frames, ignore_index=True)
+    df = pd.concat([read_parquet(f) for f in files], ignore_index=True)
     if df.empty:
         raise ValueError(f"results under '{path}' hold no rows")
     return normalise(df)

@@ -106,6 +106,13 @@ class EvalGrid:
     adversary: list[str] = field(default_factory=lambda: ["none"])
     budgets: list[int] = field(default_factory=list)
 
+    def families(self, kinds: dict[str, str], mods: int) -> list[str]:
+        """The grid's families on a task of these modalities at ``mods``: its list, or for
+        ``all`` every family that applies."""
+        if self.corruptions == "all":
+            return list(families_for(kinds, mods))
+        return list(self.corruptions)
+
     def adversarial(self) -> list[tuple[str | None, int | None]]:
         """(adversary, budget) of each cell of a (corruption, mods, persist, modality):
         ``(None, None)`` for the random schedule's one cell."""

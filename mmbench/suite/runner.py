@@ -44,7 +44,6 @@ class Plan:
 
 def plan_suite(suite: Suite) -> Plan:
     """Every unit of the suite, in a stable order; paths absolute (workers anywhere)."""
-    from mmbench.corruptions.registry import families_for
     out, results = suite.out.absolute(), suite.results.absolute()
     train = [TrainUnit(cfg, run_dir_for(out, cfg)) for cfg in suite.runs]
     cells: dict[str, EvalUnit] = {}
@@ -52,9 +51,7 @@ def plan_suite(suite: Suite) -> Plan:
         for t in train:
             kinds = task_modalities(t.cfg.task.name)
             for m in g.mods:
-                fams = (list(families_for(kinds, m)) if g.corruptions == "all"
-                        else g.corruptions)
-                for c in fams:
+                for c in g.families(kinds, m):
                     for k in g.persist:
                         for mod, (adv, b) in ((mod, ab) for mod in g.modality
                                               for ab in g.adversarial()):
@@ -75,16 +72,13 @@ def plan_suite(suite: Suite) -> Plan:
 
 def _plan_probes(suite: Suite, train: list[TrainUnit], results: Path) -> list[ProbeUnit]:
     """Every probe cell of the suite's ``[[probe]]`` blocks, each once."""
-    from mmbench.corruptions.registry import families_for
     probes: dict[str, ProbeUnit] = {}
     for i, pg in enumerate(suite.probes):
         g = pg.grid
         for t in train:
             kinds = task_modalities(t.cfg.task.name)
             for m in g.mods:
-                fams = (list(families_for(kinds, m)) if g.corruptions == "all"
-                        else g.corruptions)
-                for c in fams:
+                for c in g.families(kinds, m):
                     for mod in g.modality:
                         u = ProbeUnit(t, c, int(m), mod, list(g.levels), int(g.episodes),
                                       pg.horizon, g.checkpoint, int(g.eval_seed),

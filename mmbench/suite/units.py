@@ -159,6 +159,13 @@ def group_seeds(units: list[TrainUnit]) -> list[TrainUnit | SeedGroup]:
     return [g[0] if len(g) == 1 else SeedGroup(g) for g in groups.values()]
 
 
+def _made_by(d: dict[str, list], cfg: Config, params: dict[str, Any]) -> bool:
+    """Were a cell's rows (columns as lists) made by this run's config, this package
+    version and these corruption parameters?"""
+    return (set(d["config_hash"]) == {config_hash(cfg)} and set(d["version"]) == {__version__}
+            and {json.loads(p) == params for p in set(d["corruption_params"])} == {True})
+
+
 def cell_file_name(run_id: str, corruption: str, mods: int, persist: int, modality: str,
                    checkpoint: str, eval_seed: int, adversary: str = "none",
                    budget: int = -1) -> str:
@@ -244,11 +251,8 @@ class EvalUnit:
         if self.adversary != "none":  # no level: one budget, every episode
             want = set(range(self.episodes))
             got = list(d["episode"])
-        same = (set(d["config_hash"]) == {config_hash(self.run.cfg)}
-                and set(d["version"]) == {__version__}
-                and len(got) == len(want) and set(got) == want
-                and {json.loads(p) == self.params for p in set(d["corruption_params"])}
-                == {True})
+        same = (_made_by(d, self.run.cfg, self.params)
+                and len(got) == len(want) and set(got) == want)
         return "done" if same else "stale"
 
     def done(self) -> bool:
@@ -331,12 +335,9 @@ class ProbeUnit:
                                                   "episodes", "corruption_params"]).to_pydict()
         except Exception:  # noqa: BLE001 - unreadable: redo it
             return "stale"
-        same = (set(d["config_hash"]) == {config_hash(self.run.cfg)}
-                and set(d["version"]) == {__version__}
+        same = (_made_by(d, self.run.cfg, self.params)
                 and sorted(set(d["level"])) == sorted(float(x) for x in self.levels)
-                and set(d["episodes"]) == {self.episodes}
-                and {json.loads(p) == self.params for p in set(d["corruption_params"])}
-                == {True})
+                and set(d["episodes"]) == {self.episodes})
         return "done" if same else "stale"
 
     def done(self) -> bool:

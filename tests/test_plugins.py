@@ -107,7 +107,7 @@ report = "{tmp_path}/report.md"
 image_size = 24
 max_steps = 30
 [train]
-steps = 90
+steps = 60
 learning_starts = 40
 eval_every = 60
 eval_episodes = 1

@@ -105,3 +105,29 @@ def train_tiny_run(out: Path, model: str = "concat", steps: int = 60) -> Path:
                                    "--steps", str(steps), "--out", str(out), *TINY_TRAIN])
     assert res.exit_code == 0, res.output
     return out / f"pendulum-av__{model}__seed0"
+
+
+def shared_tiny_run(tmp_path_factory, model: str = "concat", steps: int = 60) -> Path:
+    """``train_tiny_run``'s run, trained once per test session and copied into a folder of
+    the calling module's own (a test that writes beside it touches no other module's run).
+    Under pytest-xdist the workers share it: the first to ask trains it under a file lock,
+    the others wait and copy it."""
+    import fcntl
+    import os
+    import shutil
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # the session's folder, shared by its workers (never another's)
+    root = base / "shared-tiny-runs" / f"{model}-{steps}"
+    root.mkdir(parents=True, exist_ok=True)
+    run = root / "runs" / f"pendulum-av__{model}__seed0"
+    with open(root / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / "done").exists():
+            shutil.rmtree(root / "runs", ignore_errors=True)  # an attempt that failed
+            assert train_tiny_run(root / "runs", model, steps) == run
+            (root / "done").touch()
+    dest = tmp_path_factory.mktemp("runs") / run.name
+    shutil.copytree(run, dest)
+    return dest

@@ -31,7 +31,7 @@ from mmbench.evaluate import Cell, Evaluator, canary_warnings
 from mmbench.registry import Entry
 from mmbench.tasks.base import KINDS, MultiModalEnv
 from mmbench.wrappers import FrameStack
-from tests.helpers import train_tiny_run
+from tests.helpers import shared_tiny_run
 
 runner = CliRunner()
 BUILTIN = [e.name for e in CORRUPTIONS.builtin()]
@@ -205,7 +205,7 @@ def test_a_step_differing_unscheduled_is_flagged_and_the_floor_allows_semantics(
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    return train_tiny_run(tmp_path_factory.mktemp("runs"))
+    return shared_tiny_run(tmp_path_factory)  # train_tiny_run's, trained once a session
 
 
 def evaluate(run_dir: Path, results: Path, family: str):

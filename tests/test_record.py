@@ -21,7 +21,7 @@ from mmbench.cli import app
 from mmbench.evaluate import Cell, Evaluator
 from mmbench.report import render
 from mmbench.store import FILMS_SUFFIX, read_results
-from tests.helpers import train_tiny_run
+from tests.helpers import shared_tiny_run
 
 runner = CliRunner()
 CELL = ["--corruption", "patches", "--modality", "image"]
@@ -30,7 +30,7 @@ PANEL = 48
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    return train_tiny_run(tmp_path_factory.mktemp("runs"))
+    return shared_tiny_run(tmp_path_factory)  # train_tiny_run's, trained once a session
 
 
 def decode(path: Path) -> np.ndarray:

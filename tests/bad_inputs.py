@@ -23,6 +23,17 @@ TINY = ("--set", "task.params.image_size=24", "--set", "train.learning_starts=20
         "--set", "train.eval_episodes=1", "--set", "task.params.max_steps=20",
         "--set", "train.device=cpu", "--no-progress")
 TRAIN = ("train", "--steps", "40", "--out", "runs", *TINY)
+
+
+def train_tiny(out: Path) -> Path:
+    """``mmbench train --steps 40`` at ``TINY`` (MetricMM, the default model) into ``out``:
+    test_values and test_hardening share it (``tests.helpers.shared_run``)."""
+    from typer.testing import CliRunner
+
+    from mmbench.cli import app
+    res = CliRunner().invoke(app, ["train", "--steps", "40", "--out", str(out), *TINY])
+    assert res.exit_code == 0, res.output
+    return out / "pendulum-av__metricmm__seed0"
 FETCH = ("train", "--task", "fetch/PickAndPlace-v4", "--steps", "40", "--out", "runs",
          "--set", "task.params.image_size=24", "--set", "task.params.points=64",
          "--set", "train.learning_starts=20", "--set", "sac.batch_size=8",

@@ -107,11 +107,13 @@ def train_tiny_run(out: Path, model: str = "concat", steps: int = 60) -> Path:
     return out / f"pendulum-av__{model}__seed0"
 
 
-def shared_tiny_run(tmp_path_factory, model: str = "concat", steps: int = 60) -> Path:
-    """``train_tiny_run``'s run, trained once per test session and copied into a folder of
-    the calling module's own (a test that writes beside it touches no other module's run).
-    Under pytest-xdist the workers share it: the first to ask trains it under a file lock,
-    the others wait and copy it."""
+
+def shared_run(tmp_path_factory, key: str, make) -> Path:
+    """The run folder ``make(out)`` trains into ``out`` (and returns), made once per test
+    session for ``key`` and copied into a folder of the calling module's own (a test that
+    writes beside it touches no other module's). Under pytest-xdist the workers share it:
+    the first to ask makes it under a file lock, the others wait and copy it. Only for
+    modules that build the *same* run: ``key`` names what ``make`` does."""
     import fcntl
     import os
     import shutil
@@ -119,15 +121,21 @@ def shared_tiny_run(tmp_path_factory, model: str = "concat", steps: int = 60) ->
     base = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         base = base.parent  # the session's folder, shared by its workers (never another's)
-    root = base / "shared-tiny-runs" / f"{model}-{steps}"
+    root = base / "shared-runs" / key
     root.mkdir(parents=True, exist_ok=True)
-    run = root / "runs" / f"pendulum-av__{model}__seed0"
     with open(root / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not (root / "done").exists():
-            shutil.rmtree(root / "runs", ignore_errors=True)  # an attempt that failed
-            assert train_tiny_run(root / "runs", model, steps) == run
-            (root / "done").touch()
+            shutil.rmtree(root / "out", ignore_errors=True)  # an attempt that failed
+            run = Path(make(root / "out"))
+            (root / "done").write_text(str(run.relative_to(root / "out")))
+        run = root / "out" / (root / "done").read_text()
     dest = tmp_path_factory.mktemp("runs") / run.name
     shutil.copytree(run, dest)
     return dest
+
+
+def shared_tiny_run(tmp_path_factory, model: str = "concat", steps: int = 60) -> Path:
+    """``train_tiny_run``'s run, trained once per test session (``shared_run``)."""
+    return shared_run(tmp_path_factory, f"tiny-{model}-{steps}",
+                      lambda out: train_tiny_run(out, model, steps))

@@ -21,6 +21,8 @@ from typer.testing import CliRunner
 import mmbench.train as T
 from mmbench.cli import app
 from mmbench.config import describe
+from tests import bad_inputs
+from tests.helpers import shared_run
 
 runner = CliRunner()
 TINY = ["--set", "task.params.image_size=24", "--set", "train.learning_starts=20",
@@ -121,10 +123,8 @@ def test_random_sets_exit_0_or_2_and_write_nothing_on_2(tmp_path_factory, monkey
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs")
-    res = runner.invoke(app, ["train", "--steps", "40", "--out", str(out), *TINY])
-    assert res.exit_code == 0, res.output
-    return out / "pendulum-av__metricmm__seed0"
+    assert TINY == list(bad_inputs.TINY)  # the run test_values trains: made once, shared
+    return shared_run(tmp_path_factory, "cli-tiny-metricmm-40", bad_inputs.train_tiny)
 
 
 def _copy_run(run_dir: Path, dest: Path) -> Path:

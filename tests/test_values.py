@@ -36,7 +36,9 @@ from tests.bad_inputs import (
     changes,
     prepare,
     snapshot,
+    train_tiny,
 )
+from tests.helpers import shared_run
 
 runner = CliRunner()
 
@@ -45,9 +47,7 @@ runner = CliRunner()
 def made(tmp_path_factory):
     """One finished tiny run and one results cell, copied into every case's workspace."""
     base = tmp_path_factory.mktemp("made")
-    res = runner.invoke(app, ["train", "--steps", "40", "--out", str(base / "runs"), *TINY])
-    assert res.exit_code == 0, res.output
-    run = base / "runs" / "pendulum-av__metricmm__seed0"
+    run = shared_run(tmp_path_factory, "cli-tiny-metricmm-40", train_tiny)  # = test_hardening's
     res = runner.invoke(app, ["evaluate", str(run), "--levels", "0,0.5", "--episodes", "1",
                               "--results", str(base / "res")])
     assert res.exit_code == 0, res.output

@@ -28,7 +28,7 @@ from mmbench.corruptions.schedule import CorruptionSchedule, CorruptionWrapper, 
 from mmbench.registry import UnknownName
 from mmbench.resolve import resolve
 from mmbench.tasks import make_env, make_task
-from tests.helpers import MatchTarget, train_tiny_run  # noqa: F401 - registers the task
+from tests.helpers import MatchTarget, shared_tiny_run  # noqa: F401 - registers the task
 
 # -- the budget ----------------------------------------------------------------------------
 
@@ -181,7 +181,7 @@ def test_scoring_leaks_neither_into_the_env_nor_into_the_models_state():
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory) -> Path:
-    return train_tiny_run(tmp_path_factory.mktemp("runs"))
+    return shared_tiny_run(tmp_path_factory)
 
 
 def _evaluate(run: Path, results: Path, *args: str):

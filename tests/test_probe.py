@@ -20,7 +20,7 @@ from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS, build_model
 from mmbench.resolve import resolve
 from mmbench.tasks import make_task
-from tests.helpers import tiny_suite, train_tiny_run
+from tests.helpers import shared_tiny_run, tiny_suite
 
 # -- synthetic latents ---------------------------------------------------------------------
 
@@ -238,8 +238,9 @@ def test_which_models_expose_a_prediction_and_weights():
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs")
-    return {m: train_tiny_run(out, m) for m in ("metricmm", "concat")}
+    """The tiny MetricMM and ConCat runs, trained once a session (other modules read the
+    same runs)."""
+    return {m: shared_tiny_run(tmp_path_factory, m) for m in ("metricmm", "concat")}
 
 
 def test_the_probe_of_a_tiny_run_plays_evaluates_episodes(runs, tmp_path):

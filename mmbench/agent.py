@@ -2,7 +2,7 @@
 runner shared by training (clean evaluation) and ``mmbench evaluate``.
 
 One step of data: env (Dict of uint8 / float32 stacks) -> [corruption wrapper] ->
-``obs_to_torch`` -> ``model.act`` (encoders + fusion, recurrent state per episode) ->
+``obs_to_torch`` -> ``model.step`` (encoders + fusion, recurrent state per episode) ->
 ``actor.deterministic`` (evaluation) or ``actor.sample`` (collection) -> env.
 """
 
@@ -128,7 +128,7 @@ def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int
     while not done.all():
         obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
         with torch.no_grad():
-            feats, state = model.act(obs_to_torch(obs, device), prev_a, state, evaluate=True)
+            feats, state = model.step(obs_to_torch(obs, device), prev_a, state, evaluate=True)
             act_t = agent.actor.deterministic(feats)
         actions = act_t.cpu().numpy()
         prev_a = act_t

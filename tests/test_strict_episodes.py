@@ -54,7 +54,7 @@ class Model:
         self.initial += 1
         return ("start", self.initial)
 
-    def act(self, obs, prev_action, state, evaluate):
+    def step(self, obs, prev_action, state, evaluate):
         if "x" not in obs:  # a real task: a constant policy
             return torch.zeros(next(iter(obs.values())).shape[0], 1), state
         self.calls.append({"x": obs["x"].numpy().copy(), "dtype": obs["x"].dtype,

@@ -9,6 +9,7 @@ an inverse-square amplitude 1 / d^2 (as in the authors' code).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
@@ -29,6 +30,8 @@ def angle_normalize(x: float) -> float:
 
 def sound(theta: float, theta_dot: float, mics: np.ndarray = MICS) -> np.ndarray:
     """Six numbers: the normalised received frequency and the amplitude at each mic."""
+    if mics is MICS:
+        return np.array(_sound_values(theta, theta_dot), np.float32)
     src = np.array([np.cos(theta), np.sin(theta)])
     vel = theta_dot * np.array([-np.sin(theta), np.cos(theta)])
     to_mic = mics - src
@@ -37,6 +40,33 @@ def sound(theta: float, theta_dot: float, mics: np.ndarray = MICS) -> np.ndarray
     freq = BASE_FREQ * SPEED_OF_SOUND / (SPEED_OF_SOUND - v_src) / FREQ_NORM
     amp = 1.0 / dist**2
     return np.concatenate([freq, amp]).astype(np.float32)
+
+
+_MIC_XY = [(float(x), float(y)) for x, y in MICS]
+_FREQ_NUM = BASE_FREQ * SPEED_OF_SOUND
+
+
+def _sound_values(theta: float, theta_dot: float, cos_th: float | None = None,
+                  sin_th: float | None = None) -> list[float]:
+    """``sound`` at the default microphones as six doubles, before the float32 cast.
+
+    A dozen tiny numpy calls cost more than the arithmetic: this is the same IEEE
+    operations in the same order on Python floats (``math.sin``/``math.cos`` give numpy's
+    doubles, ``norm`` of a row is ``sqrt(x*x + y*y)``, ``d**2`` is numpy's ``d*d``), except
+    the projection onto the velocity, which stays numpy's ``(3, 2) @ (2,)`` matmul: BLAS
+    may fuse its multiply-adds, so only the same call rounds the same way.
+    """
+    c = math.cos(theta) if cos_th is None else cos_th
+    s = math.sin(theta) if sin_th is None else sin_th
+    vx, vy = theta_dot * -s, theta_dot * c
+    to_mic = [(mx - c, my - s) for mx, my in _MIC_XY]
+    proj = (np.array(to_mic) @ np.array([vx, vy])).tolist()
+    freq, amp = [], []
+    for (dx, dy), p in zip(to_mic, proj, strict=True):
+        d = math.sqrt(dx * dx + dy * dy)
+        freq.append(_FREQ_NUM / (SPEED_OF_SOUND - p / d) / FREQ_NORM)
+        amp.append(1.0 / (d * d))
+    return freq + amp
 
 
 def _sound_bounds() -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +103,8 @@ class PendulumAV(MultiModalEnv):
             "sound": spaces.Box(lo, hi, (6,), np.float32),
         })
         self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), np.float32)
+        box = self.observation_space["sound"]
+        self._sound_bounds = (box.low.tolist(), box.high.tolist())
         self._th = 0.0
         self._thdot = 0.0
         self._t = 0
@@ -83,55 +115,109 @@ class PendulumAV(MultiModalEnv):
         self._th = float(self.np_random.uniform(-np.pi, np.pi))
         self._thdot = float(self.np_random.uniform(-1.0, 1.0))
         self._t = 0
-        return self._obs(), self._info()
+        return self._observe()
 
     def step(self, action):
-        u = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0],
-                          -self.max_torque, self.max_torque))
+        # Gymnasium's Pendulum-v1 on Python floats: ``math.sin`` is numpy's double and a
+        # comparison clips as ``np.clip`` does (NaN passes through), at a fraction of the
+        # cost of numpy scalars
+        if isinstance(action, np.ndarray) and action.dtype.kind == "f" and action.size:
+            u = float(action.item(0))
+        else:
+            u = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
+        u = _clip(u, -self.max_torque, self.max_torque)
         th, thdot = self._th, self._thdot
         cost = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * u**2
-        acc = 3 * self.g / (2 * self.length) * np.sin(th) + 3.0 / (self.m * self.length**2) * u
+        acc = 3 * self.g / (2 * self.length) * math.sin(th) + 3.0 / (self.m * self.length**2) * u
         if self.sigma > 0:
             acc += float(self.np_random.normal(0.0, self.sigma))
-        thdot = float(np.clip(thdot + acc * self.dt, -self.max_speed, self.max_speed))
+        thdot = _clip(thdot + acc * self.dt, -self.max_speed, self.max_speed)
         self._th = th + thdot * self.dt
         self._thdot = thdot
         self._t += 1
         truncated = self._t >= self.max_steps
-        return self._obs(), -float(cost), False, truncated, self._info()
+        obs, info = self._observe()
+        return obs, -float(cost), False, truncated, info
 
     def render(self):
         return self._draw()[0].transpose(1, 2, 0)
 
     # -- observation -----------------------------------------------------------------
-    def _draw(self) -> tuple[np.ndarray, np.ndarray]:
-        """The image (3, s, s) and its background mask (s, s): True off the drawn shape."""
+    def _draw(self, cos_th: float | None = None,
+              sin_th: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The image (3, s, s) and its background mask (s, s): True off the drawn shape.
+
+        The drawing is a function of the image size and the tip's fixed-point pixel alone,
+        and a swinging tip visits a few thousand of those: each is drawn once per process
+        (``_FRAMES``) and copied out after, so a caller may write to what it gets."""
         s = self.image_size
-        img = np.full((s, s, 3), 255, np.uint8)
-        fg = np.zeros((s, s), np.uint8)
         c = (s - 1) / 2.0
         r = 0.4 * s
-        tip = (c + r * np.sin(self._th), c - r * np.cos(self._th))
-        shift = 4  # sub-pixel precision for cv2
-        p0 = (int(round(c * 16)), int(round(c * 16)))
+        cos_th = math.cos(self._th) if cos_th is None else cos_th
+        sin_th = math.sin(self._th) if sin_th is None else sin_th
+        tip = (c + r * sin_th, c - r * cos_th)
         p1 = (int(round(tip[0] * 16)), int(round(tip[1] * 16)))
-        width = max(2, s // 12)
-        for canvas, color in ((img, (204, 77, 77)), (fg, 1)):
-            cv2.line(canvas, p0, p1, color, width, cv2.LINE_AA if canvas is img else cv2.LINE_8,
-                     shift)
-            cv2.circle(canvas, p0, int(width * 0.8 * 16), (0, 0, 0) if canvas is img else 1, -1,
-                       cv2.LINE_AA if canvas is img else cv2.LINE_8, shift)
-        # the aliased (LINE_8) shape: its anti-aliased fringe counts as background, so
-        # ``texture`` leaves no light halo around the rod
-        background = fg == 0
-        return np.ascontiguousarray(img.transpose(2, 0, 1)), background
+        key = (s, *p1)
+        hit = _FRAMES.get(key)
+        if hit is None:
+            hit = _draw_frame(s, p1)
+            _remember(key, hit)
+        return hit[0].copy(), hit[1].copy()
+
+    def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The observation and info of the current state, its sine and cosine taken once."""
+        c, s = math.cos(self._th), math.sin(self._th)
+        img, self._background = self._draw(c, s)
+        vals = _sound_values(self._th, self._thdot, c, s)
+        # clipping the doubles before the cast is clipping after it: rounding to float32
+        # is monotonic and the bounds are float32 values
+        snd = np.array([_clip(v, lo, hi) for v, lo, hi in zip(vals, *self._sound_bounds,
+                                                              strict=True)], np.float32)
+        state = np.array([c, s, self._thdot], np.float32)
+        return ({"image": img, "sound": snd},
+                {"state": state, "background": {"image": self._background}})
 
     def _obs(self) -> dict[str, np.ndarray]:
-        img, self._background = self._draw()
-        snd = sound(self._th, self._thdot)
-        lo, hi = self.observation_space["sound"].low, self.observation_space["sound"].high
-        return {"image": img, "sound": np.clip(snd, lo, hi)}
+        return self._observe()[0]
 
     def _info(self) -> dict[str, Any]:
-        state = np.array([np.cos(self._th), np.sin(self._th), self._thdot], np.float32)
+        state = np.array([math.cos(self._th), math.sin(self._th), self._thdot], np.float32)
         return {"state": state, "background": {"image": self._background}}
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else (hi if x > hi else x)
+
+
+def _draw_frame(s: int, p1: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    img = np.full((s, s, 3), 255, np.uint8)
+    fg = np.zeros((s, s), np.uint8)
+    c = (s - 1) / 2.0
+    shift = 4  # sub-pixel precision for cv2
+    p0 = (int(round(c * 16)), int(round(c * 16)))
+    width = max(2, s // 12)
+    for canvas, color in ((img, (204, 77, 77)), (fg, 1)):
+        cv2.line(canvas, p0, p1, color, width, cv2.LINE_AA if canvas is img else cv2.LINE_8,
+                 shift)
+        cv2.circle(canvas, p0, int(width * 0.8 * 16), (0, 0, 0) if canvas is img else 1, -1,
+                   cv2.LINE_AA if canvas is img else cv2.LINE_8, shift)
+    # the aliased (LINE_8) shape: its anti-aliased fringe counts as background, so
+    # ``texture`` leaves no light halo around the rod
+    background = fg == 0
+    return np.ascontiguousarray(img.transpose(2, 0, 1)), background
+
+
+#: drawn frames by (image size, tip in 1/16 pixel), shared by every pendulum of the
+#: process; filled up to ``FRAMES_BUDGET`` bytes (a 32-pixel circle takes about 7 MB, an
+#: 84-pixel one about 120 MB), after which the rest are drawn each time
+_FRAMES: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+FRAMES_BUDGET = 64 << 20
+_frames_bytes = 0
+
+
+def _remember(key: tuple[int, int, int], frame: tuple[np.ndarray, np.ndarray]) -> None:
+    global _frames_bytes
+    size = frame[0].nbytes + frame[1].nbytes
+    if _frames_bytes + size <= FRAMES_BUDGET:
+        _FRAMES[key] = frame
+        _frames_bytes += size

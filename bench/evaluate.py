@@ -3,7 +3,8 @@
     python bench/evaluate.py [--tasks pendulum-av mujoco/Hopper-v5 fetch/Slide-v4]
         [--size 32] [--model metricmm] [--episodes 10] [--batch 10] [--repeats 3]
         [--level 0.5] [--threads 1] [--runs /tmp/mmbench-bench-evaluate] [--baseline]
-        [--breakdown [--whatif-batch 25 --whatif-episodes 50]]
+        [--breakdown [--whatif-batch 25 --whatif-episodes 50]] [--before REF]
+        [--no-evaluator]
 
 For each task, in one process and interleaved repeat by repeat (same machine load), it
 times, in environment steps per second:
@@ -21,6 +22,18 @@ times, in environment steps per second:
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
+- ``default clean`` / ``default gX``: ``run_episodes`` with as many envs side by side as the
+  Evaluator steps when given no batch (``EVAL_BATCH`` of the task's suite, at most
+  ``episodes``): the path ``mmbench evaluate`` takes (the same envs as the rows above
+  where that is ``batch``);
+- with ``--before REF``: the same task and loop as they were at git ``REF``, so that one
+  run times the code before and after a change: ``raw @REF`` (the task module at REF, the
+  pendulum's, under today's frame stack; other tasks are today's) and ``before clean`` /
+  ``before gX`` (``run_episodes`` and its helpers at REF, on those envs, ``batch`` side by
+  side), and a ``vs before`` column (each row over ``before clean``). The first round
+  also checks that REF's loop on REF's envs and today's on today's, ``batch`` side by side,
+  give the same results (returns, lengths, corrupted and differed counts) and says so;
+- with ``--no-evaluator``: no ``evaluate`` rows (and no tiny run to train);
 - with ``--baseline``: the two ``run_episodes`` loops timed a second time (``again``), an
   A/A pair that shows the noise floor of the machine (up to 8% on the shared 2-vCPU box);
 - with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
@@ -41,8 +54,12 @@ figures across runs: the 2-vCPU machine this project uses is shared and varies b
 from __future__ import annotations
 
 import argparse
+import ast
+import subprocess
+import sys
 import tempfile
 import time
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,15 +67,49 @@ from typing import Any
 import numpy as np
 import torch
 
+import mmbench.agent
 from mmbench.agent import build_agent, episode_seed, obs_to_torch, run_episodes
 from mmbench.config import Config
 from mmbench.corruptions import CORRUPTIONS, params_for
-from mmbench.corruptions.schedule import CorruptionWrapper
-from mmbench.evaluate import Cell, EnvPool, Evaluator
+from mmbench.evaluate import EVAL_BATCH, EVAL_BATCH_DEFAULT, Cell, EnvPool, Evaluator
 from mmbench.resolve import resolve
 from mmbench.tasks import make_env, task_suite
+from mmbench.wrappers import CorruptionWrapper, FrameStack
 
 FAMILY = "gaussian"
+ROOT = Path(__file__).resolve().parents[1]
+
+#: the module of each task whose code ``--before`` takes from the git ref
+TASK_MODULES = {"pendulum-av": ("mmbench/tasks/pendulum.py", "PendulumAV")}
+#: the functions of ``mmbench/agent.py`` that make the evaluation loop
+LOOP_FUNCTIONS = ("run_episodes", "_run_batch", "_count_differed")
+
+
+def source_at(ref: str, path: str) -> str:
+    return subprocess.run(["git", "show", f"{ref}:{path}"], cwd=ROOT, check=True,
+                          capture_output=True, text=True).stdout
+
+
+def task_at(ref: str, task: str):
+    """The task's class as it was at ``ref`` (None for a task ``TASK_MODULES`` lacks)."""
+    if task not in TASK_MODULES:
+        return None
+    path, name = TASK_MODULES[task]
+    mod = types.ModuleType(f"bench_before_{name}")
+    sys.modules[mod.__name__] = mod  # dataclasses and pickling look modules up by name
+    exec(compile(source_at(ref, path), f"{ref}:{path}", "exec"), mod.__dict__)
+    return getattr(mod, name)
+
+
+def loop_at(ref: str):
+    """``run_episodes`` as it was at ``ref``: its functions (``LOOP_FUNCTIONS``) from the
+    file at that commit, on today's module globals, so that moved imports do not matter."""
+    tree = ast.parse(source_at(ref, "mmbench/agent.py"))
+    tree.body = [n for n in tree.body
+                 if isinstance(n, ast.FunctionDef) and n.name in LOOP_FUNCTIONS]
+    ns = dict(vars(mmbench.agent))
+    exec(compile(tree, f"{ref}:mmbench/agent.py", "exec"), ns)
+    return ns["run_episodes"]
 
 
 def task_params(task: str, size: int) -> dict[str, Any]:
@@ -129,10 +180,22 @@ class Setup:
     agent: Any = None
     extra: list = field(default_factory=list)  # envs only the breakdown uses
     pool: EnvPool = field(default_factory=EnvPool)
+    before_task: Any = None  # ``--before``: the task's class at the ref
+    results: dict = field(default_factory=dict)  # each loop's last results, by row
 
-    def wrapped(self, level: float, n: int | None = None) -> list:
-        return [CorruptionWrapper(make_env(self.cfg.task, self.masks), FAMILY, level, 1, 1,
-                                  self.params, seed=0) for _ in range(n or self.n_envs)]
+    def make(self):
+        return make_env(self.cfg.task, self.masks)
+
+    def make_before(self):
+        if self.before_task is None:
+            return self.make()
+        env = FrameStack(self.before_task(**self.cfg.task.params), self.cfg.task.frame_stack)
+        env.unwrapped.set_background(self.masks)
+        return env
+
+    def wrapped(self, level: float, n: int | None = None, make: Any = None) -> list:
+        return [CorruptionWrapper((make or self.make)(), FAMILY, level, 1, 1, self.params,
+                                  seed=0) for _ in range(n or self.n_envs)]
 
     def close(self) -> None:
         self.pool.close()
@@ -142,8 +205,8 @@ class Setup:
 
 def setup(task: str, args: argparse.Namespace) -> Setup:
     cfg = config(task, args.size, args.model)
-    b = Setup(cfg, tiny_run(cfg, Path(args.runs) / task.replace("/", "-")),
-              min(args.batch, args.episodes), params_for(task_suite(task), FAMILY, {}),
+    run = None if args.no_evaluator else tiny_run(cfg, Path(args.runs) / task.replace("/", "-"))
+    b = Setup(cfg, run, min(args.batch, args.episodes), params_for(task_suite(task), FAMILY, {}),
               CORRUPTIONS.get(FAMILY).needs_background)
     b.raw_env = make_env(cfg.task, b.masks)
     b.clean, b.noisy = b.wrapped(0.0), b.wrapped(args.level)
@@ -152,8 +215,16 @@ def setup(task: str, args: argparse.Namespace) -> Setup:
     return b
 
 
-def loop(b: Setup, envs: list, episodes: int):
-    return lambda: sum(r["length"] for r in run_episodes(b.agent, envs, episodes, 0))
+def loop(b: Setup, envs: list, episodes: int, name: str = "", fn: Any = run_episodes):
+    def go() -> int:
+        b.results[name] = fn(b.agent, envs, episodes, 0)
+        return sum(r["length"] for r in b.results[name])
+    return go
+
+
+def default_batch(task: str, episodes: int) -> int:
+    """The envs the Evaluator steps side by side when it is given no batch."""
+    return min(EVAL_BATCH.get(task_suite(task), EVAL_BATCH_DEFAULT), episodes)
 
 
 def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False):
@@ -187,19 +258,46 @@ def breakdown(b: Setup, args: argparse.Namespace, g: str) -> dict[str, Any]:
     return rows
 
 
+def before(b: Setup, args: argparse.Namespace, g: str) -> dict[str, Any]:
+    """The ``--before`` rows: the task and the loop at the ref."""
+    b.before_task = task_at(args.before, b.cfg.task.name)
+    raw = b.make_before()
+    clean, noisy = b.wrapped(0.0, make=b.make_before), b.wrapped(args.level, make=b.make_before)
+    b.extra += [raw, *clean, *noisy]
+    old = loop_at(args.before)
+    return {f"raw @{args.before}": lambda: raw_steps(raw, args.episodes),
+            "before clean": loop(b, clean, args.episodes, "before clean", old),
+            f"before {g}": loop(b, noisy, args.episodes, f"before {g}", old)}
+
+
 def variants(b: Setup, args: argparse.Namespace) -> dict[str, Any]:
     g = f"g{args.level:g}"
-    out = {"raw": lambda: raw_steps(b.raw_env, args.episodes),
-           "run_episodes clean": loop(b, b.clean, args.episodes),
-           f"run_episodes {g}": loop(b, b.noisy, args.episodes)}
+    out = {"raw": lambda: raw_steps(b.raw_env, args.episodes)}
+    if args.before:
+        out.update(before(b, args, g))
+    out.update({"run_episodes clean": loop(b, b.clean, args.episodes, "run_episodes clean"),
+                f"run_episodes {g}": loop(b, b.noisy, args.episodes, f"run_episodes {g}")})
+    n = default_batch(b.cfg.task.name, args.episodes)
+    wide_clean, wide_noisy = b.clean, b.noisy
+    if n != b.n_envs:
+        wide_clean, wide_noisy = b.wrapped(0.0, n), b.wrapped(args.level, n)
+        b.extra += [*wide_clean, *wide_noisy]
+    out.update({"default clean": loop(b, wide_clean, args.episodes),
+                f"default {g}": loop(b, wide_noisy, args.episodes)})
     if args.baseline:
         out["again clean"] = loop(b, b.clean, args.episodes)
         out[f"again {g}"] = loop(b, b.noisy, args.episodes)
     if args.breakdown:
         out.update(breakdown(b, args, g))
-    out[f"evaluate 0+{args.level:g}"] = full(b, args, [0.0, args.level])
-    out["evaluate, pooled"] = full(b, args, [0.0, args.level], pooled=True)
+    if not args.no_evaluator:
+        out[f"evaluate 0+{args.level:g}"] = full(b, args, [0.0, args.level])
+        out["evaluate, pooled"] = full(b, args, [0.0, args.level], pooled=True)
     return out
+
+
+def same_results(b: Setup, g: str) -> bool:
+    """REF's loop on REF's envs gave what today's gives on today's, at one batch size."""
+    return all(b.results[f"before {x}"] == b.results[f"run_episodes {x}"] for x in ("clean", g))
 
 
 def time_build(b: Setup) -> float:
@@ -224,6 +322,10 @@ def bench_task(task: str, args: argparse.Namespace) -> dict[str, float]:
             dt = time.perf_counter() - t
             if i:  # the first round warms up (allocator, lazy imports, GL contexts)
                 rates[name].append(steps / dt)
+        if args.before and not i:
+            print(f"{task:<20}before @{args.before} and today, {b.n_envs} side by side: "
+                  f"{'the same' if same_results(b, f'g{args.level:g}') else 'DIFFERENT'} "
+                  "results", flush=True)
         if args.breakdown:
             dt = time_build(b)
             if i:
@@ -254,20 +356,25 @@ def main() -> None:
                    help="with --breakdown: run_episodes clean with this many envs side by side")
     p.add_argument("--whatif-episodes", type=int, default=50,
                    help="episodes of the what-if batch row")
+    p.add_argument("--before", metavar="REF", default="",
+                   help="also time the task and loop as they were at this git ref")
+    p.add_argument("--no-evaluator", action="store_true", help="leave out the evaluate rows")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print(f"evaluation vs raw stepping, {args.model} (untrained for run_episodes, 300-step "
           f"run for evaluate), image {args.size}, {args.episodes} episodes, {args.batch} envs "
           f"side by side, torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
           f"median of {args.repeats} (+1 warm-up)")
-    print(f"{'task':<20}{'variant':<22}{'steps/s':>10}{'vs raw':>9}")
+    print(f"{'task':<20}{'variant':<22}{'steps/s':>10}{'vs raw':>9}"
+          f"{'vs before':>11}" * bool(args.before))
     for task in args.tasks:
         res = bench_task(task, args)
         for name, rate in res.items():
             if name.startswith("build "):
                 print(f"{task:<20}{name:<22}{rate:>10.2f}", flush=True)
-            else:
-                print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x", flush=True)
+                continue
+            vs = f"{rate / res['before clean']:>10.2f}x" if args.before else ""
+            print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x{vs}", flush=True)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,12 @@ import numpy as np
 import torch
 
 from mmbench.config import Config
-from mmbench.corruptions.schedule import CorruptionWrapper, differed_keys
+from mmbench.corruptions.canary import differed_keys
 from mmbench.models import Batch, build_model
 from mmbench.protocol import EVAL_TAG
 from mmbench.sac import SAC
 from mmbench.tasks import contract
+from mmbench.wrappers import CorruptionWrapper
 
 
 def pick_device(name: str) -> torch.device:
@@ -80,6 +81,8 @@ def differed_counts(env: gym.Env, differed: dict[str, int]) -> dict[str, int]:
 
 def _count_differed(counts: dict[str, int], obs: dict[str, np.ndarray],
                     info: dict[str, Any]) -> None:
+    if info.get("clean", obs) is obs:  # nothing corrupted: the wrapper hands the clean dict on
+        return
     for k in differed_keys(obs, info):
         counts[k] = counts.get(k, 0) + 1
 
@@ -109,7 +112,9 @@ def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
 
 def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int,
                on_step: StepHook | None) -> list[dict[str, Any]]:
-    """Episodes ``ids``, one per env, side by side until all are done."""
+    """Episodes ``ids``, one per env, side by side until all are done. Every step's forward
+    takes all the envs, finished ones on their last observation: the batch, and with it
+    the forward's rounding, stays the same to the end."""
     device = agent.device
     model = agent.model
     differed: list[dict[str, int]] = [{} for _ in ids]
@@ -120,29 +125,35 @@ def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int
         _count_differed(differed[j], o, info)
         if on_step is not None:
             on_step(i, 0, o, info, 0.0, 0.0)
-    ret = np.zeros(len(ids))
-    length = np.zeros(len(ids), np.int64)
-    done = np.zeros(len(ids), bool)
+    keys = list(obs_list[0])
+    # per-env bookkeeping in Python floats and ints: numpy scalars cost more than the step
+    # of a cheap task; ``float(r)`` keeps a float32 reward's sum in double, as before
+    ret = [0.0] * len(ids)
+    length = [0] * len(ids)
+    live = list(range(len(ids)))
     state = model.initial_state()
     prev_a: torch.Tensor | None = None
-    while not done.all():
-        obs = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+    while live:
+        # arrays of one shape: ``np.array`` stacks them as ``np.stack`` does, with less
+        # dispatch per array
+        obs = {k: np.array([o[k] for o in obs_list]) for k in keys}
         with torch.no_grad():
             feats, state = model.step(obs_to_torch(obs, device), prev_a, state, evaluate=True)
             act_t = agent.actor.deterministic(feats)
         actions = act_t.cpu().numpy()
         prev_a = act_t
-        for j, e in enumerate(active):
-            if done[j]:
-                continue
-            o, r, term, trunc, info = e.step(actions[j])
+        still = []
+        for j in live:
+            o, r, term, trunc, info = active[j].step(actions[j])
             obs_list[j] = o
-            ret[j] += r
+            ret[j] += float(r)
             length[j] += 1
-            done[j] = term or trunc
+            if not (term or trunc):
+                still.append(j)
             _count_differed(differed[j], o, info)
             if on_step is not None:
-                on_step(ids[j], int(length[j]), o, info, float(r), float(ret[j]))
-    return [{"episode": i, "return": float(ret[j]), "length": int(length[j]),
+                on_step(ids[j], length[j], o, info, float(r), ret[j])
+        live = still
+    return [{"episode": i, "return": ret[j], "length": length[j],
              "corrupted": corrupted_counts(active[j]),
              "differed": differed_counts(active[j], differed[j])} for j, i in enumerate(ids)]

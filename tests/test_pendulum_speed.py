@@ -184,3 +184,21 @@ def test_the_observation_helpers_agree_with_the_step():
     obs, info = env.reset(seed=3)
     assert same(env._obs()["sound"], obs["sound"]) and same(env._obs()["image"], obs["image"])
     assert same(env._info()["state"], info["state"])
+
+
+def test_without_masks_the_observations_are_the_same_and_info_has_none():
+    from mmbench.tasks import make_task
+
+    on, off = make_task("pendulum-av", {"image_size": 24}), make_task("pendulum-av",
+                                                                       {"image_size": 24})
+    off.unwrapped.set_background(False)
+    (o1, i1), (o2, i2) = on.reset(seed=5), off.reset(seed=5)
+    for _ in range(4):
+        assert all(same(o1[k], o2[k]) for k in o1) and same(i1["state"], i2["state"])
+        assert i1["background"]["image"].shape == (3, 24, 24) and "background" not in i2
+        o1, r1, *_, i1 = on.step(np.array([1.5], np.float32))
+        o2, r2, *_, i2 = off.step(np.array([1.5], np.float32))
+        assert r1 == r2
+    assert "background" not in off.unwrapped._info()
+    off.unwrapped.set_background(True)
+    assert off.reset(seed=5)[1]["background"]["image"].shape == (3, 24, 24)

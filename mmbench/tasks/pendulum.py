@@ -83,7 +83,8 @@ class PendulumAV(MultiModalEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     modality_kinds = {"image": "rgb", "sound": "vector"}
     state_dim = 3
-    has_background = True  # the drawing knows its foreground: the mask costs nothing
+    has_background = True  # the drawing knows its foreground: the mask is a by-product
+    masks = True  # ``set_background``
 
     g, m, length, dt = 10.0, 1.0, 1.0, 0.05
     max_speed, max_torque = 8.0, 2.0
@@ -108,6 +109,11 @@ class PendulumAV(MultiModalEnv):
         self._th = 0.0
         self._thdot = 0.0
         self._t = 0
+
+    def set_background(self, on: bool) -> None:
+        """The mask itself is free, but a frame stack stacks it every step for nobody when
+        no corruption reads it: off, ``info`` has no ``background``, as MuJoCo's."""
+        self.masks = bool(on)
 
     # -- Gymnasium API -------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -143,9 +149,10 @@ class PendulumAV(MultiModalEnv):
         return self._draw()[0].transpose(1, 2, 0)
 
     # -- observation -----------------------------------------------------------------
-    def _draw(self, cos_th: float | None = None,
-              sin_th: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The image (3, s, s) and its background mask (s, s): True off the drawn shape.
+    def _draw(self, cos_th: float | None = None, sin_th: float | None = None,
+              mask: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The image (3, s, s) and its background mask (s, s): True off the drawn shape
+        (None for ``mask=False``).
 
         The drawing is a function of the image size and the tip's fixed-point pixel alone,
         and a swinging tip visits a few thousand of those: each is drawn once per process
@@ -162,27 +169,31 @@ class PendulumAV(MultiModalEnv):
         if hit is None:
             hit = _draw_frame(s, p1)
             _remember(key, hit)
-        return hit[0].copy(), hit[1].copy()
+        return hit[0].copy(), (hit[1].copy() if mask else None)
 
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The observation and info of the current state, its sine and cosine taken once."""
         c, s = math.cos(self._th), math.sin(self._th)
-        img, self._background = self._draw(c, s)
+        img, self._background = self._draw(c, s, self.masks)
         vals = _sound_values(self._th, self._thdot, c, s)
         # clipping the doubles before the cast is clipping after it: rounding to float32
         # is monotonic and the bounds are float32 values
         snd = np.array([_clip(v, lo, hi) for v, lo, hi in zip(vals, *self._sound_bounds,
                                                               strict=True)], np.float32)
-        state = np.array([c, s, self._thdot], np.float32)
-        return ({"image": img, "sound": snd},
-                {"state": state, "background": {"image": self._background}})
+        info = {"state": np.array([c, s, self._thdot], np.float32)}
+        if self.masks:
+            info["background"] = {"image": self._background}
+        return {"image": img, "sound": snd}, info
 
     def _obs(self) -> dict[str, np.ndarray]:
         return self._observe()[0]
 
     def _info(self) -> dict[str, Any]:
-        state = np.array([math.cos(self._th), math.sin(self._th), self._thdot], np.float32)
-        return {"state": state, "background": {"image": self._background}}
+        info = {"state": np.array([math.cos(self._th), math.sin(self._th), self._thdot],
+                                  np.float32)}
+        if self.masks:
+            info["background"] = {"image": self._background}
+        return info
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

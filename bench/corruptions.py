@@ -22,9 +22,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mmbench.corruptions import CORRUPTIONS, Context, HallucinationBank, params_for, stream_rng
-from mmbench.corruptions.base import compact_bounds
+from mmbench.corruptions import CORRUPTIONS, Context, compact_bounds, params_for
+from mmbench.corruptions.bank import HallucinationBank
 from mmbench.tasks import make_task
+from mmbench.wrappers import stream_rng
 
 MUJOCO_FRAME_MS = 1.0  # cheapest fast-render MuJoCo frame at 84x84 (shared/MEASURED.md)
 SIZES = ((84, "mujoco"), (128, "fetch"))

@@ -122,7 +122,7 @@ def dynamics(name, steps=50, seeds=(0, 1, 2)):
 
 
 def noise(name, family, steps=40):
-    from mmbench.corruptions import CorruptionWrapper
+    from mmbench.wrappers import CorruptionWrapper
     env = make_task(name, {"image_size": 64, "quality": "fast", "points": 256})
     box = np.asarray(env.unwrapped.crop)
     w = CorruptionWrapper(env, family, 1.0, mods=1, seed=0, modality="points")

@@ -56,9 +56,10 @@ import numpy as np
 import torch
 
 from mmbench.agent import episode_seed, obs_to_torch
+from mmbench.corruptions.canary import differed_keys
 from mmbench.corruptions.families import gaussian_sigma
-from mmbench.corruptions.schedule import CorruptionWrapper, differed_keys
 from mmbench.registry import Registry
+from mmbench.wrappers import CorruptionWrapper
 
 ADV_TAG = 0xAD5E  # separates the adversaries' streams from the schedule's and the bank's
 #: the gradient attack's steps, and its step size as a fraction of its radius (Madry et
@@ -346,20 +347,7 @@ def pgd(agent: Any, envs: list[CorruptionWrapper], live: list[int],
         feats, _ = agent.model.act({k: v.clone() for k, v in x0.items()}, pa, st,
                                    evaluate=True)
     x_crit = _critic_input(agent, feats, infos, rows)
-    e0 = envs[live[0]]
-    attacked = [k for k in keys if e0.kinds[k] in PGD_KINDS and any(k in s for s in sets)]
-    box: dict[str, tuple[torch.Tensor, ...]] = {}
-    delta: dict[str, torch.Tensor] = {}
-    for k in attacked:
-        ctx = e0.context(k, infos[live[0]])
-        eps = torch.as_tensor(np.asarray(gaussian_sigma(e0.params, ctx), np.float32), device=dev)
-        low = torch.as_tensor(np.asarray(ctx.low, np.float32), device=dev)
-        high = torch.as_tensor(np.asarray(ctx.high, np.float32), device=dev)
-        on = torch.tensor([k in sets[c] for _ in live for c in range(n)], device=dev)
-        on = on.reshape(-1, *([1] * (x0[k].dim() - 1))).float()
-        s0 = torch.from_numpy(np.stack([start[a][c][k] for a in range(m) for c in range(n)]))
-        d = torch.maximum(torch.minimum(s0.to(dev).float() - x0[k], eps), -eps) * on
-        box[k], delta[k] = (eps, low, high, on), d.requires_grad_(True)
+    box, delta = _pgd_start(envs[live[0]], infos[live[0]], x0, sets, start, m, dev)
     for _ in range(PGD_STEPS if delta else 0):
         with torch.enable_grad():
             obs = {k: x0[k] + delta[k] if k in delta else x0[k] for k in keys}
@@ -368,18 +356,53 @@ def pgd(agent: Any, envs: list[CorruptionWrapper], live: list[int],
             if not q.requires_grad:
                 raise ValueError(f"adversary 'pgd': model '{type(agent.model).__name__}' "
                                  "computes its features without autograd (its `step`)")
-            grads = torch.autograd.grad(q, [delta[k] for k in attacked])
+            grads = torch.autograd.grad(q, list(delta.values()))
         with torch.no_grad():
-            for k, g in zip(attacked, grads, strict=True):
+            for k, g in zip(list(delta), grads, strict=True):
                 eps, low, high, on = box[k]
                 d = delta[k] - PGD_STEP_SIZE * eps * g.sign() * on
                 d = torch.maximum(torch.minimum(d, eps), -eps)
                 delta[k] = (torch.minimum(torch.maximum(x0[k] + d, low), high)
                             - x0[k]).requires_grad_(True)
+    return _pgd_cast(x0, delta, clean[live[0]], sets, start, m)
+
+
+def _pgd_start(e0: CorruptionWrapper, info: dict[str, Any], x0: dict[str, torch.Tensor],
+               sets: list[tuple[str, ...]], start: list[list[dict[str, np.ndarray]]], m: int,
+               dev: torch.device) -> tuple[dict[str, tuple[torch.Tensor, ...]],
+                                           dict[str, torch.Tensor]]:
+    """Per attacked modality (in the observation's key order): its box (sigma, range, the
+    rows whose candidate set holds it) and the starting perturbation, the family's own draw
+    clipped into the box."""
+    n = len(sets)
+    box: dict[str, tuple[torch.Tensor, ...]] = {}
+    delta: dict[str, torch.Tensor] = {}
+    for k in x0:
+        if e0.kinds[k] not in PGD_KINDS or not any(k in s for s in sets):
+            continue
+        ctx = e0.context(k, info)
+        eps = torch.as_tensor(np.asarray(gaussian_sigma(e0.params, ctx), np.float32), device=dev)
+        low = torch.as_tensor(np.asarray(ctx.low, np.float32), device=dev)
+        high = torch.as_tensor(np.asarray(ctx.high, np.float32), device=dev)
+        on = torch.tensor([k in sets[c] for _ in range(m) for c in range(n)], device=dev)
+        on = on.reshape(-1, *([1] * (x0[k].dim() - 1))).float()
+        s0 = torch.from_numpy(np.stack([start[a][c][k] for a in range(m) for c in range(n)]))
+        d = torch.maximum(torch.minimum(s0.to(dev).float() - x0[k], eps), -eps) * on
+        box[k], delta[k] = (eps, low, high, on), d.requires_grad_(True)
+    return box, delta
+
+
+def _pgd_cast(x0: dict[str, torch.Tensor], delta: dict[str, torch.Tensor],
+              clean: dict[str, np.ndarray], sets: list[tuple[str, ...]],
+              start: list[list[dict[str, np.ndarray]]], m: int
+              ) -> list[list[dict[str, np.ndarray]]]:
+    """The attacked observations, cast back as the family casts (integers rounded); the
+    modalities not attacked keep the family's draw."""
+    n = len(sets)
     out = [[dict(start[a][c]) for c in range(n)] for a in range(m)]
-    for k in attacked:
+    for k in delta:
         x = (x0[k] + delta[k].detach()).cpu().numpy()
-        dtype = clean[live[0]][k].dtype
+        dtype = clean[k].dtype
         if np.issubdtype(dtype, np.integer):
             x = np.rint(x)
         for a in range(m):

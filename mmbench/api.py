@@ -18,9 +18,9 @@ import gymnasium as gym
 import pandas as pd
 
 from mmbench.config import Config, parse_sets
-from mmbench.corruptions.schedule import CorruptionWrapper as _ScheduleWrapper
 from mmbench.protocol import PAPER_LEVELS
 from mmbench.tasks.base import MultiModalEnv
+from mmbench.wrappers import CorruptionWrapper as _ScheduleWrapper
 
 Overrides = dict[str, Any] | Sequence[str] | None
 

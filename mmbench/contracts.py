@@ -110,7 +110,8 @@ TASK_CHECKS: list[Callable[[gym.Env], None]] = [
 def corruption_keeps_spaces_and_is_paired(env: gym.Env, task: str, family: str) -> None:
     """On ``task``: spaces, dtypes and ranges kept, one modality hit at ``mods = 1``, and the
     same stream twice from one seed (paired streams)."""
-    from mmbench.corruptions import CORRUPTIONS, HallucinationBank, params_for
+    from mmbench.corruptions import CORRUPTIONS, params_for
+    from mmbench.corruptions.bank import HallucinationBank
     from mmbench.tasks import contract, task_suite
     spec = contract(env)
     fam = CORRUPTIONS.get(family)
@@ -129,7 +130,7 @@ def corruption_keeps_spaces_and_is_paired(env: gym.Env, task: str, family: str) 
 
 def _corrupted_run(env: gym.Env, family: str, params: dict[str, Any], bank: Any
                    ) -> list[dict[str, np.ndarray]]:
-    from mmbench.corruptions import CorruptionWrapper
+    from mmbench.wrappers import CorruptionWrapper
     w = CorruptionWrapper(env, family, 1.0, 1, 1, params, seed=5, bank=bank)
     assert w.observation_space == env.observation_space, "the wrapper changed the space"
     obs, _ = w.reset(seed=1, options={"episode": 0})

@@ -22,14 +22,17 @@ from mmbench import store
 from mmbench.adversary import ADVERSARIES, NONE, check_budgets, check_family, run_adversary
 from mmbench.agent import build_agent, pick_device, run_episodes
 from mmbench.config import TaskConfig, typed
-from mmbench.corruptions import CORRUPTIONS, make_bank, params_for
-from mmbench.corruptions.schedule import ANY, CorruptionWrapper, canary_flag, target_candidates
+from mmbench.corruptions import CORRUPTIONS, params_for
+from mmbench.corruptions.bank import make_bank
+from mmbench.corruptions.canary import canary_flag
+from mmbench.corruptions.registry import ANY, target_candidates
 from mmbench.io import atomic_write_text, check_torch_file, load_json, load_torch
 from mmbench.plugins import provenance
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
 from mmbench.record import PANEL, Recorder
 from mmbench.store import FILMS_SUFFIX, cell_name
 from mmbench.tasks import make_env, task_suite
+from mmbench.wrappers import CorruptionWrapper
 
 
 def load_run(run_dir: Path) -> dict[str, Any]:

@@ -113,7 +113,7 @@ def _adopt_family(name: str, obj: Any, source: dict[str, str]) -> None:
     tables a built-in family is written into by hand."""
     import copy
 
-    from mmbench.corruptions.base import Family
+    from mmbench.corruptions import Family
     from mmbench.corruptions.params import PARAMS
     from mmbench.resolve import CORRUPTION_PARAMS
     from mmbench.tasks.base import KINDS

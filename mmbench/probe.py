@@ -45,7 +45,7 @@ import torch
 from scipy import stats as _st
 
 from mmbench.agent import episode_seed, obs_to_torch
-from mmbench.corruptions.schedule import ANY
+from mmbench.corruptions.registry import ANY
 from mmbench.evaluate import Cell, EnvPool, Evaluator
 from mmbench.io import atomic_write, read_parquet, remove_dead_temporaries
 from mmbench.protocol import CHECKPOINTS

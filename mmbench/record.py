@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from mmbench.corruptions.base import modality_bounds
+from mmbench.corruptions import modality_bounds
 from mmbench.io import temp_path
 from mmbench.tasks import contract
 

@@ -26,7 +26,7 @@ fi
 spec() {
   case "$1" in
     metricmm) echo "mmbench/models/metricmm.py|mmbench.models.metricmm.*|tests/test_metricmm.py tests/test_strict_metricmm.py" ;;
-    schedule) echo "mmbench/corruptions/schedule.py|mmbench.corruptions.schedule.*|tests/test_schedule.py tests/test_strict_schedule.py" ;;
+    schedule) echo "mmbench/wrappers.py|mmbench.wrappers.*|tests/test_schedule.py tests/test_strict_schedule.py" ;;
     replay)   echo "mmbench/replay.py|mmbench.replay.*|tests/test_replay.py tests/test_strict_replay.py" ;;
     store)    echo "mmbench/store.py|mmbench.store.*|tests/test_store.py tests/test_strict_store.py" ;;
     agent)    echo "mmbench/agent.py|mmbench.agent.x_run_episodes*|tests/test_strict_episodes.py" ;;

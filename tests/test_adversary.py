@@ -24,10 +24,10 @@ from mmbench.adversary import (
 )
 from mmbench.agent import build_agent, run_episodes
 from mmbench.cli import app
-from mmbench.corruptions.schedule import CorruptionSchedule, CorruptionWrapper, stream_rng
 from mmbench.registry import UnknownName
 from mmbench.resolve import resolve
 from mmbench.tasks import make_env, make_task
+from mmbench.wrappers import CorruptionSchedule, CorruptionWrapper, stream_rng
 from tests.helpers import MatchTarget, shared_tiny_run  # noqa: F401 - registers the task
 
 # -- the budget ----------------------------------------------------------------------------

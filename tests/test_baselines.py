@@ -94,7 +94,7 @@ def test_linearcomb_weights_are_learned(env):
     rep = m.representation(b)
     rep.features.pow(2).sum().backward()
     assert m.weights.grad is not None and float(m.weights.grad.abs().min()) > 0
-    z = m.encode(b.obs)
+    z = m.encoders(b.obs)
     with torch.no_grad():
         m.weights.copy_(torch.tensor([1.0, 0.0]))
     assert torch.allclose(m.fuse(z), z["image"])
@@ -161,7 +161,7 @@ def test_gmc_pulls_joint_and_modality_embeddings_together(env):
 
     def paired_similarity() -> float:
         with torch.no_grad():
-            z = m.encode(b.obs)
+            z = m.encoders(b.obs)
             joint = m.joint_embedding(z)
             return float(sum((e * joint).sum(-1).mean()
                              for e in m.modality_embeddings(z).values()) / len(m.keys))
@@ -169,12 +169,12 @@ def test_gmc_pulls_joint_and_modality_embeddings_together(env):
     first = None
     sim0 = paired_similarity()
     for _ in range(15):
-        loss, _ = m.gmc_loss(m.encode(b.obs))
+        loss, _ = m.gmc_loss(m.encoders(b.obs))
         first = float(loss.detach()) if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(m.gmc_loss(m.encode(b.obs))[0].detach()) < first
+    assert float(m.gmc_loss(m.encoders(b.obs))[0].detach()) < first
     assert paired_similarity() > sim0
     assert torch.allclose(m.features(b.obs).norm(dim=-1), torch.ones(16), atol=1e-5)
 
@@ -189,7 +189,7 @@ def test_gmc_acts_at_evaluation_on_what_it_learned_on(env):
         rep = m.representation(b)
         f_eval, _ = m.act(b.obs, None, None, evaluate=True)
         f_train, _ = m.act(b.obs, None, None, evaluate=False)
-        z = m.encode(b.obs)
+        z = m.encoders(b.obs)
         mean = torch.stack(list(m.modality_embeddings(z).values())).mean(0)
     assert torch.equal(f_eval, f_train) and torch.allclose(f_eval, rep.features, atol=1e-6)
     assert not torch.allclose(f_eval, mean, atol=1e-3)
@@ -238,7 +238,7 @@ def test_amdf_state_supervision_falls_and_act_carries_the_filtered_state(env):
     f0, s0 = m.act(obs, None, m.initial_state(), evaluate=True)
     f1, s1 = m.act(obs, torch.zeros(2, 1), s0, evaluate=True)
     assert torch.equal(f0, s0) and torch.equal(f1, s1)
-    assert torch.allclose(f1, m.update(m.predict(s0, torch.zeros(2, 1)), m.encode(obs)))
+    assert torch.allclose(f1, m.update(m.predict(s0, torch.zeros(2, 1)), m.encoders(obs)))
 
 
 # -- CoRAL ------------------------------------------------------------------------------------
@@ -264,8 +264,8 @@ def test_coral_contrastive_prefers_the_true_next_latent(env):
     torch.manual_seed(0)
     m = build("coral", env)
     b = real_batch(env, 8)
-    z = m.encode(b.obs)
-    z_next = m.encode(b.next_obs)
+    z = m.encoders(b.obs)
+    z_next = m.encoders(b.next_obs)
     z_t = m.fuse(z)
     aligned = m.contrastive_loss(m.predict(z_t, b.action), z_next)
     # hand-set: make the projections read the same subspace and T return the next latent

@@ -23,14 +23,15 @@ from typer.testing import CliRunner
 from mmbench import report, store
 from mmbench.agent import run_episodes
 from mmbench.cli import app
-from mmbench.corruptions import CORRUPTIONS, Family, make_bank
+from mmbench.corruptions import CORRUPTIONS, Family
+from mmbench.corruptions.bank import make_bank
+from mmbench.corruptions.canary import canary_flag
 from mmbench.corruptions.families import ALL_KINDS
 from mmbench.corruptions.params import PARAMS
-from mmbench.corruptions.schedule import CorruptionWrapper, canary_flag
 from mmbench.evaluate import Cell, Evaluator, canary_warnings
 from mmbench.registry import Entry
 from mmbench.tasks.base import KINDS, MultiModalEnv
-from mmbench.wrappers import FrameStack
+from mmbench.wrappers import CorruptionWrapper, FrameStack
 from tests.helpers import shared_tiny_run
 
 runner = CliRunner()
@@ -87,7 +88,7 @@ class Agent:
             return None
 
         @staticmethod
-        def act(obs, prev_action, state, evaluate):
+        def step(obs, prev_action, state, evaluate):
             return torch.zeros(next(iter(obs.values())).shape[0], 1), state
 
     class actor:  # noqa: N801

@@ -11,15 +11,15 @@ from mmbench.corruptions import (
     CORRUPTIONS,
     PARAMS,
     Context,
-    EmptyBank,
     Family,
-    HallucinationBank,
     UnsupportedKind,
+    clip_to,
+    compact_bounds,
     params_for,
 )
 from mmbench.corruptions import families as F
 from mmbench.corruptions import textures as T
-from mmbench.corruptions.base import clip_to, compact_bounds
+from mmbench.corruptions.bank import EmptyBank, HallucinationBank
 from mmbench.corruptions.preview import preview
 from mmbench.registry import Entry, UnknownName
 from mmbench.tasks import TASKS, make_task

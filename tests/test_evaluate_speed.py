@@ -15,10 +15,10 @@ import torch
 
 from mmbench.agent import build_agent
 from mmbench.corruptions import params_for
-from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.resolve import resolve
 from mmbench.results import without_timing
 from mmbench.tasks import make_env
+from mmbench.wrappers import CorruptionWrapper
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,8 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mmbench.cli import app
-from mmbench.corruptions import CORRUPTIONS, Context, CorruptionWrapper, params_for
-from mmbench.corruptions.base import modality_bounds
+from mmbench.corruptions import CORRUPTIONS, Context, modality_bounds, params_for
 from mmbench.tasks import TASKS, fetch_compat, make_task
 from mmbench.tasks.fetch import (
     GOAL,
@@ -33,6 +32,7 @@ from mmbench.tasks.fetch import (
     mocap_geoms,
 )
 from mmbench.tasks.pointcloud import back_project, valid_rows
+from mmbench.wrappers import CorruptionWrapper
 
 NAMES = ["fetch/PickAndPlace-v4", "fetch/Slide-v4"]
 TINY = {"image_size": 24, "quality": "fast", "points": 16}

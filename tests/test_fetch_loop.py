@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from mmbench.agent import batch_to_torch, build_agent
 from mmbench.cli import app
-from mmbench.corruptions import CORRUPTIONS, Context, CorruptionWrapper, params_for
+from mmbench.corruptions import CORRUPTIONS, Context, params_for
 from mmbench.evaluate import Cell, Evaluator
 from mmbench.models import MODELS
 from mmbench.models.encoders import ENCODERS, SetTransformerEncoder, make_encoder
@@ -27,6 +27,7 @@ from mmbench.store import read_results
 from mmbench.tasks import make_env, make_task
 from mmbench.tasks.pointcloud import valid_rows
 from mmbench.train import run_id, train
+from mmbench.wrappers import CorruptionWrapper
 
 runner = CliRunner()
 PARAMS = {"image_size": 24, "quality": "fast", "points": 16, "max_steps": 12}
@@ -137,7 +138,7 @@ def test_every_family_on_the_three_modalities(filled):
     env, _ = filled
     obs, info = env.reset(seed=1)
     kinds = env.get_wrapper_attr("modality_kinds")
-    from mmbench.corruptions import HallucinationBank
+    from mmbench.corruptions.bank import HallucinationBank
     bank = HallucinationBank(capacity=32).warmup(make_task("fetch/Slide-v4", PARAMS), 2, 0, 5)
     applied = {}
     for entry in CORRUPTIONS:

@@ -57,7 +57,7 @@ def test_act_uses_idw_at_evaluation_and_mean_while_training():
     env, m = _model()
     obs, _ = env.reset(seed=0)
     o = {k: torch.from_numpy(v[None]) for k, v in obs.items()}
-    z = m.encode(o)
+    z = m.encoders(o)
     mean = (z["image"] + z["sound"]) / 2
     f_train, s = m.act(o, None, None, evaluate=False)
     assert torch.allclose(f_train, mean, atol=1e-6) and s is None

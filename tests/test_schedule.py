@@ -5,18 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mmbench.corruptions import (
-    CORRUPTIONS,
-    CorruptionSchedule,
-    CorruptionWrapper,
-    EmptyBank,
-    Family,
-    HallucinationBank,
-    make_bank,
-    params_for,
-    stream_rng,
-)
+from mmbench.corruptions import CORRUPTIONS, Family, params_for
+from mmbench.corruptions.bank import EmptyBank, HallucinationBank, make_bank
 from mmbench.tasks import make_task
+from mmbench.wrappers import CorruptionSchedule, CorruptionWrapper, stream_rng
 
 SIZE = 16  # tiny pendulum frames keep every test fast
 
@@ -308,7 +300,7 @@ def test_make_bank_is_the_same_for_every_model():
 
 @pytest.mark.parametrize("level,persist,built", [(0.0, 1, 0), (1.0, 1, 10), (1.0, 3, 10)])
 def test_a_step_builds_its_stream_only_where_it_can_draw(monkeypatch, level, persist, built):
-    import mmbench.corruptions.schedule as S
+    import mmbench.wrappers as S
 
     calls = []
     real = S.stream_rng

@@ -178,8 +178,8 @@ def test_terminated_and_truncated_both_end_an_episode():
 
 
 def test_counts_are_the_corruption_wrappers_copied_per_episode():
-    from mmbench.corruptions.schedule import CorruptionWrapper
     from mmbench.tasks import make_task
+    from mmbench.wrappers import CorruptionWrapper
 
     envs = [CorruptionWrapper(make_task("pendulum-av", {"image_size": 16, "max_steps": 20}),
                               "failure", 0.5, mods=1, seed=1) for _ in range(2)]

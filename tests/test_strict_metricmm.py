@@ -16,6 +16,7 @@ from gymnasium import spaces
 from torch import nn
 
 from mmbench.models.base import Batch
+from mmbench.models.encoders import Encoders
 from mmbench.models.metricmm import (
     DEFAULTS,
     MetricMM,
@@ -184,7 +185,7 @@ def hand_model(**cfg) -> MetricMM:
     box = spaces.Box(-100.0, 100.0, (1, 2), np.float32)
     m = MetricMM(spaces.Dict({"img": box, "snd": box}), {"img": "vector", "snd": "vector"},
                  action_dim=1, state_dim=1, cfg={"latent_dim": 2, **cfg})
-    m.encoders = nn.ModuleDict({"img": Flat(), "snd": Flat()})
+    m.encoders = Encoders({"img": Flat(), "snd": Flat()})
     m.transition = Shift()
     return m
 

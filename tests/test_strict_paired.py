@@ -22,10 +22,10 @@ import mmbench.evaluate as E
 import mmbench.train as T
 from mmbench.agent import episode_seed
 from mmbench.corruptions import Family
-from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.resolve import resolve
 from mmbench.results import without_timing
 from mmbench.store import read_results
+from mmbench.wrappers import CorruptionWrapper
 
 TINY = {"task": {"params": {"image_size": 24, "max_steps": 50}}, "sac": {"batch_size": 16},
         "train": {"steps": 100, "learning_starts": 40, "eval_every": 50, "eval_episodes": 2,

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import tests.helpers  # noqa: F401  (registers test/match-target)
-from mmbench.corruptions import CorruptionSchedule, CorruptionWrapper, stream_rng
-from mmbench.corruptions.base import Family
+from mmbench.corruptions import Family
 from mmbench.tasks import make_task
+from mmbench.wrappers import CorruptionSchedule, CorruptionWrapper, stream_rng
 
 
 def pendulum(max_steps: int = 30):
@@ -224,7 +224,7 @@ def test_the_family_sees_the_step_context():
 
 
 def test_target_candidates_any_or_one_named_modality_with_its_messages():
-    from mmbench.corruptions.schedule import ANY, target_candidates
+    from mmbench.corruptions.registry import ANY, target_candidates
 
     kinds = {"image": "rgb", "sound": "vector"}
     assert target_candidates(kinds, "gaussian", None, 2) == ["image", "sound"]
@@ -256,7 +256,7 @@ def test_a_named_modality_is_the_only_one_corrupted():
 
 @pytest.mark.parametrize("mods,level", [(0, 1.0), (1, 0.0)])
 def test_no_stream_is_built_where_no_event_can_happen(monkeypatch, mods, level):
-    import mmbench.corruptions.schedule as S
+    import mmbench.wrappers as S
 
     built = []
     real = S.stream_rng

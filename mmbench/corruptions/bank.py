@@ -86,7 +86,7 @@ class HallucinationBank:
         Pass a task from ``make_task`` (a corruption wrapper around it is looked through).
         The env's resets are seeded from ``seed``, so the warm-up set is reproducible.
         """
-        from mmbench.corruptions.schedule import CorruptionWrapper
+        from mmbench.wrappers import CorruptionWrapper
 
         while isinstance(env, CorruptionWrapper):
             env = env.env

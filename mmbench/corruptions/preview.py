@@ -18,9 +18,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mmbench.corruptions import CORRUPTIONS, Context, HallucinationBank, params_for, stream_rng
-from mmbench.corruptions.bank import EmptyBank
-from mmbench.corruptions.base import compact_bounds, modality_bounds
+from mmbench.corruptions import CORRUPTIONS, Context, compact_bounds, modality_bounds, params_for
+from mmbench.corruptions.bank import EmptyBank, HallucinationBank
+from mmbench.wrappers import stream_rng
 
 IMAGE_KINDS = ("rgb", "depth")
 

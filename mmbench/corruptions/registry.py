@@ -4,10 +4,12 @@
 from __future__ import annotations
 
 from mmbench.corruptions import families as F
-from mmbench.corruptions.base import Family, FamilyFn
+from mmbench.corruptions.families import Family, FamilyFn
 from mmbench.registry import Registry
 
 CORRUPTIONS: Registry[Family] = Registry("corruption")
+
+ANY = "any"  # the results' ``modality`` value of the default, uniformly drawn modalities
 
 
 def _reg(name: str, kinds: frozenset[str], fn: FamilyFn, description: str,
@@ -44,3 +46,24 @@ def families_for(kinds: dict[str, str], mods: int = 1,
         if len(cands) >= mods:
             out[e.name] = cands
     return out
+
+
+def target_candidates(kinds: dict[str, str], family_name: str, modality: str | None,
+                      mods: int) -> list[str]:
+    """The modalities an event may hit: every one the family applies to, or only
+    ``modality``. Refuses, with one line naming the valid choices, a modality the task
+    lacks, one the family does not apply to, or ``mods`` other than 1 with a target."""
+    cands = CORRUPTIONS.get(family_name).candidates(kinds)
+    if modality is None or modality == ANY:
+        return cands
+    if modality not in kinds:
+        raise ValueError(f"--modality '{modality}': the task has no such modality; valid "
+                         f"choices: {', '.join([ANY, *kinds])}")
+    if modality not in cands:
+        raise ValueError(f"--modality '{modality}': '{family_name}' does not apply to "
+                         f"{kinds[modality]} modalities; valid choices for it: "
+                         f"{', '.join([ANY, *cands])}")
+    if mods != 1:
+        raise ValueError(f"--modality '{modality}' corrupts that one modality: --mods must "
+                         f"be 1, got {mods}")
+    return [modality]

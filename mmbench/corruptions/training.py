@@ -25,9 +25,9 @@ from mmbench.config import Config
 from mmbench.corruptions.bank import make_bank
 from mmbench.corruptions.params import params_for
 from mmbench.corruptions.registry import CORRUPTIONS
-from mmbench.corruptions.schedule import CorruptionWrapper
 from mmbench.protocol import TRAIN_TAG
 from mmbench.tasks import task_suite
+from mmbench.wrappers import CorruptionWrapper
 
 
 def run_stream_seed(seed: int) -> int:

@@ -109,7 +109,7 @@ class AMDF(FusionModel):
 
     def representation(self, batch: Batch) -> RepOut:
         b = batch.action.shape[0]
-        z_both = self.encode({k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys})
+        z_both = self.encoders({k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys})
         z = {k: v[:b] for k, v in z_both.items()}
         z_next = {k: v[b:] for k, v in z_both.items()}
         z_t = self.fuse(z)
@@ -147,9 +147,9 @@ class AMDF(FusionModel):
         return ProbeStep(zs, fused, z_hat, w[:, 1:], fused)
 
     def step(self, obs, prev_action, state, *, evaluate):
-        step = self.filter_step(self.encode(obs), prev_action, state)
+        step = self.filter_step(self.encoders(obs), prev_action, state)
         return step.features, step.state
 
     @torch.no_grad()
     def probe_step(self, obs, prev_action, state):
-        return self.filter_step(self.encode(obs), prev_action, state)
+        return self.filter_step(self.encoders(obs), prev_action, state)

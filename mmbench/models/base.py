@@ -19,7 +19,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from mmbench.models.encoders import make_encoder
+from mmbench.models.encoders import Encoders, make_encoder
 
 
 class Batch(NamedTuple):
@@ -85,7 +85,8 @@ class FusionModel(nn.Module):
         self.cfg = cfg
         #: the model's own settings, ``defaults`` overridden by the run's model table
         self.p = self.options()
-        self.encoders = nn.ModuleDict({
+        #: ``self.encoders(obs)``: the modality latents, keyed as ``obs``
+        self.encoders = Encoders({
             k: make_encoder(kinds[k], obs_space[k].shape, self.latent_dim,
                             channels_last=bool(cfg.get("channels_last", False)))
             for k in self.keys
@@ -102,15 +103,12 @@ class FusionModel(nn.Module):
         return {**defaults, **{k: self.cfg[k] for k in defaults if k in self.cfg}}
 
     # -- training ---------------------------------------------------------------------
-    def encode(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {k: self.encoders[k](obs[k]) for k in self.keys}
-
     def fuse(self, z: dict[str, torch.Tensor]) -> torch.Tensor:
         """Training-time fusion of the modality latents into the policy features."""
         raise NotImplementedError
 
     def features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.fuse(self.encode(obs))
+        return self.fuse(self.encoders(obs))
 
     def loss(self, z: dict[str, torch.Tensor], z_next: dict[str, torch.Tensor],
              batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -120,12 +118,12 @@ class FusionModel(nn.Module):
 
     def representation(self, batch: Batch) -> RepOut:
         if self.next_no_grad:  # two passes, the second without a graph to go back through
-            z = self.encode(batch.obs)
+            z = self.encoders(batch.obs)
             with torch.no_grad():
-                z_next = self.encode(batch.next_obs)
+                z_next = self.encoders(batch.next_obs)
             return RepOut(self.fuse(z), self.fuse(z_next), *self.loss(z, z_next, batch))
         both = {k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys}
-        z_both = self.encode(both)
+        z_both = self.encoders(both)
         b = batch.action.shape[0]
         z = {k: v[:b] for k, v in z_both.items()}
         z_next = {k: v[b:] for k, v in z_both.items()}
@@ -161,9 +159,9 @@ class FusionModel(nn.Module):
         latents, transition prediction and fusion weights. The default has neither a
         prediction nor weights; a model that has them overrides this and shares the math
         with its ``act`` (MetricMM, alpha-MDF, LinearComb)."""
-        z = self.encode(obs)
+        z = self.encoders(obs)
         zs = torch.stack([z[k] for k in self.keys], 1)
-        if type(self).step is FusionModel.step:  # act is fuse(encode(obs)): encode once
+        if type(self).step is FusionModel.step:  # act is fuse(encoders(obs)): encode once
             return ProbeStep(zs, self.fuse(z), None, None, state)
         feats, state = self.act(obs, prev_action, state, evaluate=True)
         return ProbeStep(zs, feats, None, None, state)

@@ -113,7 +113,7 @@ class CORAL(FusionModel):
 
     def representation(self, batch: Batch) -> RepOut:
         b = batch.action.shape[0]
-        z_both = self.encode({k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys})
+        z_both = self.encoders({k: torch.cat([batch.obs[k], batch.next_obs[k]]) for k in self.keys})
         z = {k: v[:b] for k, v in z_both.items()}
         z_next = {k: v[b:] for k, v in z_both.items()}
         z_t = self.aggregate(z, None, None)
@@ -128,6 +128,6 @@ class CORAL(FusionModel):
         return RepOut(z_t, z_t1, loss, {k: v.detach() for k, v in terms.items()})
 
     def step(self, obs, prev_action, state, *, evaluate):
-        z = self.encode(obs)
+        z = self.encoders(obs)
         fused = self.aggregate(z, state, prev_action if state is not None else None)
         return fused, fused

@@ -95,7 +95,7 @@ class CURL(FusionModel):
         b = batch.action.shape[0]
         query_view = self.augment(batch.obs)
         # one online pass over [obs, next_obs, augmented obs]
-        z_all = self.encode({k: torch.cat([batch.obs[k], batch.next_obs[k], query_view[k]])
+        z_all = self.encoders({k: torch.cat([batch.obs[k], batch.next_obs[k], query_view[k]])
                              for k in self.keys})
         z = {k: v[:b] for k, v in z_all.items()}
         z_next = {k: v[b:2 * b] for k, v in z_all.items()}

@@ -170,6 +170,15 @@ ENCODERS: dict[str, type[nn.Module]] = {
 }
 
 
+class Encoders(nn.ModuleDict):
+    """One encoder per modality key, called on a dict of observations: every fusion model
+    starts from this one call (latents keyed as the observation), so a reader of a model's
+    ``step`` goes from the model's file straight into the encoders' and back."""
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: enc(obs[k]) for k, enc in self.items()}
+
+
 def make_encoder(kind: str, shape: tuple[int, ...], latent_dim: int,
                  channels_last: bool = False) -> nn.Module:
     cls = ENCODERS.get(kind)

@@ -83,7 +83,7 @@ class GMC(FusionModel):
 
     def step(self, obs, prev_action, state, *, evaluate):
         """The training fusion in training and evaluation alike, unless asked otherwise."""
-        z = self.encode(obs)
+        z = self.encoders(obs)
         if evaluate and self.p["eval_fusion"] == "modality_mean":
             return torch.stack(list(self.modality_embeddings(z).values())).mean(0), state
         return self.fuse(z), state

@@ -126,7 +126,7 @@ class MetricMM(FusionModel):
         return ProbeStep(zs, fused, z_hat, w, fused)
 
     def step(self, obs, prev_action, state, *, evaluate):
-        z = self.encode(obs)
+        z = self.encoders(obs)
         if not evaluate:
             return self.fuse(z), None
         step = self.idw_step(z, prev_action, state)
@@ -134,4 +134,4 @@ class MetricMM(FusionModel):
 
     def probe_step(self, obs, prev_action, state):
         with torch.no_grad():
-            return self.idw_step(self.encode(obs), prev_action, state)
+            return self.idw_step(self.encoders(obs), prev_action, state)

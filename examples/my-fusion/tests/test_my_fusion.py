@@ -10,7 +10,7 @@ from my_fusion.corruption import motion_blur
 from my_fusion.model import GatedAttention
 
 from mmbench import contracts
-from mmbench.corruptions.base import Context
+from mmbench.corruptions import Context
 
 
 @pytest.mark.parametrize("check", contracts.MODEL_CHECKS, ids=lambda c: c.__name__)

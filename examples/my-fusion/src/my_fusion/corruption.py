@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from mmbench.corruptions.base import Context, clip_to
+from mmbench.corruptions import Context, clip_to
 from mmbench.plugins import Corruption
 
 

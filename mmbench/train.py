@@ -158,6 +158,25 @@ def peak_rss_mb() -> float:
     return peak / 2**20 if sys.platform == "darwin" else peak / 2**10
 
 
+#: a test harness hook: a folder where a trainer that has just written its snapshot says so
+#: (``held-<pid>``) and waits until ``release`` is there, so that a test kills a training
+#: process at a known point (between its snapshot and its end) instead of racing a clock
+HOLD_ENV = "MMBENCH_TEST_HOLD_AFTER_SNAPSHOT"
+
+
+def hold_after_snapshot() -> None:
+    """Wait at a snapshot while ``$MMBENCH_TEST_HOLD_AFTER_SNAPSHOT`` lacks ``release``
+    (unset, as everywhere but in tests: nothing)."""
+    import os
+
+    hold = os.environ.get(HOLD_ENV)
+    if not hold or (Path(hold) / "release").exists():
+        return
+    (Path(hold) / f"held-{os.getpid()}").touch()
+    while not (Path(hold) / "release").exists():
+        sleep(0.01)
+
+
 class Trainer:
     """One (task, model, seed) run. Its whole mutable state is named in ``keys_to_save``
     and goes through ``snapshot`` / ``restore`` only.
@@ -358,6 +377,7 @@ class Trainer:
         self.write_log(rows)
         if validate and self.step < self.cfg.train.steps:
             atomic_write(self.resume_path, lambda p: torch.save(self.snapshot(), p))
+            hold_after_snapshot()
         return rows[-1]
 
     def validate(self) -> float:

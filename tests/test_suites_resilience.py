@@ -1,5 +1,5 @@
-"""A suite survives being killed and being run twice at once, and the Ray backend gives
-the local backend's rows: killed (SIGKILL, the whole process group, as a machine dying)
+"""A suite survives being killed and being run twice at once (and a dead Ray worker:
+tests/test_suites_ray.py): killed (SIGKILL, the whole process group, as a machine dying)
 during training, during evaluation and during the report, then rerun, a suite ends with
 exactly the rows of an uninterrupted run (no missing or duplicate key, identical returns).
 """
@@ -15,9 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from mmbench.suite import load_suite, plan_suite, run_suite
-from mmbench.suite.units import read_holder
-from tests.helpers import tiny_suite
+from mmbench.suite import run_suite
+from tests.helpers import shared_run, tiny_suite
 
 KEY = ["run_id", "corruption", "mods", "persist", "level", "episode"]
 N_CELLS = 2 * 4
@@ -35,13 +34,22 @@ def rows(root: Path) -> pd.DataFrame:
     return df.sort_values(key).reset_index(drop=True)[[*key, "return", "length"]]
 
 
-@pytest.fixture(scope="module")
-def baseline(tmp_path_factory) -> pd.DataFrame:
-    root = tmp_path_factory.mktemp("baseline")
-    run_suite(write_suite(root))
-    df = rows(root)
+def uninterrupted(tmp_path_factory) -> pd.DataFrame:
+    """The rows of ``write_suite``'s suite run uninterrupted in this process, once per test
+    session (``shared_run``: this module and tests/test_suites_ray.py read them)."""
+    def make(out: Path) -> Path:
+        out.mkdir()
+        run_suite(write_suite(out))
+        return out / "results"
+
+    df = rows(shared_run(tmp_path_factory, "resilience-baseline", make).parent)
     assert len(df) == N_CELLS * 2 * 2
     return df
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory) -> pd.DataFrame:
+    return uninterrupted(tmp_path_factory)
 
 
 def start(suite: Path, *args: str) -> subprocess.Popen:
@@ -106,42 +114,3 @@ def test_two_runners_at_once_share_the_work(tmp_path, baseline):
     for log in tmp_path.glob("runs/*/log.csv"):
         assert not pd.read_csv(log)["step"].duplicated().any()  # each run trained once
 
-
-def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path):
-    import ray  # the [ray] extra: scripts/setup.sh installs it, so CI runs this test
-    # longer runs than the other tests: a snapshot at step 60 and 240 steps after it, so the
-    # killer below finds a worker between its snapshot and its end however loaded the
-    # machine is (at 90 steps that window was ~0.1 s and was missed now and then)
-    fams = '["gaussian", "failure"]'
-    (tmp_path / "local").mkdir()
-    local = tiny_suite(tmp_path / "local", fams, episodes=2, steps=300)
-    run_suite(local)
-    baseline = rows(tmp_path / "local")
-    suite = tiny_suite(tmp_path, fams, episodes=2, steps=300)
-    plan = plan_suite(load_suite(suite))
-    killed: list[int] = []
-    over = threading.Event()
-
-    def kill_a_worker() -> None:  # SIGKILL the Ray worker training a run, once
-        # no deadline but the suite's end: Ray's niced workers start late on a loaded machine
-        while not over.is_set() and not killed:
-            for u in plan.train:
-                if (u.run_dir / "resume.pt").exists():
-                    pid = read_holder(u.lock).get("pid")
-                    if pid and pid != os.getpid():
-                        os.kill(pid, signal.SIGKILL)
-                        killed.append(pid)
-                        return
-            time.sleep(0.01)
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        t = threading.Thread(target=kill_a_worker, daemon=True)
-        t.start()
-        run_suite(suite, backend="ray")
-        over.set()
-        t.join(1)
-    finally:
-        ray.shutdown()
-    assert killed, "no worker was killed mid-training"
-    pd.testing.assert_frame_equal(rows(tmp_path), baseline)

@@ -22,6 +22,7 @@ times, in environment steps per second:
   on a tiny trained run (300 steps, trained once into ``--runs`` and reused), the steps
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
+  ``evaluate, default``: the Evaluator given no batch (``mmbench evaluate``'s own);
 - ``default clean`` / ``default gX``: ``run_episodes`` with as many envs side by side as the
   Evaluator steps when given no batch (``EVAL_BATCH`` of the task's suite, at most
   ``episodes``): the path ``mmbench evaluate`` takes (the same envs as the rows above
@@ -39,7 +40,8 @@ times, in environment steps per second:
 - with ``--breakdown``, where the time goes: ``wrapper clean`` / ``wrapper gX`` (one env
   under the ``CorruptionWrapper``, random actions: raw + the wrapper), ``forward only``
   (the model's batched ``act`` + the actor on one fixed batch of ``batch`` observations,
-  counted as ``batch`` steps per forward), ``run_episodes bare`` (the loop on envs
+  counted as ``batch`` steps per forward; ``forward only bN``: the same at the default
+  batch), ``run_episodes bare`` (the loop on envs
   without the wrapper), and a what-if that changes code this bench does not own:
   ``what-if batch N`` (``run_episodes`` clean with ``--whatif-batch`` envs side by side:
   fewer forwards per step, but batch-size-dependent float rounding changes the returns),
@@ -227,12 +229,14 @@ def default_batch(task: str, episodes: int) -> int:
     return min(EVAL_BATCH.get(task_suite(task), EVAL_BATCH_DEFAULT), episodes)
 
 
-def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False):
-    """One whole cell through the Evaluator, into a results folder thrown away."""
+def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False,
+         default: bool = False):
+    """One whole cell through the Evaluator, into a results folder thrown away
+    (``default``: with the batch it picks itself, else ``--batch``)."""
     def go() -> int:
         with tempfile.TemporaryDirectory() as tmp:
-            ev = Evaluator(b.run_dir, device="cpu", batch=args.batch, results=Path(tmp),
-                           pool=b.pool if pooled else None)
+            ev = Evaluator(b.run_dir, device="cpu", batch=None if default else args.batch,
+                           results=Path(tmp), pool=b.pool if pooled else None)
             df = ev.evaluate(Cell(FAMILY, 1, tuple(levels), args.episodes))
         return int(df["length"].sum())
     return go
@@ -251,6 +255,11 @@ def breakdown(b: Setup, args: argparse.Namespace, g: str) -> dict[str, Any]:
             f"wrapper {g}": lambda: raw_steps(one_noisy, args.episodes),
             "forward only": lambda: forward_steps(b.agent, batch_obs, forwards),
             "run_episodes bare": loop(b, bare, args.episodes)}
+    n = default_batch(b.cfg.task.name, args.episodes)
+    if n != b.n_envs:  # the default batch's forward: fewer, wider passes
+        wide = {k: np.concatenate([v] * -(-n // b.n_envs))[:n] for k, v in batch_obs.items()}
+        per = raw_steps(b.raw_env, 1) * -(-args.episodes // n)
+        rows[f"forward only b{n}"] = lambda: forward_steps(b.agent, wide, per)
     if args.whatif_batch:
         wide = b.wrapped(0.0, args.whatif_batch)
         b.extra += wide
@@ -292,6 +301,7 @@ def variants(b: Setup, args: argparse.Namespace) -> dict[str, Any]:
     if not args.no_evaluator:
         out[f"evaluate 0+{args.level:g}"] = full(b, args, [0.0, args.level])
         out["evaluate, pooled"] = full(b, args, [0.0, args.level], pooled=True)
+        out["evaluate, default"] = full(b, args, [0.0, args.level], default=True)
     return out
 
 

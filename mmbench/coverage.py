@@ -109,17 +109,23 @@ def published_world(pub, shift: float = 0.0, target: tuple[str, str] | None = No
     import pandas as pd
 
     rng = np.random.default_rng(rng_seed)
-    frames = []
-    for r in pub.itertuples():
-        sigma = true_sigma(r.std)
-        x = r.mean - TOP3_MEAN * sigma + sigma * rng.standard_normal(seeds)
-        if target is not None and (r.table, r.model) == target:
-            x = x + shift
-        frames.append(pd.DataFrame({
-            "task": r.task, "variant": "", "model": r.model, "seed": range(seeds),
-            "checkpoint": "best", "corruption": r.corruption, "mods": r.mods, "persist": 1,
-            "level": r.level, "episode": 0, "return": x, "modality": r.modality}))
-    return pd.concat(frames, ignore_index=True)
+    n = len(pub)
+    sigma = np.array([true_sigma(sd) for sd in pub["std"]], dtype=float)
+    # one draw of (n, seeds): the same numbers, in the same order, as a draw per cell
+    x = (pub["mean"].to_numpy(float) - TOP3_MEAN * sigma)[:, None] \
+        + sigma[:, None] * rng.standard_normal((n, seeds))
+    if target is not None:
+        hit = ((pub["table"] == target[0]) & (pub["model"] == target[1])).to_numpy()
+        x[hit] += shift
+    cell = np.repeat(np.arange(n), seeds)
+    col = {c: pub[c].to_numpy()[cell] for c in ("task", "model", "corruption", "mods",
+                                                "level", "modality")}
+    return pd.DataFrame({
+        "task": col["task"], "variant": "", "model": col["model"],
+        "seed": np.tile(np.arange(seeds), n), "checkpoint": "best",
+        "corruption": col["corruption"], "mods": col["mods"], "persist": 1,
+        "level": col["level"], "episode": 0, "return": x.reshape(-1),
+        "modality": col["modality"]})
 
 
 def redraw_published(pub, rng: np.random.Generator):

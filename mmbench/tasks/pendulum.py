@@ -46,18 +46,29 @@ _MIC_XY = [(float(x), float(y)) for x, y in MICS]
 _FREQ_NUM = BASE_FREQ * SPEED_OF_SOUND
 
 
+def _sin(x: float) -> float:
+    # numpy's, not ``math.sin``: numpy may take its own SIMD kernel instead of libm's on
+    # another CPU, and only the same call gives the same double everywhere
+    return float(np.sin(x))
+
+
+def _cos(x: float) -> float:
+    return float(np.cos(x))
+
+
 def _sound_values(theta: float, theta_dot: float, cos_th: float | None = None,
                   sin_th: float | None = None) -> list[float]:
     """``sound`` at the default microphones as six doubles, before the float32 cast.
 
     A dozen tiny numpy calls cost more than the arithmetic: this is the same IEEE
-    operations in the same order on Python floats (``math.sin``/``math.cos`` give numpy's
-    doubles, ``norm`` of a row is ``sqrt(x*x + y*y)``, ``d**2`` is numpy's ``d*d``), except
-    the projection onto the velocity, which stays numpy's ``(3, 2) @ (2,)`` matmul: BLAS
-    may fuse its multiply-adds, so only the same call rounds the same way.
+    operations in the same order on Python floats (``norm`` of a row is
+    ``sqrt(x*x + y*y)``, ``d**2`` is numpy's ``d*d``), except the sine and cosine, numpy's
+    (``_sin``), and the projection onto the velocity, which stays numpy's ``(3, 2) @ (2,)``
+    matmul: BLAS fuses its multiply-adds (on AVX2 it is ``fma(dx, vx, dy * vy)``), so only
+    the same call rounds the same way.
     """
-    c = math.cos(theta) if cos_th is None else cos_th
-    s = math.sin(theta) if sin_th is None else sin_th
+    c = _cos(theta) if cos_th is None else cos_th
+    s = _sin(theta) if sin_th is None else sin_th
     vx, vy = theta_dot * -s, theta_dot * c
     to_mic = [(mx - c, my - s) for mx, my in _MIC_XY]
     proj = (np.array(to_mic) @ np.array([vx, vy])).tolist()
@@ -124,9 +135,9 @@ class PendulumAV(MultiModalEnv):
         return self._observe()
 
     def step(self, action):
-        # Gymnasium's Pendulum-v1 on Python floats: ``math.sin`` is numpy's double and a
-        # comparison clips as ``np.clip`` does (NaN passes through), at a fraction of the
-        # cost of numpy scalars
+        # Gymnasium's Pendulum-v1 on Python floats, each operation the one numpy did on its
+        # scalars (a comparison clips as ``np.clip`` does, NaN passing through), at a
+        # fraction of the cost
         if isinstance(action, np.ndarray) and action.dtype.kind == "f" and action.size:
             u = float(action.item(0))
         else:
@@ -134,7 +145,7 @@ class PendulumAV(MultiModalEnv):
         u = _clip(u, -self.max_torque, self.max_torque)
         th, thdot = self._th, self._thdot
         cost = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * u**2
-        acc = 3 * self.g / (2 * self.length) * math.sin(th) + 3.0 / (self.m * self.length**2) * u
+        acc = 3 * self.g / (2 * self.length) * _sin(th) + 3.0 / (self.m * self.length**2) * u
         if self.sigma > 0:
             acc += float(self.np_random.normal(0.0, self.sigma))
         thdot = _clip(thdot + acc * self.dt, -self.max_speed, self.max_speed)
@@ -160,8 +171,8 @@ class PendulumAV(MultiModalEnv):
         s = self.image_size
         c = (s - 1) / 2.0
         r = 0.4 * s
-        cos_th = math.cos(self._th) if cos_th is None else cos_th
-        sin_th = math.sin(self._th) if sin_th is None else sin_th
+        cos_th = _cos(self._th) if cos_th is None else cos_th
+        sin_th = _sin(self._th) if sin_th is None else sin_th
         tip = (c + r * sin_th, c - r * cos_th)
         p1 = (int(round(tip[0] * 16)), int(round(tip[1] * 16)))
         key = (s, *p1)
@@ -173,7 +184,7 @@ class PendulumAV(MultiModalEnv):
 
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The observation and info of the current state, its sine and cosine taken once."""
-        c, s = math.cos(self._th), math.sin(self._th)
+        c, s = _cos(self._th), _sin(self._th)
         img, self._background = self._draw(c, s, self.masks)
         vals = _sound_values(self._th, self._thdot, c, s)
         # clipping the doubles before the cast is clipping after it: rounding to float32
@@ -189,7 +200,7 @@ class PendulumAV(MultiModalEnv):
         return self._observe()[0]
 
     def _info(self) -> dict[str, Any]:
-        info = {"state": np.array([math.cos(self._th), math.sin(self._th), self._thdot],
+        info = {"state": np.array([_cos(self._th), _sin(self._th), self._thdot],
                                   np.float32)}
         if self.masks:
             info["background"] = {"image": self._background}

@@ -16,8 +16,10 @@ if [ "${1:-}" = "--quick" ]; then
   set -- "${QUICK[@]}" "$@"
 fi
 # the test files spread over one worker per core (pytest-xdist; a file's tests stay together,
-# so what a module trains once is trained once); MMBENCH_TEST_WORKERS=0: one process
+# so what a module trains once is trained once), in the order tests/conftest.py gives
+# (the slowest modules first, not xdist's most-tests-first); MMBENCH_TEST_WORKERS=0:
+# one process
 workers=${MMBENCH_TEST_WORKERS:-auto}
 par=()
-[ "$workers" != 0 ] && par=(-n "$workers" --dist loadfile)
+[ "$workers" != 0 ] && par=(-n "$workers" --dist loadfile --no-loadscope-reorder)
 exec .venv/bin/python -m pytest -p no:cacheprovider "${par[@]}" "$@"

@@ -99,7 +99,15 @@ class FrameStack(gym.ObservationWrapper):
 
 
 def stream_rng(seed: int, episode: int, step: int) -> np.random.Generator:
-    return np.random.default_rng([STREAM_TAG, int(seed), int(episode), int(step)])
+    """The generator of one (seed, episode, step): ``default_rng([STREAM_TAG, seed,
+    episode, step])``. Words below 2**32 are each one word of the seed sequence's entropy
+    either way, and handing them over as a uint32 array skips the per-int coercion that is
+    a third of this call, which every corruptible step makes."""
+    words = (STREAM_TAG, int(seed), int(episode), int(step))
+    if all(0 <= w <= 0xFFFFFFFF for w in words):
+        seq = np.random.SeedSequence(np.array(words, np.uint32))
+        return np.random.Generator(np.random.PCG64(seq))
+    return np.random.default_rng(list(words))
 
 
 class CorruptionSchedule:

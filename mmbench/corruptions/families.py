@@ -111,8 +111,10 @@ def compact_bounds(b: np.ndarray | float) -> np.ndarray | float:
     if a.ndim == 0:
         return a.item()
     for axis in range(a.ndim):
-        first = np.take(a, [0], axis=axis)
-        if np.array_equal(a, np.broadcast_to(first, a.shape)):
+        if a.shape[axis] == 1:  # already collapsed: the bounds of every corrupted step are
+            continue
+        first = a[(slice(None),) * axis + (slice(0, 1),)]
+        if (a == first).all():  # array_equal against the broadcast, without building it
             a = first
     if a.size == 1:
         return a.reshape(()).item()

@@ -36,8 +36,11 @@ find_links() {
 
 install() {  # uv when it installs (from PyPI, into the venv), else pip; both from the lock
   if [ "${MMBENCH_PIP:-0}" != 1 ] && .venv/bin/python -m pip install -q "uv>=0.5" >/dev/null 2>&1; then
+    # --compile-bytecode, as pip does by default: without it every new Python process of a
+    # run (each suite unit, each test subprocess) compiles torch's sources again wherever
+    # bytecode is not written back (PYTHONDONTWRITEBYTECODE, a read-only venv)
     # shellcheck disable=SC2046
-    .venv/bin/uv pip install -q --python .venv/bin/python $(find_links) "$@"
+    .venv/bin/uv pip install -q --compile-bytecode --python .venv/bin/python $(find_links) "$@"
   else
     echo "setup: installing with pip (MMBENCH_PIP=1 or uv unavailable)"
     .venv/bin/python -m pip install -q "$@"

@@ -81,8 +81,6 @@ def differed_counts(env: gym.Env, differed: dict[str, int]) -> dict[str, int]:
 
 def _count_differed(counts: dict[str, int], obs: dict[str, np.ndarray],
                     info: dict[str, Any]) -> None:
-    if info.get("clean", obs) is obs:  # nothing corrupted: the wrapper hands the clean dict on
-        return
     for k in differed_keys(obs, info):
         counts[k] = counts.get(k, 0) + 1
 

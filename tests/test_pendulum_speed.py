@@ -182,8 +182,9 @@ def test_episodes_are_the_numpy_episodes_bit_for_bit(sigma):
 def test_the_observation_helpers_agree_with_the_step():
     env = PendulumAV(image_size=24)
     obs, info = env.reset(seed=3)
-    assert same(env._obs()["sound"], obs["sound"]) and same(env._obs()["image"], obs["image"])
-    assert same(env._info()["state"], info["state"])
+    again, again_info = env._observe()
+    assert same(again["sound"], obs["sound"]) and same(again["image"], obs["image"])
+    assert same(again_info["state"], info["state"])
 
 
 def test_without_masks_the_observations_are_the_same_and_info_has_none():
@@ -199,6 +200,6 @@ def test_without_masks_the_observations_are_the_same_and_info_has_none():
         o1, r1, *_, i1 = on.step(np.array([1.5], np.float32))
         o2, r2, *_, i2 = off.step(np.array([1.5], np.float32))
         assert r1 == r2
-    assert "background" not in off.unwrapped._info()
+    assert "background" not in off.unwrapped._observe()[1]
     off.unwrapped.set_background(True)
     assert off.reset(seed=5)[1]["background"]["image"].shape == (3, 24, 24)

@@ -196,16 +196,6 @@ class PendulumAV(MultiModalEnv):
             info["background"] = {"image": self._background}
         return {"image": img, "sound": snd}, info
 
-    def _obs(self) -> dict[str, np.ndarray]:
-        return self._observe()[0]
-
-    def _info(self) -> dict[str, Any]:
-        info = {"state": np.array([_cos(self._th), _sin(self._th), self._thdot],
-                                  np.float32)}
-        if self.masks:
-            info["background"] = {"image": self._background}
-        return info
-
 
 def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)

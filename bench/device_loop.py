@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,6 +67,8 @@ def gl_renderer() -> str:
 
 
 def loop(a: argparse.Namespace) -> int:
+    import pandas as pd  # here: ``update`` does without it (0.7 s of imports)
+
     out = Path(a.out or tempfile.mkdtemp(prefix="device-loop-"))
     print(f"torch {torch.__version__}, device {a.device}"
           + (f" ({torch.cuda.get_device_name()})" if a.device == "cuda" else "")
@@ -144,9 +145,13 @@ def update(a: argparse.Namespace) -> int:
 
     from mmbench.agent import batch_to_torch, build_agent
     from mmbench.resolve import resolve
+    # the fast preset changes only filling the buffer (the update sees the same shapes):
+    # the paper's 4096^2 shadow map costs 30 ms a frame on a CPU rasteriser at any size
     params: dict = {"image_size": a.size}
+    if a.task.startswith(("mujoco/", "fetch/")):
+        params["quality"] = "fast"
     if a.task.startswith("fetch/"):
-        params.update(points=a.points, quality="fast")  # the preset changes only filling
+        params["points"] = a.points
     dev = torch.device(a.device)
     print(f"SAC update, metricmm on {a.task} {a.size}x{a.size}"
           + (f", {a.points} points" if a.task.startswith("fetch/") else "")

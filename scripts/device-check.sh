@@ -29,16 +29,17 @@ updates=3
 threads=2 seeds=1,2,5 seed_steps=30 scale=1
 if [ -n "$quick" ]; then  # every step at toy shapes, one torch thread (2 shared cores:
   # two processes of 2 threads each slow each other 10x), limits x3 (a loaded CI machine)
-  reps=2 shapes=32x64 size=24 batch=16 fsize=24 fpoints=32
+  reps=1 shapes=32x64 size=24 batch=16 fsize=24 fpoints=32
   loop_tasks=pendulum-av loop_steps=60 suites=suites/quickstart.toml updates=1
   threads=1 seeds=1,2 seed_steps=5 scale=3
   export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
   # step 2 runs one of the nine stack-against-alone cases (concat, state critic): on a CPU
   # the suite runs all nine itself (tests/test_seedstack.py); here the step is what is tested
   t=tests/test_seedstack.py::test_seed_k_in_a_stack_updates_as_it_would_alone
+  # (and without the hypothesis plugin: 1.3 s of imports the test does not use)
   export PYTEST_ADDOPTS="${PYTEST_ADDOPTS:+$PYTEST_ADDOPTS }--deselect $t[concat-latent \
 --deselect $t[metricmm --deselect $t[amdf --deselect $t[coral --deselect $t[gmc \
---deselect $t[linearcomb"
+--deselect $t[linearcomb -p no:hypothesispytest"
 fi
 log=$out/device-check.txt
 : > "$log"

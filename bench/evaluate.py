@@ -23,6 +23,9 @@ times, in environment steps per second:
   counted from the returned lengths; ``evaluate, pooled``: the same with an ``EnvPool``
   kept across repeats (what a caller evaluating several cells of one task gets);
   ``evaluate, default``: the Evaluator given no batch (``mmbench evaluate``'s own);
+  ``evaluate, pooled, a level at a time``: pooled, with a batch of one level's episodes,
+  so the two levels play one after the other (the Evaluator's path before levels shared
+  a lockstep; ``evaluate, pooled`` plays both side by side where ``--batch`` holds them);
 - ``default clean`` / ``default gX``: ``run_episodes`` with as many envs side by side as the
   Evaluator steps when given no batch (``EVAL_BATCH`` of the task's suite, at most
   ``episodes``): the path ``mmbench evaluate`` takes (the same envs as the rows above
@@ -230,12 +233,16 @@ def default_batch(task: str, episodes: int) -> int:
 
 
 def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False,
-         default: bool = False):
+         default: bool = False, one_level: bool = False):
     """One whole cell through the Evaluator, into a results folder thrown away
-    (``default``: with the batch it picks itself, else ``--batch``)."""
+    (``default``: with the batch it picks itself, else ``--batch``; ``one_level``: a batch
+    of one level's episodes, so the levels are played one after another, as before they
+    could share a lockstep)."""
+    batch = None if default else min(args.batch, args.episodes) if one_level else args.batch
+
     def go() -> int:
         with tempfile.TemporaryDirectory() as tmp:
-            ev = Evaluator(b.run_dir, device="cpu", batch=None if default else args.batch,
+            ev = Evaluator(b.run_dir, device="cpu", batch=batch,
                            results=Path(tmp), pool=b.pool if pooled else None)
             df = ev.evaluate(Cell(FAMILY, 1, tuple(levels), args.episodes))
         return int(df["length"].sum())
@@ -301,6 +308,8 @@ def variants(b: Setup, args: argparse.Namespace) -> dict[str, Any]:
     if not args.no_evaluator:
         out[f"evaluate 0+{args.level:g}"] = full(b, args, [0.0, args.level])
         out["evaluate, pooled"] = full(b, args, [0.0, args.level], pooled=True)
+        out["evaluate, pooled, a level at a time"] = full(b, args, [0.0, args.level],
+                                                          pooled=True, one_level=True)
         out["evaluate, default"] = full(b, args, [0.0, args.level], default=True)
     return out
 
@@ -375,16 +384,16 @@ def main() -> None:
           f"run for evaluate), image {args.size}, {args.episodes} episodes, {args.batch} envs "
           f"side by side, torch {torch.__version__}, {torch.get_num_threads()} thread(s), "
           f"median of {args.repeats} (+1 warm-up)")
-    print(f"{'task':<20}{'variant':<22}{'steps/s':>10}{'vs raw':>9}"
+    print(f"{'task':<20}{'variant':<38}{'steps/s':>10}{'vs raw':>9}"
           f"{'vs before':>11}" * bool(args.before))
     for task in args.tasks:
         res = bench_task(task, args)
         for name, rate in res.items():
             if name.startswith("build "):
-                print(f"{task:<20}{name:<22}{rate:>10.2f}", flush=True)
+                print(f"{task:<20}{name:<38}{rate:>10.2f}", flush=True)
                 continue
             vs = f"{rate / res['before clean']:>10.2f}x" if args.before else ""
-            print(f"{task:<20}{name:<22}{rate:>10.0f}{rate / res['raw']:>8.2f}x{vs}", flush=True)
+            print(f"{task:<20}{name:<38}{rate:>10.0f}{rate / res['raw']:>8.2f}x{vs}", flush=True)
 
 
 if __name__ == "__main__":

@@ -108,6 +108,30 @@ def run_episodes(agent: SAC, envs: list[gym.Env], episodes: int, eval_seed: int,
     return out
 
 
+def run_groups(agent: SAC, groups: list[list[gym.Env]], eval_seed: int,
+               on_episode: Callable[[], None] | None = None) -> list[list[dict[str, Any]]]:
+    """Episodes 0 .. ``len(g)`` - 1 on every group ``g`` of envs, one env an episode (a
+    group per corruption level), all groups side by side: one batched forward per step for
+    all of them, where level after level would make one per group. Each episode starts from
+    its seed and is told its index as in ``run_episodes``, so a group's results are those
+    ``run_episodes`` gives on it alone, up to the batched forward's rounding."""
+    envs = [e for g in groups for e in g]
+    ids = [i for g in groups for i in range(len(g))]
+    agent.eval()
+    try:
+        results = _run_batch(agent, envs, ids, eval_seed, None)
+    finally:
+        agent.train()
+    if on_episode is not None:
+        for _ in results:
+            on_episode()
+    out, start = [], 0
+    for g in groups:
+        out.append(results[start:start + len(g)])
+        start += len(g)
+    return out
+
+
 def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int,
                on_step: StepHook | None) -> list[dict[str, Any]]:
     """Episodes ``ids``, one per env, side by side until all are done. Every step's forward

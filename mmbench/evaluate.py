@@ -20,7 +20,7 @@ import pandas as pd
 from mmbench import results as schema
 from mmbench import store
 from mmbench.adversary import ADVERSARIES, NONE, check_budgets, check_family, run_adversary
-from mmbench.agent import build_agent, pick_device, run_episodes
+from mmbench.agent import build_agent, pick_device, run_episodes, run_groups
 from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.bank import make_bank
@@ -170,9 +170,10 @@ class Cell:
 
 
 #: envs a cell steps side by side when the Evaluator is given no ``batch``, per task suite:
-#: every episode of a cell in lockstep (one batched forward pass per step) where an env is
-#: cheap, at most 10 where each env holds a GL context (50 Hopper envs took 5.9 GB and 40 s
-#: to build on the project's 2-vCPU machine); a plugin's task gets ``EVAL_BATCH_DEFAULT``
+#: every episode of a cell, and as many of its levels as fit, in lockstep (one batched
+#: forward pass per step) where an env is cheap, at most 10 where each env holds a GL
+#: context (50 Hopper envs took 5.9 GB and 40 s to build on the project's 2-vCPU machine);
+#: a plugin's task gets ``EVAL_BATCH_DEFAULT``
 EVAL_BATCH: dict[str, int] = {"pendulum": 100}
 EVAL_BATCH_DEFAULT = 10
 
@@ -189,8 +190,9 @@ class Evaluator:
     episode (a progress bar). ``record``: film the first ``record`` episodes of each
     corrupted level of every cell as they are scored, next to the cell's Parquet file
     (``films``), with an index of them (``<cell>.films.json``) the HTML report reads.
-    ``batch``: envs side by side (None: ``EVAL_BATCH`` of the task); the batched forward
-    pass rounds with its size, so returns are bit-identical for one batch size."""
+    ``batch``: envs side by side (None: ``EVAL_BATCH`` of the task), filled with as many
+    whole levels of a cell as it holds (``levels_together``); the batched forward pass
+    rounds with its size, so returns are bit-identical for one batch size."""
 
     def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
                  device: str | None = None, batch: int | None = None,
@@ -225,7 +227,7 @@ class Evaluator:
         self.check(cell)
         t0 = time.perf_counter()
         params, bank = self.schedule(cell)
-        envs = self.build_envs(cell, params, bank)
+        envs = self.build_envs(cell, params, bank, self.levels_together(cell))
         agent = self.load_agent(envs[0])
         # every parameter that defines the task (its defaults included, e.g. Fetch's point
         # count and crop box), with the run's own settings on top
@@ -257,12 +259,24 @@ class Evaluator:
                          self.eval_seed, params)
         return params, bank
 
-    def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any) -> list[Any]:
-        """``batch`` envs (fewer for fewer episodes) under the cell's corruption schedule."""
+    def batch_size(self) -> int:
+        """Envs side by side: the Evaluator's ``batch``, else the task's ``EVAL_BATCH``."""
+        return self.batch or EVAL_BATCH.get(task_suite(self.cfg.task.name), EVAL_BATCH_DEFAULT)
+
+    def levels_together(self, cell: Cell) -> int:
+        """Levels whose episodes ``rollout`` plays side by side: as many as the batch holds
+        whole (the pendulum's 7 levels x 10 episodes in one lockstep of 70 envs), else one
+        (level after level, as when filming: a film follows one level's batch)."""
+        if cell.adversarial or self.record_first:
+            return 1
+        return max(1, min(len(cell.levels), self.batch_size() // cell.episodes))
+
+    def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any,
+                   levels: int = 1) -> list[Any]:
+        """``batch`` envs (fewer for fewer episodes) under the cell's corruption schedule;
+        ``levels`` > 1: ``episodes`` envs for each of that many levels side by side."""
         masks = CORRUPTIONS.get(cell.corruption).needs_background
-        batch = self.batch or EVAL_BATCH.get(task_suite(self.cfg.task.name),
-                                             EVAL_BATCH_DEFAULT)
-        n = min(batch, cell.episodes)
+        n = cell.episodes * levels if levels > 1 else min(self.batch_size(), cell.episodes)
         bare = (self.pool.take(self.cfg.task, masks, n) if self.pool is not None
                 else [make_env(self.cfg.task, masks) for _ in range(n)])
         level = 0.0 if cell.adversarial else float(cell.levels[0])  # an adversary's own
@@ -285,30 +299,20 @@ class Evaluator:
         return self._state
 
     def rollout(self, cell: Cell, envs: list[Any], agent: Any) -> list[tuple[float, dict]]:
-        """(level, episode result) of every level in turn, on the same envs."""
+        """(level, episode result) of every level: ``levels_together`` levels side by side
+        at a time (a group of envs each), else level after level on the same envs."""
         failed = True
         self.films = []
         try:
-            rolled = []
             if cell.adversarial:  # one budget, no level: the wrappers stay at level 0
                 rolled = [(float("nan"), r) for r in run_adversary(
                     agent, envs, cell.episodes, self.eval_seed, str(cell.adversary),
                     int(cell.budget), cell.mods, on_episode=self.on_episode)]
-            for level in ([] if cell.adversarial else (float(x) for x in cell.levels)):
-                for e in envs:
-                    e.set_level(level)
-                rec = self._recorder(cell, level, envs[0])
-                try:
-                    rolled += [(level, r) for r in run_episodes(
-                        agent, envs, cell.episodes, self.eval_seed, on_episode=self.on_episode,
-                        on_step=None if rec is None else rec.on_step)]
-                except BaseException:
-                    if rec is not None:
-                        rec.abort()
-                    raise
-                if rec is not None:
-                    self.films += [{"level": level, "episode": i, "file": path.name}
-                                   for i, path in rec.finish().items()]
+            else:
+                levels, k, rolled = [float(x) for x in cell.levels], self.levels_together(cell), []
+                for at in range(0, len(levels), k):
+                    rolled += (self._play_together(cell, levels[at:at + k], envs, agent)
+                               if k > 1 else self._play_level(cell, levels[at], envs, agent))
             failed = False
         finally:
             if self.pool is None:
@@ -317,6 +321,36 @@ class Evaluator:
             elif failed:  # envs left mid-episode by an error: not handed to the next cell
                 self.pool.close()
         return rolled
+
+    def _play_together(self, cell: Cell, levels: list[float], envs: list[Any],
+                       agent: Any) -> list[tuple[float, dict]]:
+        """The levels' episodes in one lockstep, ``cell.episodes`` envs per level."""
+        groups = [envs[j * cell.episodes:(j + 1) * cell.episodes] for j in range(len(levels))]
+        for level, group in zip(levels, groups, strict=True):
+            for e in group:
+                e.set_level(level)
+        played = run_groups(agent, groups, self.eval_seed, self.on_episode)
+        return [(level, r) for level, results in zip(levels, played, strict=True)
+                for r in results]
+
+    def _play_level(self, cell: Cell, level: float, envs: list[Any],
+                    agent: Any) -> list[tuple[float, dict]]:
+        """The level's episodes, ``len(envs)`` side by side, filmed where asked."""
+        for e in envs:
+            e.set_level(level)
+        rec = self._recorder(cell, level, envs[0])
+        try:
+            played = run_episodes(agent, envs, cell.episodes, self.eval_seed,
+                                  on_episode=self.on_episode,
+                                  on_step=None if rec is None else rec.on_step)
+        except BaseException:
+            if rec is not None:
+                rec.abort()
+            raise
+        if rec is not None:
+            self.films += [{"level": level, "episode": i, "file": path.name}
+                           for i, path in rec.finish().items()]
+        return [(level, r) for r in played]
 
     def _recorder(self, cell: Cell, level: float, env: Any) -> Recorder | None:
         """The films of this level's first episodes (none at level 0: nothing corrupted)."""
@@ -347,7 +381,9 @@ class Evaluator:
         """Film episode ``episode`` of the cell's one level as ``evaluate`` scores it: the
         same envs, schedule and agent, and the same batch of episodes played side by side
         (a batched forward pass rounds otherwise than a lone one), so the film shows the
-        start state, corruption events and actions the cell's row was measured on."""
+        start state, corruption events and actions the cell's row was measured on. (A cell
+        of several levels that ``evaluate`` played side by side rounds its forward as the
+        wider batch does: the same events and steps, actions equal to that rounding.)"""
         self.check(cell)
         if cell.adversarial:
             raise ValueError("a film is of the random schedule's episodes; an adversary's "

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Creates .venv with everything mmbench needs at the versions of constraints.txt (the lock),
-# with uv (pip as the fallback: MMBENCH_PIP=1); re-runs only when pyproject.toml, the lock or
-# this script change. `scripts/setup.sh --relock` refreshes the lock within the ranges.
+# Creates .venv with what mmbench needs at the versions of constraints.txt (the lock), with
+# uv (pip as the fallback: MMBENCH_PIP=1); re-runs only when pyproject.toml, the lock or this
+# script change. `scripts/setup.sh`: mmbench alone, what `mmbench run` needs (the quickstart);
+# `scripts/setup.sh --dev`: also the test, bench, Ray and docs extras (scripts/test.sh).
+# `scripts/setup.sh --relock` refreshes the lock within the ranges.
 # Installs Mesa's headless OpenGL (EGL, OSMesa) from Debian when the machine lacks it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,6 +22,8 @@ fi
 
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
+profile=run
+[ "${1:-}" = "--dev" ] && profile=dev
 EXTRAS="dev,ray,bench,docs"
 # [ray]: the suite tests run the Ray backend against a local instance; [bench]
 # (Stable-Baselines3): the device check's dry run times it; [docs]: the site is built by a test
@@ -36,11 +40,17 @@ find_links() {
 
 install() {  # uv when it installs (from PyPI, into the venv), else pip; both from the lock
   if [ "${MMBENCH_PIP:-0}" != 1 ] && .venv/bin/python -m pip install -q "uv>=0.5" >/dev/null 2>&1; then
-    # --compile-bytecode, as pip does by default: without it every new Python process of a
-    # run (each suite unit, each test subprocess) compiles torch's sources again wherever
-    # bytecode is not written back (PYTHONDONTWRITEBYTECODE, a read-only venv)
+    # bytecode, as pip writes it: without it every new Python process (each suite unit,
+    # each test subprocess) compiles torch's sources again wherever bytecode is not written
+    # back (PYTHONDONTWRITEBYTECODE, a read-only venv). --dev: all of site-packages
+    # (--compile-bytecode; the tests import widely); a run: what it imports, nothing else
+    # (scripts/warm_bytecode.py, about half the time)
+    local compile=()
+    [ "$profile" = dev ] && compile=(--compile-bytecode)
     # shellcheck disable=SC2046
-    .venv/bin/uv pip install -q --compile-bytecode --python .venv/bin/python $(find_links) "$@"
+    .venv/bin/uv pip install -q "${compile[@]}" --python .venv/bin/python $(find_links) "$@"
+    [ "$profile" = dev ] || .venv/bin/python scripts/warm_bytecode.py \
+      || echo "setup: warning: some bytecode not written; imports compile it as they go"
   else
     echo "setup: installing with pip (MMBENCH_PIP=1 or uv unavailable)"
     .venv/bin/python -m pip install -q "$@"
@@ -61,12 +71,20 @@ if [ "${1:-}" = "--relock" ]; then  # the newest versions pyproject.toml's range
 fi
 
 stamp=.venv/.mmbench-setup
-want=$(cat pyproject.toml constraints.txt scripts/setup.sh | sha256sum | cut -c1-16)
-if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+want=$(cat pyproject.toml constraints.txt scripts/setup.sh scripts/warm_bytecode.py \
+       | sha256sum | cut -c1-16)
+# the stamp: the hash, then the profile installed; a dev venv serves a run too
+if [ -f "$stamp" ] && { [ "$(cat "$stamp")" = "$want $profile" ] \
+                        || [ "$(cat "$stamp")" = "$want dev" ]; }; then
   exit 0
 fi
-echo "setup: creating .venv (the locked versions of constraints.txt: torch 2.13.0 CPU, mmbench, its test tools and Ray)"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # the lock pins torch's CPU build: an unpinned torch would pull a multi-GB CUDA build
-install -c constraints.txt -e ".[$EXTRAS]"
-echo "$want" > "$stamp"
+if [ "$profile" = dev ]; then
+  echo "setup: .venv with the locked versions of constraints.txt: torch 2.13.0 CPU, mmbench, its test tools and Ray"
+  install -c constraints.txt -e ".[$EXTRAS]"
+else
+  echo "setup: .venv with the locked versions of constraints.txt: torch 2.13.0 CPU and mmbench (scripts/setup.sh --dev: the test tools too)"
+  install -c constraints.txt -e .
+fi
+echo "$want $profile" > "$stamp"

@@ -2,7 +2,7 @@
 # The test suite (creates the environment first when missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh
+scripts/setup.sh --dev
 .venv/bin/ruff check mmbench tests bench
 # `scripts/test.sh --quick`: the unit tests only (no training run, no subprocess), for the
 # edit-test loop; CI runs everything

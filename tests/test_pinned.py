@@ -121,7 +121,11 @@ def digests(model: str, critic: str, root: Path) -> dict[str, str]:
     log = pd.read_csv(run / "log.csv")
     out["log"] = _digest_frame(log, ["step", "episode", "episode_return", "episode_length",
                                      "eval_return", "critic_loss", "actor_loss", "alpha"])
-    cell = Evaluator(run, results=root / "results").evaluate(Cell("gaussian", 1, (0.0, 0.5), 2))
+    # batch 2: the cell's two levels one after the other, as the digests were recorded (the
+    # default batch now plays them side by side, a wider forward that rounds otherwise;
+    # tests/test_levels_together.py checks that path against this one)
+    cell = Evaluator(run, batch=2, results=root / "results").evaluate(
+        Cell("gaussian", 1, (0.0, 0.5), 2))
     cell = cell.sort_values(["level", "episode"])
     out["cell"] = _digest_frame(cell, ["level", "episode", "return", "length",
                                        "corrupted_rate"])

@@ -1,7 +1,7 @@
 """Evaluation throughput against raw env stepping, per task, as ratios in one run.
 
     python bench/evaluate.py [--tasks pendulum-av mujoco/Hopper-v5 fetch/Slide-v4]
-        [--size 32] [--model metricmm] [--episodes 10] [--batch 10] [--repeats 3]
+        [--size 32] [--points 256] [--model metricmm] [--episodes 10] [--batch 10] [--repeats 3]
         [--level 0.5] [--threads 1] [--runs /tmp/mmbench-bench-evaluate] [--baseline]
         [--breakdown [--whatif-batch 25 --whatif-episodes 50]] [--before REF]
         [--no-evaluator]
@@ -117,17 +117,17 @@ def loop_at(ref: str):
     return ns["run_episodes"]
 
 
-def task_params(task: str, size: int) -> dict[str, Any]:
+def task_params(task: str, size: int, points: int = 256) -> dict[str, Any]:
     params: dict[str, Any] = {"image_size": size}
     if task.startswith(("mujoco/", "fetch/")):
         params["quality"] = "fast"
     if task.startswith("fetch/"):
-        params["points"] = 256
+        params["points"] = points
     return params
 
 
-def config(task: str, size: int, model: str) -> Config:
-    return resolve({"task": {"name": task, "params": task_params(task, size)},
+def config(task: str, size: int, model: str, points: int = 256) -> Config:
+    return resolve({"task": {"name": task, "params": task_params(task, size, points)},
                     "model": {"name": model}, "sac": {"batch_size": 16},
                     "train": {"device": "cpu", "steps": 300, "learning_starts": 100,
                               "eval_every": 300, "eval_episodes": 1, "threads": 1}})
@@ -209,8 +209,9 @@ class Setup:
 
 
 def setup(task: str, args: argparse.Namespace) -> Setup:
-    cfg = config(task, args.size, args.model)
-    run = None if args.no_evaluator else tiny_run(cfg, Path(args.runs) / task.replace("/", "-"))
+    cfg = config(task, args.size, args.model, args.points)
+    name = task.replace("/", "-") + (f"-p{args.points}" if task.startswith("fetch/") else "")
+    run = None if args.no_evaluator else tiny_run(cfg, Path(args.runs) / name)
     b = Setup(cfg, run, min(args.batch, args.episodes), params_for(task_suite(task), FAMILY, {}),
               CORRUPTIONS.get(FAMILY).needs_background)
     b.raw_env = make_env(cfg.task, b.masks)
@@ -360,6 +361,8 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--tasks", nargs="+", default=["pendulum-av"])
     p.add_argument("--size", type=int, default=32, help="image size of every task")
+    p.add_argument("--points", type=int, default=256,
+                   help="Fetch's point cloud (suites/fetch-smoke.toml: 64)")
     p.add_argument("--model", default="metricmm")
     p.add_argument("--episodes", type=int, default=10, help="episodes per timed loop")
     p.add_argument("--batch", type=int, default=10, help="envs side by side (evaluate's)")

@@ -11,11 +11,12 @@ import sys
 import threading
 import time
 from pathlib import Path
+from unittest import mock
 
 import pandas as pd
 import pytest
 
-from mmbench.suite import run_suite
+from mmbench.suite import run_suite, runner
 from tests.helpers import shared_run, tiny_suite
 
 KEY = ["run_id", "corruption", "mods", "persist", "level", "episode"]
@@ -36,10 +37,13 @@ def rows(root: Path) -> pd.DataFrame:
 
 def uninterrupted(tmp_path_factory) -> pd.DataFrame:
     """The rows of ``write_suite``'s suite run uninterrupted in this process, once per test
-    session (``shared_run``: this module and tests/test_suites_ray.py read them)."""
+    session (``shared_run``: this module and tests/test_suites_ray.py read them). Only its
+    rows are read: its report (figures, 6 s) is not written; the runs killed here write
+    theirs."""
     def make(out: Path) -> Path:
         out.mkdir()
-        run_suite(write_suite(out))
+        with mock.patch.object(runner, "write_report", lambda *_: out / "report.md"):
+            run_suite(write_suite(out))
         return out / "results"
 
     df = rows(shared_run(tmp_path_factory, "resilience-baseline", make).parent)

@@ -7,10 +7,11 @@ import os
 import signal
 import threading
 import time
+from unittest import mock
 
 import pandas as pd
 
-from mmbench.suite import load_suite, plan_suite, run_suite
+from mmbench.suite import load_suite, plan_suite, run_suite, runner
 from mmbench.suite.units import read_holder
 from mmbench.train import HOLD_ENV
 from tests.helpers import tiny_suite
@@ -57,7 +58,9 @@ def test_ray_backend_gives_the_local_rows_and_survives_a_dead_worker(tmp_path, m
     try:
         t = threading.Thread(target=kill_a_worker, daemon=True)
         t.start()
-        run_suite(suite, backend="ray")
+        # the report (written here, not by Ray: 5 s of figures) is not what is tested
+        with mock.patch.object(runner, "write_report", lambda *_: tmp_path / "report.md"):
+            run_suite(suite, backend="ray")
         over.set()
         t.join(1)
     finally:

@@ -57,10 +57,13 @@ def test_the_wheel_installs_into_a_clean_venv_and_runs_without_the_repository(tm
     work = tmp_path / "elsewhere"  # no checkout beside it: only what the wheel holds
     work.mkdir()
     mm = venv / "bin" / "mmbench"
+    # the fresh venv holds no bytecode: let the first command write what it compiles for
+    # the next ones (where PYTHONDONTWRITEBYTECODE is set each recompiled torch: 4 s)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
     def run(*args: str) -> str:
         res = subprocess.run([str(mm), *args], cwd=work, capture_output=True, text=True,
-                             timeout=600)
+                             timeout=600, env=env)
         assert res.returncode == 0, res.stderr[-2000:]
         return res.stdout
 

@@ -149,6 +149,10 @@ def test_a_model_that_cannot_stack_trains_its_seeds_one_after_another_unchanged(
         assert all(torch.equal(a[n], b[n]) for n in a)
 
 
+#: the pendulum in 25-step episodes: the resume tests' runs at half their length
+SHORT = {"params": {"image_size": 24, "max_steps": 25}}
+
+
 def _final(monkeypatch, cfg, out, crash_seed=None):
     """Train seeds 0 and 1 stacked, optionally crashing right after ``crash_seed``'s
     second snapshot, then rerun; the final checkpoints' weights per seed."""
@@ -174,9 +178,9 @@ def _final(monkeypatch, cfg, out, crash_seed=None):
 
 def test_an_interrupted_stack_resumes_stacked_and_ends_exactly_as_an_uninterrupted_one(
         tmp_path, monkeypatch, capsys):
-    # a validation (and snapshot) every 50 steps: the crash at step 100, after the second
-    # snapshot and 80 updates, then 50 steps to the end
-    cfg = _cfg(steps=150, eval_every=50)
+    # a validation (and snapshot) every 25 steps, at each episode's end: the crash at step
+    # 50, after the second snapshot and 30 updates, then 25 steps to the end
+    cfg = _cfg(steps=75, eval_every=25, task=SHORT)
     whole = _final(monkeypatch, cfg, tmp_path / "whole")
     cut = _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=1)  # both at one step
     assert "one after another" not in capsys.readouterr().err
@@ -185,7 +189,7 @@ def test_an_interrupted_stack_resumes_stacked_and_ends_exactly_as_an_uninterrupt
 
 
 def test_snapshots_at_different_steps_finish_one_after_another(tmp_path, monkeypatch, capsys):
-    cfg = _cfg(steps=150, eval_every=50)
+    cfg = _cfg(steps=75, eval_every=25, task=SHORT)
     _final(monkeypatch, cfg, tmp_path / "cut", crash_seed=0)  # seed 1 is one snapshot behind
     assert "snapshots are at different steps" in capsys.readouterr().err
     for d in (tmp_path / "cut").iterdir():

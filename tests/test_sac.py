@@ -5,14 +5,15 @@ from mmbench.resolve import resolve
 from mmbench.train import train
 
 
-def _cfg(critic_input, steps=800):
-    # 800 steps (600 updates): on an AVX2 CPU both critics score about -0.02 an episode
-    # from step 400 on (as at 1500 steps, the earlier length), well inside -1.0
+def _cfg(critic_input, steps=500):
+    # 500 steps (300 updates): on an AVX2 CPU both critics score -0.04 to 0 an episode from
+    # step 400 on (seeds 0-4; as at 800 and 1500 steps, the earlier lengths), well inside
+    # -1.0; at step 300 the latent critic is still near -1, at init -2.1
     return resolve({
         "task": {"name": "test/match-target", "frame_stack": 1},
         "model": {"name": "concat", "latent_dim": 16},
         "sac": {"batch_size": 64, "critic_input": critic_input, "hidden": 64, "layers": 2},
-        "train": {"steps": steps, "learning_starts": 200, "eval_every": 400,
+        "train": {"steps": steps, "learning_starts": 200, "eval_every": 250,
                   "eval_episodes": 5, "device": "cpu"},
     })
 

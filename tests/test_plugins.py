@@ -278,7 +278,8 @@ def test_registering_clashes_and_kinds(fresh_registries):
 
 def test_the_example_packages_own_tests(installed):
     """What a plugin author runs: the package's tests, mmbench's contract checks in them."""
+    # (without the hypothesis plugin of mmbench's dev tools: 1.3 s of imports they never use)
     res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                          str(EXAMPLE / "tests")], env=_env(installed), capture_output=True,
-                         text=True, cwd=ROOT)
+                          "-p", "no:hypothesispytest", str(EXAMPLE / "tests")],
+                         env=_env(installed), capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stdout[-2000:]

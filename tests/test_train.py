@@ -72,9 +72,10 @@ def _final_state(monkeypatch, cfg, out, crash_after_snapshots: int = 0):
 def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypatch, model,
                                                               envs):
     # amdf: a recurrent model, its state carried in collection. 25-step episodes and a
-    # snapshot every 50 steps: the crash comes after the second snapshot (step 100), with
-    # updates before it (from step 60) and 50 steps after it, for one env or two
-    cfg = override(_cfg(envs=envs, steps=150, eval_every=50),
+    # snapshot every 50 steps: the crash comes at the second episode end after the first
+    # snapshot (step 75 with one env, 100 with two), after updates (from step 60); the
+    # rerun resumes from step 50 and goes past the crash to the end (100 steps, 150)
+    cfg = override(_cfg(envs=envs, steps=50 + 50 * envs, eval_every=50),
                    {"model": {"name": model}, "task": {"params": {"max_steps": 25}}})
     whole = _final_state(monkeypatch, cfg, tmp_path / "whole")
     cut = _final_state(monkeypatch, cfg, tmp_path / "cut", crash_after_snapshots=2)
@@ -90,7 +91,8 @@ def test_interrupted_run_ends_exactly_as_an_uninterrupted_one(tmp_path, monkeypa
     la = pd.read_csv(tmp_path / "whole" / T.run_id(cfg) / "log.csv")
     lb = pd.read_csv(tmp_path / "cut" / T.run_id(cfg) / "log.csv")
     pd.testing.assert_frame_equal(la, lb)
-    assert la["episode"].tolist() == list(range(len(la))) and la["step"].iloc[-1] == 150
+    assert la["episode"].tolist() == list(range(len(la)))
+    assert la["step"].iloc[-1] == cfg.train.steps
     assert not (tmp_path / "cut" / T.run_id(cfg) / "resume.pt").exists()
     assert not list((tmp_path / "cut" / T.run_id(cfg)).glob("*.tmp"))
 

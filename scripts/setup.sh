@@ -22,6 +22,10 @@ fi
 
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null 2>&1 || PY=python3
+case "${1:-}" in
+  ""|--dev|--relock) ;;
+  *) echo "setup.sh: unknown option '$1'; valid choices: --dev, --relock" >&2; exit 2 ;;
+esac
 profile=run
 [ "${1:-}" = "--dev" ] && profile=dev
 EXTRAS="dev,ray,bench,docs"

@@ -309,7 +309,9 @@ class Evaluator:
                     agent, envs, cell.episodes, self.eval_seed, str(cell.adversary),
                     int(cell.budget), cell.mods, on_episode=self.on_episode)]
             else:
-                levels, k, rolled = [float(x) for x in cell.levels], self.levels_together(cell), []
+                levels = [float(x) for x in cell.levels]
+                k = self.levels_together(cell)
+                rolled = []
                 for at in range(0, len(levels), k):
                     rolled += (self._play_together(cell, levels[at:at + k], envs, agent)
                                if k > 1 else self._play_level(cell, levels[at], envs, agent))

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Creates .venv with what mmbench needs at the versions of constraints.txt (the lock), with
-# uv (pip as the fallback: MMBENCH_PIP=1); re-runs only when pyproject.toml, the lock or this
-# script change. `scripts/setup.sh`: mmbench alone, what `mmbench run` needs (the quickstart);
+# uv (pip as the fallback: MMBENCH_PIP=1); re-runs only when pyproject.toml, the lock, this
+# script or scripts/warm_bytecode.py change, or a run's venv is asked for --dev. `scripts/setup.sh`: mmbench alone, what `mmbench run` needs (the quickstart);
 # `scripts/setup.sh --dev`: also the test, bench, Ray and docs extras (scripts/test.sh).
 # `scripts/setup.sh --relock` refreshes the lock within the ranges.
 # Installs Mesa's headless OpenGL (EGL, OSMesa) from Debian when the machine lacks it.

@@ -5,7 +5,7 @@ read-only, every new Python process (each suite worker, each CLI call) compiles 
 whatever has no ``.pyc``: torch alone is ~2,400 modules, ~7 s a process. ``uv pip install
 --compile-bytecode`` compiles all of site-packages (~20 s on 2 cores, most of it modules
 no run imports); importing what a run imports, with bytecode writing on, compiles exactly
-those, in two processes side by side (~8 s). A module outside these lists still works: it
+those, in two processes side by side (~10 s). A module outside these lists still works: it
 compiles on its first import, as it would without this script.
 
     python scripts/warm_bytecode.py            # called by scripts/setup.sh

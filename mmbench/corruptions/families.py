@@ -111,7 +111,7 @@ def compact_bounds(b: np.ndarray | float) -> np.ndarray | float:
     if a.ndim == 0:
         return a.item()
     for axis in range(a.ndim):
-        if a.shape[axis] == 1:  # already collapsed: the bounds of every corrupted step are
+        if a.shape[axis] == 1:  # one slice along this axis already: nothing to collapse
             continue
         first = a[(slice(None),) * axis + (slice(0, 1),)]
         if (a == first).all():  # array_equal against the broadcast, without building it

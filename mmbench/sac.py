@@ -45,6 +45,36 @@ ADAM_IMPLS: dict[str, dict[str, bool]] = {"foreach": {"foreach": True},
                                           "fused": {"foreach": False, "fused": True}}
 
 
+def _unguarded(fn):
+    """The function a torch guard wraps (itself where a later torch stops wrapping it)."""
+    return getattr(fn, "__wrapped__", fn)
+
+
+_ADAM_STEP = _unguarded(torch.optim.Adam.step)
+
+
+class Adam(torch.optim.Adam):
+    """torch's Adam without the guards whose first call imports ``torch._dynamo``.
+
+    torch wraps ``step``, ``zero_grad``, ``add_param_group`` and the state-dict methods in
+    guards that keep ``torch.compile``'s tracer out of them; each imports ``torch._dynamo``
+    on first use, 2-2.6 s of every training process on this project's CPU (each CLI run,
+    suite unit, Ray worker and test that trains). Eager training is never traced, so the
+    guards guard nothing here: these are torch's own methods, unwrapped, and
+    ``tests/test_sac.py`` checks them bit for bit against ``torch.optim.Adam``. With
+    ``train.compile`` the stock Adam is used.
+    """
+
+    add_param_group = _unguarded(torch.optim.Optimizer.add_param_group)
+    zero_grad = _unguarded(torch.optim.Optimizer.zero_grad)
+    state_dict = _unguarded(torch.optim.Optimizer.state_dict)
+    load_state_dict = _unguarded(torch.optim.Optimizer.load_state_dict)
+
+    def step(self, closure=None):  # as torch: no grad unless the optimiser is differentiable
+        with torch.set_grad_enabled(self.defaults["differentiable"]):
+            return _ADAM_STEP(self, closure)
+
+
 class Actor(nn.Module):
     """Tanh-Gaussian policy, rescaled to the action bounds."""
 
@@ -235,12 +265,12 @@ class SAC(SACLearner, nn.Module):
         self.rng: torch.Generator | None = None  # ``set_rng``: the run's generator
         self.autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if bf16
                          else nullcontext())
-        if not train:  # evaluation: no optimisers (their first use imports torch._dynamo)
+        if not train:  # evaluation: no optimisers
             return
         if compile:  # in place: the state_dict keys (checkpoints) stay as they are
             for m in (*model.encoders.values(), self.actor, self.critic, self.critic_target):
                 m.compile()
-        adam = partial(torch.optim.Adam, **ADAM_IMPLS[adam])
+        adam = partial(torch.optim.Adam if compile else Adam, **ADAM_IMPLS[adam])
         self.opt_actor = adam(self.actor.parameters(), lr=cfg.lr_actor)
         self.opt_critic = adam(self.critic.parameters(), lr=cfg.lr_critic)
         self.opt_model = adam(model.parameters(), lr=model_lr)

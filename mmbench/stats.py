@@ -140,17 +140,32 @@ def paired_t(a: np.ndarray, b: np.ndarray, alpha: float = ALPHA) -> Interval:
     return mean_t(np.asarray(a, float) - np.asarray(b, float), alpha)
 
 
+def _trim_mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``scipy.stats.trim_mean(x, 0.25, axis)`` of a float array without scipy's dispatch,
+    which costs ~0.8 ms a call (a jackknife interval makes one call per seed, a report
+    thousands): the same partition and mean, so bit for bit scipy's on NaN-free input; a
+    slice with a NaN gives NaN, as scipy's ``propagate`` (which then sums the others in
+    another order). ``tests/test_stats.py`` checks both."""
+    n = x.shape[axis]
+    lo = int(0.25 * n)
+    middle = [slice(None)] * x.ndim
+    middle[axis] = slice(lo, n - lo)  # a view, as scipy's: a copy would sum in another order
+    mean = np.partition(x, (lo, n - lo - 1), axis)[tuple(middle)].mean(axis)
+    nan = np.isnan(x).any(axis)
+    return np.where(nan, np.nan, mean) if nan.any() else mean
+
+
 def iqm(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     """Interquartile mean: the mean of the middle 50% (scipy's 25% trimmed mean)."""
     x = np.asarray(x, float)
     if axis is None:
-        return float(_st.trim_mean(x.ravel(), 0.25))
-    return _st.trim_mean(x, 0.25, axis=axis)
+        return float(_trim_mean(x.ravel()))
+    return _trim_mean(x, axis)
 
 
 def _pooled_iqm(x: np.ndarray) -> np.ndarray:
     """IQM over the last two axes (seeds x columns) pooled, batched over the others."""
-    return _st.trim_mean(x.reshape(*x.shape[:-2], -1), 0.25, axis=-1)
+    return _trim_mean(x.reshape(*x.shape[:-2], -1))
 
 
 def iqm_t(x: np.ndarray, alpha: float = ALPHA) -> Interval:

@@ -123,3 +123,23 @@ def test_comparing_all_our_seeds_with_a_top3_summary_is_biased():
     flagged = [S.compare_cell(ours[i], paper[i].mean(), paper[i].std(ddof=1), 5, 5,
                               None).p < 0.05 for i in range(trials)]
     assert np.mean(flagged) > 0.12
+
+
+def test_the_iqm_is_scipys_trimmed_mean():
+    """``S.iqm`` skips scipy's dispatch but not its arithmetic: bit for bit scipy's
+    25% trimmed mean on NaN-free arrays of any shape and axis (ties included), and NaN
+    exactly where scipy's is NaN (the rest then equal to rounding)."""
+    from scipy import stats as st
+    rng = np.random.default_rng(1)
+    for _ in range(150):
+        shape = tuple(int(v) for v in rng.integers(1, 25, rng.integers(1, 4)))
+        x = rng.normal(size=shape) * 10.0 ** rng.integers(-3, 4)
+        if rng.random() < 0.3:
+            x = np.round(x, 1)
+        axis = int(rng.integers(-len(shape), len(shape)))
+        assert np.array_equal(S.iqm(x, axis), st.trim_mean(x, 0.25, axis=axis))
+        x.flat[rng.integers(0, x.size)] = np.nan
+        ours, theirs = S.iqm(x, axis), st.trim_mean(x, 0.25, axis=axis)
+        assert np.array_equal(np.isnan(ours), np.isnan(theirs))
+        np.testing.assert_allclose(ours, theirs, rtol=1e-12, atol=1e-12 * np.nanmax(abs(x)))
+    assert S.iqm(np.arange(8.0)) == st.trim_mean(np.arange(8.0), 0.25) == 3.5

@@ -99,13 +99,20 @@ def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataF
         p = pub[pub["table"] == t.label]
         if p.empty:
             continue
+        # the table's per-seed means as one array, each model's rows found once: a ``.loc``
+        # per published cell cost most of the comparison
+        seeds = t.per_seed.to_numpy(float)
+        rows = pd.Series(range(len(t.per_seed))).groupby(
+            t.per_seed.index.get_level_values("model")).apply(list)
+        col = {c: j for j, c in enumerate(t.per_seed.columns)}
         for r in p.itertuples():
             c = r.level if t.kind == "severity" else r.modality
             if r.model not in t.models or c not in t.columns:
                 continue
-            if pd.isna(t.mean.loc[r.model, c]):
+            if pd.isna(t.mean.at[r.model, c]):
                 continue
-            x = t.per_seed.loc[r.model, c].dropna().to_numpy(float)
+            x = seeds[rows[r.model], col[c]]
+            x = x[~np.isnan(x)]
             sel = S.top_k(x, k_ours)
             test = S.compare_cell(x, r.mean, r.std, PAPER_SEEDS, k_paper, k_ours)
             nan = float("nan")

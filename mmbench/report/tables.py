@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, cached_property
 from importlib import resources
 
 import numpy as np
@@ -74,6 +74,12 @@ class Table:
     @property
     def levels(self) -> list[float]:
         return self.columns if self.kind == "severity" else [self.level]
+
+    @cached_property
+    def wide(self) -> pd.DataFrame:
+        """``paired_wide``, pivoted once: the statistics and each claim pair models on it."""
+        return self.rows.pivot_table(index=PAIR_KEYS, columns="model", values="return",
+                                     aggfunc="mean")
 
     @property
     def column_labels(self) -> list[str]:
@@ -362,8 +368,7 @@ PAIR_KEYS = ["seed", "column", "episode", "eval_seed"]
 
 def paired_wide(t: Table) -> pd.DataFrame:
     """Returns by evaluation stream (seed, column, episode, evaluation seed) x model."""
-    return t.rows.pivot_table(index=PAIR_KEYS, columns="model", values="return",
-                              aggfunc="mean")
+    return t.wide
 
 
 def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None,
@@ -371,14 +376,25 @@ def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None,
     """(seeds x columns) per-seed mean of ``model - other`` (MetricMM by default) over the
     episodes both have on the same evaluation stream (seed, column, episode, evaluation
     seed)."""
+    return paired_diffs(t, [model], wide, other)[model]
+
+
+def paired_diffs(t: Table, models: list[str], wide: pd.DataFrame | None = None,
+                 other: str = OURS) -> dict[str, pd.DataFrame]:
+    """``paired_diff`` of each of ``models``, from one grouping of all their differences
+    (a group's mean skips the streams a model lacks, as dropping them first would)."""
     wide = paired_wide(t) if wide is None else wide
-    if model not in wide.columns or other not in wide.columns:
-        return pd.DataFrame(columns=t.columns, dtype=float)
-    d = (wide[model] - wide[other]).dropna()
-    if d.empty:
-        return pd.DataFrame(columns=t.columns, dtype=float)
-    return d.groupby(level=["seed", "column"]).mean().unstack("column").reindex(
-        columns=t.columns)
+    empty = pd.DataFrame(columns=t.columns, dtype=float)
+    have = [m for m in models if m in wide.columns] if other in wide.columns else []
+    out = {m: empty for m in models}
+    if not have:
+        return out
+    means = wide[have].sub(wide[other], axis=0).groupby(level=["seed", "column"]).mean()
+    for m in have:
+        d = means[m].dropna()
+        if not d.empty:
+            out[m] = d.unstack("column").reindex(columns=t.columns)
+    return out
 
 
 def per_seed_auc(t: Table, model: str) -> pd.Series | None:
@@ -401,6 +417,7 @@ def per_seed_auc(t: Table, model: str) -> pd.Series | None:
 def table_stats(t: Table) -> dict[str, ModelStats]:
     out = {}
     wide = paired_wide(t)
+    diffs = paired_diffs(t, [m for m in t.models if m != OURS], wide)
     for m in t.models:
         if m not in t.per_seed.index.get_level_values("model"):
             continue
@@ -410,7 +427,7 @@ def table_stats(t: Table) -> dict[str, ModelStats]:
         auc = _nan_iv() if aucs is None else S.mean_t(aucs.dropna().to_numpy(float))
         delta = delta_last = _nan_iv()
         if m != OURS and OURS in t.models:
-            d = paired_diff(t, m, wide)
+            d = diffs[m]
             if not d.empty:
                 d = d.dropna(axis=1, how="all")
                 delta = S.mean_t(d.to_numpy(float))

@@ -42,7 +42,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from scipy import stats as _st
 
 from mmbench.agent import episode_seed, obs_to_torch
 from mmbench.corruptions.registry import ANY
@@ -188,7 +187,8 @@ def temporal_fidelity(trajs: list[np.ndarray], horizon: int) -> dict[str, Any]:
     if len(d) > 2 and np.ptp(g) > 0 and np.ptp(d) > 0:
         # distances equal to 1e-9 of the largest are ties: rounding error in the norms
         # would otherwise order equal distances at random and pull rho below 1
-        rho = float(_st.spearmanr(g, np.round(d / d.max(), 9)).statistic)
+        from scipy import stats  # here: its import costs every report process ~1.2 s
+        rho = float(stats.spearmanr(g, np.round(d / d.max(), 9)).statistic)
     return {"spearman": rho, "pairs": int(len(d)), "dist_gap": by_gap}
 
 
@@ -206,7 +206,8 @@ def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
     n1, n0 = int(y.sum()), int((~y).sum())
     if n1 == 0 or n0 == 0:
         return _nan()
-    ranks = _st.rankdata(s)
+    from scipy.stats import rankdata
+    ranks = rankdata(s)
     return float((ranks[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
 

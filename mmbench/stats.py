@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from functools import cache, cached_property
 
 import numpy as np
-from scipy import stats as _st
+from scipy import special as _sp
 
 DDOF = 1
 ALPHA = 0.05
@@ -92,7 +92,9 @@ def _none(n: int = 0, method: str = "") -> Interval:
 
 
 def t_quantile(n: int, alpha: float = ALPHA) -> float:
-    return float(_st.t.ppf(1 - alpha / 2, n - 1))
+    # scipy.special's inverse t CDF, which ``scipy.stats.t.ppf`` calls: the same number
+    # without importing scipy.stats (1.1-1.3 s of every report process here)
+    return float(_sp.stdtrit(n - 1, 1 - alpha / 2))
 
 
 def t_ci(mean: float, std: float, n: int, alpha: float = ALPHA) -> tuple[float, float]:

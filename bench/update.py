@@ -27,6 +27,14 @@ them to the OS), a setting of the whole process: two worker processes, one with 
 one without, take turns update by update (same batches, same machine load), and each
 reports its page faults and system time per update beside its time.
 
+    python bench/update.py --adam [--size 32 --batch 64 --model metricmm --critic state]
+
+``--adam`` times ``mmbench.sac.Adam`` (torch's Adam without the guards that import
+``torch._dynamo``) against ``torch.optim.Adam``: in fresh processes, alternately, the
+seconds from ``import torch`` to a first optimiser step (what every training process
+pays once); then in this process one agent with each, updates interleaved on the same
+batches and generators, ms an update, and whether their weights end bit for bit equal.
+
 The paper's pixel update on 2 CPU cores costs 0.3-1.3 s; compare the rows
 of one run, never figures across runs (shared machines vary by 2x).
 """
@@ -145,6 +153,70 @@ def lever_table(args: argparse.Namespace) -> None:
     for n in names:
         print(f"{n:<22}{1e3 * med[n]:>11.1f}{med[BEFORE] / med[n]:>9.2f}x"
               f"{first[n]:>16.1f}")
+
+
+FIRST_STEP = """
+import sys, time
+t = time.perf_counter()
+import torch
+import mmbench.sac
+t0 = time.perf_counter()
+net = torch.nn.Linear(8, 8)
+opt = (mmbench.sac.Adam if sys.argv[1] == "ours" else torch.optim.Adam)(net.parameters())
+net(torch.ones(2, 8)).sum().backward()
+opt.step()
+print(time.perf_counter() - t0, "torch._dynamo" in sys.modules)
+"""
+
+
+def adam_table(args: argparse.Namespace) -> None:
+    """``mmbench.sac.Adam`` against torch's: the first step in a fresh process, then
+    updates interleaved in this one (same batches and generators, weights compared)."""
+    import subprocess
+    first: dict[str, list[float]] = {"torch.optim.Adam": [], "mmbench.sac.Adam": []}
+    dynamo = {}
+    for _ in range(args.repeats):
+        for name, arg in (("torch.optim.Adam", "torch"), ("mmbench.sac.Adam", "ours")):
+            out = subprocess.run([sys.executable, "-c", FIRST_STEP, arg], check=True,
+                                 capture_output=True, text=True).stdout.split()
+            first[name].append(float(out[0]))
+            dynamo[name] = out[1]
+    cfg = resolve(_base_config(args))
+    env, rb = fill(cfg, 300)
+    import mmbench.sac as sac
+    ours, agents = sac.Adam, {}
+    for name in first:  # the agent is built with the class ``mmbench.sac.Adam`` names
+        sac.Adam = torch.optim.Adam if name.startswith("torch") else ours
+        try:
+            torch.manual_seed(0)
+            agent = build_agent(cfg, env, torch.device(args.device))
+        finally:
+            sac.Adam = ours
+        agent.set_rng(torch.Generator(device=args.device).manual_seed(0))
+        agents[name] = agent
+    batches = [batch_to_torch(rb.sample(args.batch), torch.device(args.device))
+               for _ in range(4)]
+    times: dict[str, list[float]] = {n: [] for n in agents}
+    for i in range(args.repeats * 10 + 2):
+        for name, agent in agents.items():
+            t = time.perf_counter()
+            float(agent.update(batches[i % len(batches)])["critic_loss"])
+            if i >= 2:
+                times[name].append(time.perf_counter() - t)
+    a, b = agents.values()
+    n_up = len(times[next(iter(times))])
+    same = all(torch.equal(x, y) for x, y in zip(a.state_dict().values(),
+                                                b.state_dict().values(), strict=True))
+    print(f"Adam with and without torch's dynamo guards, {args.model} "
+          f"(critic_input={args.critic}) on {args.task} {args.size}x{args.size}, batch "
+          f"{args.batch}, {torch.get_num_threads()} threads; first step: median of "
+          f"{args.repeats} fresh processes; updates: median of {n_up}")
+    print(f"{'optimiser':<18}{'first step s':>13}{'imports dynamo':>16}{'ms/update':>11}")
+    for n in agents:
+        print(f"{n:<18}{np.median(first[n]):>13.2f}{dynamo[n]:>16}"
+              f"{1e3 * np.median(times[n]):>11.1f}")
+    print(f"weights after {n_up + 2} updates each: "
+          f"{'bit for bit the same' if same else 'DIFFERENT'}")
 
 
 def _memory_worker(conn, args: argparse.Namespace, keep: bool) -> None:
@@ -268,12 +340,16 @@ def main() -> None:
     p.add_argument("--memory", action="store_true", help="train.keep_memory on and off")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override of --memory's agents (e.g. train.adam=foreach)")
+    p.add_argument("--adam", action="store_true", help="Adam with and without dynamo guards")
     args = p.parse_args()
     if args.memory:
         memory_table(args)
         return
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.adam:
+        adam_table(args)
+        return
     if args.levers:
         lever_table(args)
         return

@@ -88,6 +88,14 @@ def _published_gap(pub: pd.DataFrame) -> pd.Series:
     return pub.assign(col=col).groupby(["table", "col"])["mean"].apply(gap)
 
 
+def _per_seed_lookup(t: Table) -> tuple[np.ndarray, pd.Series, dict]:
+    """The table's per-seed means as one array, each model's rows and each column's index
+    found once: a ``.loc`` per published cell cost most of the comparison."""
+    rows = pd.Series(range(len(t.per_seed))).groupby(
+        t.per_seed.index.get_level_values("model")).apply(list)
+    return t.per_seed.to_numpy(float), rows, {c: j for j, c in enumerate(t.per_seed.columns)}
+
+
 def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataFrame:
     """One row per cell that both we and the paper have, with its test."""
     check_selection(selection)
@@ -99,12 +107,7 @@ def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataF
         p = pub[pub["table"] == t.label]
         if p.empty:
             continue
-        # the table's per-seed means as one array, each model's rows found once: a ``.loc``
-        # per published cell cost most of the comparison
-        seeds = t.per_seed.to_numpy(float)
-        rows = pd.Series(range(len(t.per_seed))).groupby(
-            t.per_seed.index.get_level_values("model")).apply(list)
-        col = {c: j for j, c in enumerate(t.per_seed.columns)}
+        seeds, rows, col = _per_seed_lookup(t)
         for r in p.itertuples():
             c = r.level if t.kind == "severity" else r.modality
             if r.model not in t.models or c not in t.columns:

@@ -72,6 +72,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.repeats < 1 or args.seeds < 3:
         raise SystemExit(f"--repeats {args.repeats} / --seeds {args.seeds}: need >= 1 / >= 3")
+    if args.before and subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--verify", "-q", f"{args.before}^{{commit}}"],
+            capture_output=True).returncode:
+        raise SystemExit(f"--before {args.before!r}: not a commit of this repository")
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"today": ROOT}
         if args.before:

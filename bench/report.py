@@ -64,6 +64,12 @@ def child(tree: Path, seeds: int) -> dict:
     return res
 
 
+def refuse(why: str) -> None:
+    """A bad option: one line, exit 2, before any work."""
+    print(f"error: {why}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--before", help="a git ref to time side by side (a worktree of it)")
@@ -71,11 +77,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5, help="seeds a model in the results")
     args = ap.parse_args()
     if args.repeats < 1 or args.seeds < 3:
-        raise SystemExit(f"--repeats {args.repeats} / --seeds {args.seeds}: need >= 1 / >= 3")
+        refuse(f"--repeats {args.repeats} / --seeds {args.seeds}: need >= 1 / >= 3")
     if args.before and subprocess.run(
             ["git", "-C", str(ROOT), "rev-parse", "--verify", "-q", f"{args.before}^{{commit}}"],
             capture_output=True).returncode:
-        raise SystemExit(f"--before {args.before!r}: not a commit of this repository")
+        refuse(f"--before {args.before!r}: not a commit of this repository")
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"today": ROOT}
         if args.before:

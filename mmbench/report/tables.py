@@ -77,7 +77,8 @@ class Table:
 
     @cached_property
     def wide(self) -> pd.DataFrame:
-        """``paired_wide``, pivoted once: the statistics and each claim pair models on it."""
+        """Returns by evaluation stream (seed, column, episode, evaluation seed) x model,
+        pivoted once: the statistics and each claim pair models on it."""
         return self.rows.pivot_table(index=PAIR_KEYS, columns="model", values="return",
                                      aggfunc="mean")
 
@@ -366,24 +367,17 @@ def _nan_iv(n: int = 0) -> S.Interval:
 PAIR_KEYS = ["seed", "column", "episode", "eval_seed"]
 
 
-def paired_wide(t: Table) -> pd.DataFrame:
-    """Returns by evaluation stream (seed, column, episode, evaluation seed) x model."""
-    return t.wide
-
-
-def paired_diff(t: Table, model: str, wide: pd.DataFrame | None = None,
-                other: str = OURS) -> pd.DataFrame:
+def paired_diff(t: Table, model: str, other: str = OURS) -> pd.DataFrame:
     """(seeds x columns) per-seed mean of ``model - other`` (MetricMM by default) over the
     episodes both have on the same evaluation stream (seed, column, episode, evaluation
     seed)."""
-    return paired_diffs(t, [model], wide, other)[model]
+    return paired_diffs(t, [model], other)[model]
 
 
-def paired_diffs(t: Table, models: list[str], wide: pd.DataFrame | None = None,
-                 other: str = OURS) -> dict[str, pd.DataFrame]:
+def paired_diffs(t: Table, models: list[str], other: str = OURS) -> dict[str, pd.DataFrame]:
     """``paired_diff`` of each of ``models``, from one grouping of all their differences
     (a group's mean skips the streams a model lacks, as dropping them first would)."""
-    wide = paired_wide(t) if wide is None else wide
+    wide = t.wide
     empty = pd.DataFrame(columns=t.columns, dtype=float)
     have = [m for m in models if m in wide.columns] if other in wide.columns else []
     out = {m: empty for m in models}
@@ -416,8 +410,7 @@ def per_seed_auc(t: Table, model: str) -> pd.Series | None:
 
 def table_stats(t: Table) -> dict[str, ModelStats]:
     out = {}
-    wide = paired_wide(t)
-    diffs = paired_diffs(t, [m for m in t.models if m != OURS], wide)
+    diffs = paired_diffs(t, [m for m in t.models if m != OURS])
     for m in t.models:
         if m not in t.per_seed.index.get_level_values("model"):
             continue

@@ -26,6 +26,9 @@ times, in environment steps per second:
   ``evaluate, pooled, a level at a time``: pooled, with a batch of one level's episodes,
   so the two levels play one after the other (the Evaluator's path before levels shared
   a lockstep; ``evaluate, pooled`` plays both side by side where ``--batch`` holds them);
+  ``evaluate, pooled, overlapped``: pooled with ``overlap=True`` (each level a lockstep
+  of its own, one level's forward on a second thread while the other's envs step; the
+  results of a level at a time);
 - ``default clean`` / ``default gX``: ``run_episodes`` with as many envs side by side as the
   Evaluator steps when given no batch (``EVAL_BATCH`` of the task's suite, at most
   ``episodes``): the path ``mmbench evaluate`` takes (the same envs as the rows above
@@ -234,7 +237,7 @@ def default_batch(task: str, episodes: int) -> int:
 
 
 def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool = False,
-         default: bool = False, one_level: bool = False):
+         default: bool = False, one_level: bool = False, overlap: bool = False):
     """One whole cell through the Evaluator, into a results folder thrown away
     (``default``: with the batch it picks itself, else ``--batch``; ``one_level``: a batch
     of one level's episodes, so the levels are played one after another, as before they
@@ -243,7 +246,7 @@ def full(b: Setup, args: argparse.Namespace, levels: list[float], pooled: bool =
 
     def go() -> int:
         with tempfile.TemporaryDirectory() as tmp:
-            ev = Evaluator(b.run_dir, device="cpu", batch=batch,
+            ev = Evaluator(b.run_dir, device="cpu", batch=batch, overlap=overlap,
                            results=Path(tmp), pool=b.pool if pooled else None)
             df = ev.evaluate(Cell(FAMILY, 1, tuple(levels), args.episodes))
         return int(df["length"].sum())
@@ -312,6 +315,8 @@ def variants(b: Setup, args: argparse.Namespace) -> dict[str, Any]:
         out["evaluate, pooled, a level at a time"] = full(b, args, [0.0, args.level],
                                                           pooled=True, one_level=True)
         out["evaluate, default"] = full(b, args, [0.0, args.level], default=True)
+        out["evaluate, pooled, overlapped"] = full(b, args, [0.0, args.level], pooled=True,
+                                                   overlap=True)
     return out
 
 

@@ -9,6 +9,7 @@ One step of data: env (Dict of uint8 / float32 stacks) -> [corruption wrapper] -
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import gymnasium as gym
@@ -134,48 +135,95 @@ def run_groups(agent: SAC, groups: list[list[gym.Env]], eval_seed: int,
 
 def _run_batch(agent: SAC, active: list[gym.Env], ids: list[int], eval_seed: int,
                on_step: StepHook | None) -> list[dict[str, Any]]:
-    """Episodes ``ids``, one per env, side by side until all are done. Every step's forward
-    takes all the envs, finished ones on their last observation: the batch, and with it
-    the forward's rounding, stays the same to the end."""
-    device = agent.device
-    model = agent.model
-    differed: list[dict[str, int]] = [{} for _ in ids]
-    obs_list = []
-    for j, (e, i) in enumerate(zip(active, ids, strict=True)):
-        o, info = e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})
-        obs_list.append(o)
-        _count_differed(differed[j], o, info)
-        if on_step is not None:
-            on_step(i, 0, o, info, 0.0, 0.0)
-    keys = list(obs_list[0])
-    # per-env bookkeeping in Python floats and ints: numpy scalars cost more than the step
-    # of a cheap task; ``float(r)`` keeps a float32 reward's sum in double, as before
-    ret = [0.0] * len(ids)
-    length = [0] * len(ids)
-    live = list(range(len(ids)))
-    state = model.initial_state()
-    prev_a: torch.Tensor | None = None
-    while live:
+    """Episodes ``ids``, one per env, side by side until all are done (one lockstep)."""
+    lock = Lockstep(agent, active, ids, eval_seed, on_step)
+    while lock.live:
+        lock.step(lock.act())
+    return lock.results()
+
+
+class Lockstep:
+    """Episodes ``ids``, one per env, in lockstep: ``act`` is one batched forward of every
+    env, ``step`` steps the live ones. Every forward takes all the envs, finished ones on
+    their last observation: the batch, and with it the forward's rounding, stays the same
+    to the end. ``act`` and ``step`` alternate, so two locksteps can take turns on two
+    threads (``run_overlapped``)."""
+
+    def __init__(self, agent: SAC, envs: list[gym.Env], ids: list[int], eval_seed: int,
+                 on_step: StepHook | None = None):
+        self.agent, self.envs, self.ids, self.on_step = agent, envs, ids, on_step
+        self.differed: list[dict[str, int]] = [{} for _ in ids]
+        self.obs: list[dict[str, np.ndarray]] = []
+        for j, (e, i) in enumerate(zip(envs, ids, strict=True)):
+            o, info = e.reset(seed=episode_seed(eval_seed, i), options={"episode": i})
+            self.obs.append(o)
+            _count_differed(self.differed[j], o, info)
+            if on_step is not None:
+                on_step(i, 0, o, info, 0.0, 0.0)
+        self.keys = list(self.obs[0])
+        # per-env bookkeeping in Python floats and ints: numpy scalars cost more than the
+        # step of a cheap task; ``float(r)`` keeps a float32 reward's sum in double
+        self.ret = [0.0] * len(ids)
+        self.length = [0] * len(ids)
+        self.live = list(range(len(ids)))
+        self.state = agent.model.initial_state()
+        self.prev_a: torch.Tensor | None = None
+
+    def act(self) -> np.ndarray:
+        """The deterministic actions of every env (one batched forward)."""
         # arrays of one shape: ``np.array`` stacks them as ``np.stack`` does, with less
         # dispatch per array
-        obs = {k: np.array([o[k] for o in obs_list]) for k in keys}
-        with torch.no_grad():
-            feats, state = model.step(obs_to_torch(obs, device), prev_a, state, evaluate=True)
-            act_t = agent.actor.deterministic(feats)
-        actions = act_t.cpu().numpy()
-        prev_a = act_t
+        obs = {k: np.array([o[k] for o in self.obs]) for k in self.keys}
+        with torch.no_grad():  # per thread: ``run_overlapped`` calls this on a worker
+            feats, self.state = self.agent.model.step(obs_to_torch(obs, self.agent.device),
+                                                      self.prev_a, self.state, evaluate=True)
+            act_t = self.agent.actor.deterministic(feats)
+        self.prev_a = act_t
+        return act_t.cpu().numpy()
+
+    def step(self, actions: np.ndarray) -> None:
         still = []
-        for j in live:
-            o, r, term, trunc, info = active[j].step(actions[j])
-            obs_list[j] = o
-            ret[j] += float(r)
-            length[j] += 1
+        for j in self.live:
+            o, r, term, trunc, info = self.envs[j].step(actions[j])
+            self.obs[j] = o
+            self.ret[j] += float(r)
+            self.length[j] += 1
             if not (term or trunc):
                 still.append(j)
-            _count_differed(differed[j], o, info)
-            if on_step is not None:
-                on_step(ids[j], length[j], o, info, float(r), ret[j])
-        live = still
-    return [{"episode": i, "return": ret[j], "length": length[j],
-             "corrupted": corrupted_counts(active[j]),
-             "differed": differed_counts(active[j], differed[j])} for j, i in enumerate(ids)]
+            _count_differed(self.differed[j], o, info)
+            if self.on_step is not None:
+                self.on_step(self.ids[j], self.length[j], o, info, float(r), self.ret[j])
+        self.live = still
+
+    def results(self) -> list[dict[str, Any]]:
+        return [{"episode": i, "return": self.ret[j], "length": self.length[j],
+                 "corrupted": corrupted_counts(self.envs[j]),
+                 "differed": differed_counts(self.envs[j], self.differed[j])}
+                for j, i in enumerate(self.ids)]
+
+
+def run_overlapped(agent: SAC, groups: list[list[gym.Env]],
+                   eval_seed: int) -> list[list[dict[str, Any]]]:
+    """``run_groups``' episodes with each group in a lockstep of its own (one forward per
+    group and step, as ``run_episodes`` on the group alone gives, bit for bit), the groups
+    in two halves that take turns: one half's forwards run on a worker thread while the
+    other half's envs step on this one. Why: torch and a MuJoCo render each leave a core
+    idle; on two cores the forward hides behind the env steps, where one lockstep of all
+    the envs waits for it at every step. Needs two groups or more to overlap anything."""
+    agent.eval()
+    try:
+        locks = [Lockstep(agent, g, list(range(len(g))), eval_seed) for g in groups]
+        halves = (locks[0::2], locks[1::2])
+        actions = {id(x): x.act() for x in halves[1]}
+        with ThreadPoolExecutor(1, thread_name_prefix="forward") as pool:
+            while any(x.live for x in locks):
+                for fwd, env in ((halves[0], halves[1]), (halves[1], halves[0])):
+                    future = pool.submit(lambda fwd=fwd: {id(x): x.act() for x in fwd
+                                                          if x.live})
+                    for x in env:
+                        if x.live:
+                            x.step(actions[id(x)])
+                    actions.update(future.result())
+    finally:
+        agent.train()
+    return [x.results() for x in locks]

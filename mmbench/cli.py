@@ -368,6 +368,8 @@ def evaluate(
              "critic | pgd (gaussian only) (docs/adversary.md)")] = None,
     budget: Annotated[str | None, typer.Option(
         help="with --adversary: corrupted steps per episode, e.g. 5,20,50")] = None,
+    overlap: Annotated[bool, typer.Option(help="levels side by side take turns: one's "
+        "forward on a 2nd thread, another's env steps (docs/benchmarks.md)")] = False,
     ctx: typer.Context = None,  # type: ignore[assignment]
 ) -> None:
     """Evaluate trained runs under a corruption family at each level, or against a
@@ -387,7 +389,7 @@ def evaluate(
         check_output(results, "--results")
         try:
             frames = _run_plan(plan, results, checkpoint, eval_seed, device, record,
-                               episodes if budgets else len(lv) * episodes)
+                               episodes if budgets else len(lv) * episodes, overlap)
         except BaseException:
             _remove_if_empty(created)  # a folder this call made and could not fill
             raise
@@ -441,7 +443,8 @@ def _adversary_options(ctx: Any, adversary: str | None, budget: str | None,
 
 
 def _run_plan(plan: list[tuple[Path, Any]], results: Path, checkpoint: str, eval_seed: int,
-              device: str | None, record: int, per_cell: int) -> list[tuple[Path, str, Any]]:
+              device: str | None, record: int, per_cell: int,
+              overlap: bool = False) -> list[tuple[Path, str, Any]]:
     """Every cell of the plan, one Evaluator per run; the task's envs stay open from cell
     to cell (a GL context each on MuJoCo and Fetch)."""
     from mmbench.evaluate import EnvPool, Evaluator
@@ -449,7 +452,8 @@ def _run_plan(plan: list[tuple[Path, Any]], results: Path, checkpoint: str, eval
     with progress_bar(console=console) as bar, EnvPool() as pool:
         t = bar.add_task("episodes", total=len(plan) * per_cell)
         evs = {r: Evaluator(r, checkpoint, eval_seed, device, results=results, pool=pool,
-                            on_episode=lambda: bar.advance(t), record=record)
+                            on_episode=lambda: bar.advance(t), record=record,
+                            overlap=overlap)
                for r in dict(plan)}
         frames = []
         for r, cell in plan:

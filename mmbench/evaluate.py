@@ -20,7 +20,7 @@ import pandas as pd
 from mmbench import results as schema
 from mmbench import store
 from mmbench.adversary import ADVERSARIES, NONE, check_budgets, check_family, run_adversary
-from mmbench.agent import build_agent, pick_device, run_episodes, run_groups
+from mmbench.agent import build_agent, pick_device, run_episodes, run_groups, run_overlapped
 from mmbench.config import TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.bank import make_bank
@@ -192,13 +192,19 @@ class Evaluator:
     (``films``), with an index of them (``<cell>.films.json``) the HTML report reads.
     ``batch``: envs side by side (None: ``EVAL_BATCH`` of the task), filled with as many
     whole levels of a cell as it holds (``levels_together``); the batched forward pass
-    rounds with its size, so returns are bit-identical for one batch size."""
+    rounds with its size, so returns are bit-identical for one batch size.
+    ``overlap``: the levels side by side each in a lockstep of its own, in two halves
+    that take turns between a forward on a second thread and env steps
+    (``agent.run_overlapped``): faster where env steps and the forward cost alike (MuJoCo,
+    Fetch) on two free cores, and bit-identical to a level at a time
+    (``batch=episodes``), not to the one lockstep of all levels."""
 
     def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
                  device: str | None = None, batch: int | None = None,
                  results: Path = Path("results"),
                  pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None,
-                 record: int = 0):
+                 record: int = 0, overlap: bool = False):
+        self.overlap = bool(overlap)
         if record < 0:
             raise ValueError(f"--record {record}: must be >= 0")
         if batch is not None and batch < 1:
@@ -331,7 +337,12 @@ class Evaluator:
         for level, group in zip(levels, groups, strict=True):
             for e in group:
                 e.set_level(level)
-        played = run_groups(agent, groups, self.eval_seed, self.on_episode)
+        if self.overlap:
+            played = run_overlapped(agent, groups, self.eval_seed)
+            for _ in range(len(levels) * cell.episodes if self.on_episode is not None else 0):
+                self.on_episode()  # type: ignore[misc]
+        else:
+            played = run_groups(agent, groups, self.eval_seed, self.on_episode)
         return [(level, r) for level, results in zip(levels, played, strict=True)
                 for r in results]
 

@@ -227,6 +227,7 @@ class Evaluator:
         self.cfg = typed(self.meta["config"])
         self.device = pick_device(device or self.cfg.train.device)
         self._state: dict[str, Any] | None = None
+        self._agent: Any = None
 
     def evaluate(self, cell: Cell) -> pd.DataFrame:
         """Evaluate one cell, write it to the results store and return its rows."""
@@ -292,10 +293,13 @@ class Evaluator:
 
     def load_agent(self, env: Any) -> Any:
         """The run's agent with the checkpoint's weights, shaped by ``env``'s spaces (no
-        extra env to build)."""
-        agent = build_agent(self.cfg, env, self.device, train=False)
-        agent.load_state_dict(self.checkpoint_state()["agent"])
-        return agent
+        extra env to build); built at the first cell and kept for the others (a tenth of
+        a small MuJoCo cell): a run's cells share its spaces, and nothing in an
+        evaluation writes the weights."""
+        if self._agent is None:
+            self._agent = build_agent(self.cfg, env, self.device, train=False)
+            self._agent.load_state_dict(self.checkpoint_state()["agent"])
+        return self._agent
 
     def checkpoint_state(self) -> dict[str, Any]:
         """The checkpoint, read once for all the cells of this evaluator."""

@@ -147,6 +147,8 @@ def _cast(s: pd.Series, dtype: str) -> pd.Series:
         if not all(isinstance(v, str) for v in s.tolist()):
             raise TypeError(f"result column '{name}' holds values that are not text")
         return s.astype("string")
+    if str(s.dtype) == dtype:  # a number column already of its type (a conformed frame)
+        return s
     if not pd.api.types.is_numeric_dtype(s) or pd.api.types.is_bool_dtype(s):
         raise TypeError(f"result column '{name}' is {s.dtype}, not a number ({dtype})")
     out = s.astype(dtype)

@@ -90,6 +90,23 @@ def tiny_run(tmp_path_factory):
 CELLS = [("gaussian", (0.0, 0.5)), ("patches", (0.75,)), ("gaussian", (0.25,))]
 
 
+def _overlapped_is_a_level_at_a_time(run, tmp_path):
+    """Overlapped: each level a lockstep of its own, the locksteps taking turns between the
+    forward on a worker thread and the env steps, give a level at a time bit for bit (3
+    levels: halves of two and one)."""
+    from mmbench.evaluate import Cell, EnvPool, Evaluator
+    cell = Cell("gaussian", 1, (0.0, 0.5, 0.9), 3)
+    counted: list[int] = []
+    with EnvPool() as pool:
+        ev = Evaluator(run, "final", batch=9, results=tmp_path / "o", pool=pool,
+                       overlap=True, on_episode=lambda: counted.append(1))
+        assert ev.levels_together(cell) == 3
+        overlapped = ev.evaluate(cell)
+    one_at_a_time = Evaluator(run, "final", batch=3, results=tmp_path / "l").evaluate(cell)
+    pd.testing.assert_frame_equal(without_timing(overlapped), without_timing(one_at_a_time))
+    assert len(counted) == 9
+
+
 def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_path):
     from mmbench.evaluate import Cell, EnvPool, Evaluator
     fresh = [Evaluator(tiny_run, batch=2, results=tmp_path / "fresh").evaluate(
@@ -105,18 +122,7 @@ def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_p
     assert pool._envs == []
     for a, b in zip(fresh, pooled, strict=True):
         pd.testing.assert_frame_equal(without_timing(a), without_timing(b))
-    # overlapped: each level a lockstep of its own, the two taking turns between the
-    # forward on a worker thread and the env steps, give a level at a time bit for bit
-    cell = Cell("gaussian", 1, (0.0, 0.5, 0.9), 3)
-    with EnvPool() as pool:
-        counted: list[int] = []
-        ev = Evaluator(tiny_run, "final", batch=9, results=tmp_path / "o", pool=pool,
-                       overlap=True, on_episode=lambda: counted.append(1))
-        assert ev.levels_together(cell) == 3
-        overlapped = ev.evaluate(cell)
-    one_at_a_time = Evaluator(tiny_run, "final", batch=3, results=tmp_path / "l").evaluate(cell)
-    pd.testing.assert_frame_equal(without_timing(overlapped), without_timing(one_at_a_time))
-    assert len(counted) == 9
+    _overlapped_is_a_level_at_a_time(tiny_run, tmp_path)
     pd.testing.assert_frame_equal(
         without_timing(again.reset_index(drop=True)),
         without_timing(fresh[0][fresh[0]["level"] == 0.5].reset_index(drop=True)))
@@ -172,15 +178,4 @@ def test_pooled_mujoco_envs_give_the_cells_built_fresh(tmp_path):
         pooled = [ev.evaluate(c) for c in cells]
     for a, b in zip(fresh, pooled, strict=True):
         pd.testing.assert_frame_equal(without_timing(a), without_timing(b))
-    # overlapped: each level a lockstep of its own, the two taking turns between the
-    # forward on a worker thread and the env steps, give a level at a time bit for bit
-    cell = Cell("gaussian", 1, (0.0, 0.5, 0.9), 3)
-    with EnvPool() as pool:
-        counted: list[int] = []
-        ev = Evaluator(run, "final", batch=9, results=tmp_path / "o", pool=pool,
-                       overlap=True, on_episode=lambda: counted.append(1))
-        assert ev.levels_together(cell) == 3
-        overlapped = ev.evaluate(cell)
-    one_at_a_time = Evaluator(run, "final", batch=3, results=tmp_path / "l").evaluate(cell)
-    pd.testing.assert_frame_equal(without_timing(overlapped), without_timing(one_at_a_time))
-    assert len(counted) == 9
+    _overlapped_is_a_level_at_a_time(run, tmp_path)

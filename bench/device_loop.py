@@ -126,17 +126,26 @@ def loop(a: argparse.Namespace) -> int:
 
 
 def sdpa_kernel(enc: torch.nn.Module, x: torch.Tensor) -> str:
-    """The scaled_dot_product_attention kernel one forward of ``enc`` ran."""
-    from torch.profiler import ProfilerActivity, profile
-    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if x.is_cuda else [])
-    with profile(activities=acts) as prof, torch.no_grad():
-        enc(x)
-    names = {e.key for e in prof.key_averages()}
-    attn = sorted(n for n in names if "scaled_dot_product" in n)
+    """The scaled_dot_product_attention kernel one forward of ``enc`` ran, read off the
+    autograd graph of its output: a fused kernel leaves a backward node of its own
+    (``ScaledDotProductFlashAttentionForCpuBackward0``...), the math path only matmuls.
+    (``torch.profiler`` or a dispatch mode would say the same, but either imports
+    ``torch._dynamo``: 1.3-2.4 s of the CPU dry run.)"""
+    with torch.enable_grad():
+        out = enc(x)
+    names, todo, seen = set(), [out.grad_fn], set()
+    while todo:
+        fn = todo.pop()
+        if fn is None or fn in seen:
+            continue
+        seen.add(fn)
+        names.add(fn.name())
+        todo.extend(f for f, _ in fn.next_functions)
+    attn = sorted(n for n in names if "ScaledDotProduct" in n or "Attention" in n)
     for key, label in SDPA_OPS.items():
-        if any(key in n for n in attn):
+        if any(key in n.lower() for n in attn):
             return f"{label} ({', '.join(attn)})"
-    return "none seen" if not attn else ", ".join(attn)
+    return "math (no fused attention kernel in the graph)" if not attn else ", ".join(attn)
 
 
 def update(a: argparse.Namespace) -> int:

@@ -63,19 +63,22 @@ def evaluate(run: str | Path, corruption: str = "gaussian", *,
              persist: int = 1, modality: str = "any", checkpoint: str = "best",
              eval_seed: int = 0, params: dict[str, Any] | None = None,
              results: str | Path = "results", device: str | None = None,
-             adversary: str | None = None, budgets: Sequence[int] = ()) -> pd.DataFrame:
+             adversary: str | None = None, budgets: Sequence[int] = (),
+             overlap: bool = False) -> pd.DataFrame:
     """Evaluate a trained run under a corruption family (``"all"``: every family that can
     corrupt ``mods`` of its modalities) at each level, as ``mmbench evaluate`` does; the
     rows written to ``results`` (one Parquet file per cell), returned as one frame.
     ``adversary`` (``random``, ``action``, ``critic``; docs/adversary.md): a budgeted
     adversary at each of ``budgets`` instead of the levels, one cell per budget.
+    ``overlap``: ``mmbench evaluate --overlap`` (``Evaluator``'s ``overlap``).
 
     >>> df = mmbench.evaluate(run, "failure", levels=[0, 0.5, 0.99], episodes=10)
     >>> worst = mmbench.evaluate(run, "failure", adversary="critic", budgets=[5, 20])
     """
     from mmbench.corruptions.registry import families_for
     from mmbench.evaluate import Cell, Evaluator
-    ev = Evaluator(Path(run), checkpoint, eval_seed, device, results=Path(results))
+    ev = Evaluator(Path(run), checkpoint, eval_seed, device, results=Path(results),
+                   overlap=overlap)
     fams = [corruption]
     if corruption == "all":
         fams = list(families_for(ev.meta["modalities"], mods,

@@ -52,6 +52,13 @@ def test_train_evaluate_load_and_report(tmp_path):
                           results=tmp_path / "results")
     assert len(df) == 4 and set(df["level"]) == {0.0, 1.0}
     assert len(list((tmp_path / "results").glob("*.parquet"))) == 1
+    # overlapped: each level its own forward batch, so the returns round otherwise; the
+    # episodes, their lengths and corruption events are the same
+    over = mmbench.evaluate(run, "failure", levels=[0.0, 1.0], episodes=2,
+                            results=tmp_path / "overlapped", overlap=True)
+    for col in ("level", "episode", "length", "corrupted_steps"):
+        assert over[col].tolist() == df[col].tolist(), col
+    assert np.allclose(over["return"], df["return"], rtol=1e-3)
     loaded = mmbench.load_results(tmp_path / "results")
     assert len(loaded) == 4 and loaded.groupby("level")["return"].mean().size == 2
     text = mmbench.report(tmp_path / "results", out=tmp_path / "report.md")

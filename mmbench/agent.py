@@ -202,17 +202,19 @@ class Lockstep:
                 for j, i in enumerate(self.ids)]
 
 
-def run_overlapped(agent: SAC, groups: list[list[gym.Env]],
-                   eval_seed: int) -> list[list[dict[str, Any]]]:
-    """``run_groups``' episodes with each group in a lockstep of its own (one forward per
-    group and step, as ``run_episodes`` on the group alone gives, bit for bit), the groups
-    in two halves that take turns: one half's forwards run on a worker thread while the
-    other half's envs step on this one. Why: torch and a MuJoCo render each leave a core
-    idle; on two cores the forward hides behind the env steps, where one lockstep of all
-    the envs waits for it at every step. Needs two groups or more to overlap anything."""
+def run_overlapped(agent: SAC, groups: list[list[gym.Env]], eval_seed: int,
+                   ids: list[list[int]] | None = None) -> list[list[dict[str, Any]]]:
+    """``run_groups``' episodes (``ids``: each group's episode indices, else 0 .. its size
+    - 1) with each group in a lockstep of its own (one forward per group and step, as
+    ``run_episodes`` on the group alone gives, bit for bit), the groups in two halves that
+    take turns: one half's forwards run on a worker thread while the other half's envs
+    step on this one. Why: torch and a MuJoCo render each leave a core idle; on two cores
+    the forward hides behind the env steps, where one lockstep of all the envs waits for
+    it at every step. Needs two groups or more to overlap anything."""
+    ids = ids or [list(range(len(g))) for g in groups]
     agent.eval()
     try:
-        locks = [Lockstep(agent, g, list(range(len(g))), eval_seed) for g in groups]
+        locks = [Lockstep(agent, g, i, eval_seed) for g, i in zip(groups, ids, strict=True)]
         halves = (locks[0::2], locks[1::2])
         actions = {id(x): x.act() for x in halves[1]}
         with ThreadPoolExecutor(1, thread_name_prefix="forward") as pool:

@@ -368,8 +368,8 @@ def evaluate(
              "critic | pgd (gaussian only) (docs/adversary.md)")] = None,
     budget: Annotated[str | None, typer.Option(
         help="with --adversary: corrupted steps per episode, e.g. 5,20,50")] = None,
-    overlap: Annotated[bool, typer.Option(help="levels side by side take turns: one's "
-        "forward on a 2nd thread, another's env steps (docs/benchmarks.md)")] = False,
+    overlap: Annotated[bool, typer.Option(help="levels (or batches) take turns: one's "
+        "forward on a 2nd thread, another's env steps (docs/concepts.md)")] = False,
     ctx: typer.Context = None,  # type: ignore[assignment]
 ) -> None:
     """Evaluate trained runs under a corruption family at each level, or against a

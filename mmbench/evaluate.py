@@ -197,7 +197,9 @@ class Evaluator:
     that take turns between a forward on a second thread and env steps
     (``agent.run_overlapped``): faster where env steps and the forward cost alike (MuJoCo,
     Fetch) on two free cores, and bit-identical to a level at a time
-    (``batch=episodes``), not to the one lockstep of all levels."""
+    (``batch=episodes``), not to the one lockstep of all levels; where a level's episodes
+    fill more than one batch, two of its batches take turns the same way
+    (``batches_in_pairs``: the default's rows bit for bit, from twice the envs)."""
 
     def __init__(self, run_dir: Path, checkpoint: str = "best", eval_seed: int = 0,
                  device: str | None = None, batch: int | None = None,
@@ -278,12 +280,21 @@ class Evaluator:
             return 1
         return max(1, min(len(cell.levels), self.batch_size() // cell.episodes))
 
+    def batches_in_pairs(self, cell: Cell) -> bool:
+        """With ``overlap``, a level whose episodes fill more than one batch plays two
+        batches at a time, each its own lockstep, taking turns (``agent.run_overlapped``):
+        the rows of one batch after another bit for bit, from twice the envs."""
+        return (self.overlap and self.levels_together(cell) == 1 and not cell.adversarial
+                and not self.record_first and cell.episodes > self.batch_size())
+
     def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any,
                    levels: int = 1) -> list[Any]:
         """``batch`` envs (fewer for fewer episodes) under the cell's corruption schedule;
         ``levels`` > 1: ``episodes`` envs for each of that many levels side by side."""
         masks = CORRUPTIONS.get(cell.corruption).needs_background
-        n = cell.episodes * levels if levels > 1 else min(self.batch_size(), cell.episodes)
+        pairs = 2 if self.batches_in_pairs(cell) else 1
+        n = cell.episodes * levels if levels > 1 else min(self.batch_size() * pairs,
+                                                          cell.episodes)
         bare = (self.pool.take(self.cfg.task, masks, n) if self.pool is not None
                 else [make_env(self.cfg.task, masks) for _ in range(n)])
         level = 0.0 if cell.adversarial else float(cell.levels[0])  # an adversary's own
@@ -352,9 +363,12 @@ class Evaluator:
 
     def _play_level(self, cell: Cell, level: float, envs: list[Any],
                     agent: Any) -> list[tuple[float, dict]]:
-        """The level's episodes, ``len(envs)`` side by side, filmed where asked."""
+        """The level's episodes, ``len(envs)`` side by side (two batches at a time, see
+        ``batches_in_pairs``), filmed where asked."""
         for e in envs:
             e.set_level(level)
+        if self.batches_in_pairs(cell):
+            return [(level, r) for r in self._play_pairs(cell, envs, agent)]
         rec = self._recorder(cell, level, envs[0])
         try:
             played = run_episodes(agent, envs, cell.episodes, self.eval_seed,
@@ -368,6 +382,20 @@ class Evaluator:
             self.films += [{"level": level, "episode": i, "file": path.name}
                            for i, path in rec.finish().items()]
         return [(level, r) for r in played]
+
+    def _play_pairs(self, cell: Cell, envs: list[Any], agent: Any) -> list[dict[str, Any]]:
+        """Batch after batch of ``batch_size`` episodes, as ``run_episodes`` plays them on
+        one batch of envs, two batches at a time on the two halves of ``envs``."""
+        b, out = self.batch_size(), []
+        for start in range(0, cell.episodes, 2 * b):
+            ids = [list(range(s, min(s + b, cell.episodes)))
+                   for s in (start, start + b) if s < cell.episodes]
+            groups = [envs[k * b:k * b + len(i)] for k, i in enumerate(ids)]
+            for results in run_overlapped(agent, groups, self.eval_seed, ids):
+                out += results
+                for _ in results if self.on_episode is not None else ():
+                    self.on_episode()  # type: ignore[misc]
+        return out
 
     def _recorder(self, cell: Cell, level: float, env: Any) -> Recorder | None:
         """The films of this level's first episodes (none at level 0: nothing corrupted)."""

@@ -105,6 +105,14 @@ def _overlapped_is_a_level_at_a_time(run, tmp_path):
     one_at_a_time = Evaluator(run, "final", batch=3, results=tmp_path / "l").evaluate(cell)
     pd.testing.assert_frame_equal(without_timing(overlapped), without_timing(one_at_a_time))
     assert len(counted) == 9
+    # a level of more episodes than a batch: two batches at a time give batch after batch
+    # (5 episodes in batches of 2: a pair, then a pair of one)
+    cell = Cell("gaussian", 1, (0.0, 0.5), 5)
+    ev = Evaluator(run, "final", batch=2, results=tmp_path / "po", overlap=True)
+    assert ev.levels_together(cell) == 1 and ev.batches_in_pairs(cell)
+    paired = ev.evaluate(cell)
+    alone = Evaluator(run, "final", batch=2, results=tmp_path / "pl").evaluate(cell)
+    pd.testing.assert_frame_equal(without_timing(paired), without_timing(alone))
 
 
 def test_a_pooled_sequence_of_cells_equals_the_cells_built_fresh(tiny_run, tmp_path):

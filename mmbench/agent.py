@@ -203,14 +203,16 @@ class Lockstep:
 
 
 def run_overlapped(agent: SAC, groups: list[list[gym.Env]], eval_seed: int,
-                   ids: list[list[int]] | None = None) -> list[list[dict[str, Any]]]:
+                   ids: list[list[int]] | None = None,
+                   on_episode: Callable[[], None] | None = None) -> list[list[dict[str, Any]]]:
     """``run_groups``' episodes (``ids``: each group's episode indices, else 0 .. its size
     - 1) with each group in a lockstep of its own (one forward per group and step, as
     ``run_episodes`` on the group alone gives, bit for bit), the groups in two halves that
     take turns: one half's forwards run on a worker thread while the other half's envs
     step on this one. Why: torch and a MuJoCo render each leave a core idle; on two cores
     the forward hides behind the env steps, where one lockstep of all the envs waits for
-    it at every step. Needs two groups or more to overlap anything."""
+    it at every step. Needs two groups or more to overlap anything. ``on_episode``: as
+    ``run_groups``'."""
     ids = ids or [list(range(len(g))) for g in groups]
     agent.eval()
     try:
@@ -228,4 +230,7 @@ def run_overlapped(agent: SAC, groups: list[list[gym.Env]], eval_seed: int,
                     actions.update(future.result())
     finally:
         agent.train()
+    if on_episode is not None:
+        for _ in range(sum(len(i) for i in ids)):
+            on_episode()
     return [x.results() for x in locks]

@@ -206,7 +206,6 @@ class Evaluator:
                  results: Path = Path("results"),
                  pool: EnvPool | None = None, on_episode: Callable[[], None] | None = None,
                  record: int = 0, overlap: bool = False):
-        self.overlap = bool(overlap)
         if record < 0:
             raise ValueError(f"--record {record}: must be >= 0")
         if batch is not None and batch < 1:
@@ -217,6 +216,7 @@ class Evaluator:
         self.checkpoint = checkpoint
         self.eval_seed = eval_seed
         self.batch = batch
+        self.overlap = bool(overlap)
         self.results = Path(results)
         self.pool = pool
         self.on_episode = on_episode
@@ -284,8 +284,8 @@ class Evaluator:
         """With ``overlap``, a level whose episodes fill more than one batch plays two
         batches at a time, each its own lockstep, taking turns (``agent.run_overlapped``):
         the rows of one batch after another bit for bit, from twice the envs."""
-        return (self.overlap and self.levels_together(cell) == 1 and not cell.adversarial
-                and not self.record_first and cell.episodes > self.batch_size())
+        return (self.overlap and not cell.adversarial and not self.record_first
+                and cell.episodes > self.batch_size())
 
     def build_envs(self, cell: Cell, params: dict[str, Any], bank: Any,
                    levels: int = 1) -> list[Any]:
@@ -352,12 +352,8 @@ class Evaluator:
         for level, group in zip(levels, groups, strict=True):
             for e in group:
                 e.set_level(level)
-        if self.overlap:
-            played = run_overlapped(agent, groups, self.eval_seed)
-            for _ in range(len(levels) * cell.episodes if self.on_episode is not None else 0):
-                self.on_episode()  # type: ignore[misc]
-        else:
-            played = run_groups(agent, groups, self.eval_seed, self.on_episode)
+        run = run_overlapped if self.overlap else run_groups
+        played = run(agent, groups, self.eval_seed, on_episode=self.on_episode)
         return [(level, r) for level, results in zip(levels, played, strict=True)
                 for r in results]
 
@@ -391,10 +387,9 @@ class Evaluator:
             ids = [list(range(s, min(s + b, cell.episodes)))
                    for s in (start, start + b) if s < cell.episodes]
             groups = [envs[k * b:k * b + len(i)] for k, i in enumerate(ids)]
-            for results in run_overlapped(agent, groups, self.eval_seed, ids):
+            for results in run_overlapped(agent, groups, self.eval_seed, ids,
+                                          self.on_episode):
                 out += results
-                for _ in results if self.on_episode is not None else ():
-                    self.on_episode()  # type: ignore[misc]
         return out
 
     def _recorder(self, cell: Cell, level: float, env: Any) -> Recorder | None:

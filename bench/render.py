@@ -20,12 +20,24 @@ the fix, plus the largest difference between the two anywhere (silhouettes).
 
     python bench/render.py                     # all six tasks at 84, two at 128, Fetch
     python bench/render.py --tasks Hopper-v5 --sizes 64 --frames-fast 200 --no-fetch
+
+llvmpipe's rasterizer threads (``--threads``): a task's raw random-action stepping (the
+whole step: physics, render, depth, frame stack) in fresh processes that take turns, one
+with ``LP_NUM_THREADS=0`` (the calling thread: what mmbench picks for a ``fast`` frame)
+and one with Mesa's default (a thread per core), ``--rounds`` times, medians and the
+median of the per-round ratios; the observations' hash of both, which must agree:
+
+    python bench/render.py --threads mujoco/Hopper-v5:32:fast fetch/Slide-v4:32:fast \
+        mujoco/Hopper-v5:84:paper [--rounds 6] [--steps 400]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -236,8 +248,61 @@ def depth_error(tasks: list[str], size: int, frames: int) -> None:
         env.close()
 
 
+def stepping(task: str, size: int, quality: str, steps: int) -> tuple[float, str]:
+    """Steps per second of ``steps`` seeded random-action steps of ``task`` as mmbench builds
+    it (first step off the clock), and a hash of every observation."""
+    from mmbench.resolve import resolve
+    from mmbench.tasks import make_env
+    params = {"image_size": size, "quality": quality}
+    if task.startswith("fetch/"):
+        params["points"] = 256
+    env = make_env(resolve({"task": {"name": task, "params": params}}).task)
+    rng, h = np.random.default_rng(0), hashlib.sha256()
+    env.reset(seed=0)
+    low, high = env.action_space.low, env.action_space.high
+    env.step(rng.uniform(low, high).astype(np.float32))
+    t = time.perf_counter()
+    for i in range(steps):
+        obs, _, term, trunc, _ = env.step(rng.uniform(low, high).astype(np.float32))
+        for k in sorted(obs):
+            h.update(np.ascontiguousarray(obs[k]).tobytes())
+        if term or trunc:
+            env.reset(seed=i + 1)
+    return steps / (time.perf_counter() - t), h.hexdigest()[:16]
+
+
+def threads_rows(cells: list[str], rounds: int, steps: int) -> None:
+    """``--threads``: each ``task:size:quality`` stepped on the calling thread and on
+    Mesa's default threads, in fresh processes taking turns."""
+    default = str(os.cpu_count() or 1)  # llvmpipe's default: one rasterizer per core
+    print(f"raw stepping, steps/s, LP_NUM_THREADS=0 vs {default} (Mesa's default), "
+          f"{rounds} rounds of {steps} steps, fresh processes taking turns")
+    print(f"{'task':<24} {'size':>4} {'preset':<6} {'threads 0':>9} {'default':>8} "
+          f"{'0/default':>9}  same pixels")
+    for cell in cells:
+        task, size, quality = cell.split(":")
+        runs: dict[str, list[tuple[float, str]]] = {"0": [], default: []}
+        for _ in range(rounds):
+            for lp in runs:
+                out = subprocess.run(
+                    [sys.executable, __file__, "--threads-child", cell, "--steps", str(steps)],
+                    env=dict(os.environ, LP_NUM_THREADS=lp), capture_output=True, text=True,
+                    check=True).stdout.split()
+                runs[lp].append((float(out[-2]), out[-1]))
+        zero, dflt = ([r[0] for r in runs[k]] for k in ("0", default))
+        ratio = float(np.median([a / b for a, b in zip(zero, dflt, strict=True)]))
+        same = len({r[1] for v in runs.values() for r in v}) == 1
+        print(f"{task:<24} {size:>4} {quality:<6} {np.median(zero):>9.1f} "
+              f"{np.median(dflt):>8.1f} {ratio:>8.2f}x  {'yes' if same else 'NO'}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--threads", nargs="+", metavar="TASK:SIZE:QUALITY",
+                    help="llvmpipe threads on and off for these cells (see above)")
+    ap.add_argument("--threads-child", help=argparse.SUPPRESS)
+    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--tasks", nargs="+", default=list(SPECS))
     ap.add_argument("--sizes", nargs="+", type=int, default=[84])
     ap.add_argument("--large", type=int, default=128, help="extra size for --large-tasks")
@@ -255,6 +320,14 @@ def main() -> None:
                     default=["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5",
                              "fetch/PickAndPlace-v4"])
     args = ap.parse_args()
+    if args.threads_child:
+        task, size, quality = args.threads_child.split(":")
+        fps, digest = stepping(task, int(size), quality, args.steps)
+        print(f"{fps:.2f} {digest}")
+        return
+    if args.threads:
+        threads_rows(args.threads, args.rounds, args.steps)
+        return
 
     backend = select_backend()
     print(f"backend {backend}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset')}, "

@@ -33,6 +33,8 @@ import subprocess
 import sys
 import threading
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import mujoco
@@ -106,11 +108,11 @@ def select_backend() -> str:
         return chosen
 
 
-def gl_context(width: int, height: int) -> Any:
+def gl_context(width: int, height: int, light: bool = False) -> Any:
     """A new offscreen GL context of the selected backend (a ``mujoco.*.GLContext``).
 
     The backend module is imported directly: ``mujoco.GLContext`` was bound when mujoco was
-    first imported, possibly before ``MUJOCO_GL`` was set.
+    first imported, possibly before ``MUJOCO_GL`` was set. ``light``: see ``_rasterizer``.
     """
     backend = select_backend()
     try:
@@ -120,10 +122,34 @@ def gl_context(width: int, height: int) -> Any:
             from mujoco.osmesa import GLContext
         else:
             from mujoco.glfw import GLContext
-        return GLContext(width, height)
+        with _rasterizer(light):
+            return GLContext(width, height)
     except Exception as err:  # ImportError, GLError, AttributeError from a missing library
         raise BackendUnavailable(f"cannot create an OpenGL context with MUJOCO_GL={backend} "
                                  f"({type(err).__name__}: {err}); " + _install_hint()) from err
+
+
+@contextmanager
+def _rasterizer(light: bool) -> Iterator[None]:
+    """Mesa's software renderer (llvmpipe) on the calling thread for a light frame.
+
+    llvmpipe hands each frame to rasterizer threads, one per core by default. A frame
+    without MSAA or a shadow map (the ``fast`` preset) costs about a millisecond, less than
+    the hand-offs: on the calling thread (``LP_NUM_THREADS=0``) raw stepping is 1.22x
+    faster for Hopper at 32x32, 1.15x at 84x84 and 1.08x for Fetch Slide at 32x32, the
+    pixels the same bit for bit (``bench/render.py --threads``, 2 vCPUs). A ``paper`` frame
+    (4x MSAA, a 4096^2 shadow map) runs 0.73x on the calling thread, so it keeps the
+    threads. The variable is read when llvmpipe's screen is made (EGL: the process's first
+    context); it is set only around the context's creation and only where the user has not
+    set it, so child processes inherit nothing. A GPU driver ignores it."""
+    if not light or "LP_NUM_THREADS" in os.environ:
+        yield
+        return
+    os.environ["LP_NUM_THREADS"] = "0"
+    try:
+        yield
+    finally:
+        os.environ.pop("LP_NUM_THREADS", None)
 
 
 def apply_quality(model: mujoco.MjModel, quality: str) -> None:
@@ -186,7 +212,8 @@ class RGBDRenderer:
         vis = model.vis.global_
         vis.offwidth = max(vis.offwidth, self.width)  # the offscreen buffer must hold the image
         vis.offheight = max(vis.offheight, self.height)
-        self._gl = gl_context(self.width, self.height)
+        light = model.vis.quality.offsamples == 0 and model.vis.quality.shadowsize == 0
+        self._gl = gl_context(self.width, self.height, light=light)
         self._gl.make_current()
         self._con: mujoco.MjrContext | None = self._context()
         #: a context without MSAA for exact depth (and segmentation ids) when the model

@@ -5,6 +5,11 @@ Fast preset and small images throughout so the file runs in well under a minute 
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -323,6 +328,42 @@ def test_missing_backend_names_the_packages(monkeypatch):
         render.select_backend()
     msg = str(err.value)
     assert "libegl1" in msg and "libgl1-mesa-dri" in msg and "libosmesa6" in msg
+
+
+_STEPS = """
+import hashlib, os, sys
+import numpy as np
+from mmbench.tasks import make_task
+env = make_task("mujoco/Hopper-v5", {"image_size": 32, "quality": sys.argv[1], "max_steps": 40})
+rng, h = np.random.default_rng(0), hashlib.sha256()
+env.reset(seed=0)
+for _ in range(8):
+    obs = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))[0]
+    for k in sorted(obs):
+        h.update(obs[k].tobytes())
+print(len(os.listdir("/proc/self/task")), "LP_NUM_THREADS" in os.environ, h.hexdigest())
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+def test_a_light_frame_is_rasterized_on_the_calling_thread_with_the_same_pixels():
+    """``fast`` frames: no llvmpipe rasterizer threads unless asked, the variable not left
+    for children, the pixels those of Mesa's threads; ``paper`` frames keep the threads."""
+    if render.select_backend() not in ("egl", "osmesa"):
+        pytest.skip("llvmpipe only: a GPU driver renders these")
+
+    def run(quality: str, **env: str) -> tuple[int, str, str]:
+        base = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+        out = subprocess.run([sys.executable, "-c", _STEPS, quality], env={**base, **env},
+                             capture_output=True, text=True, check=True).stdout.split()
+        return int(out[0]), out[1], out[2]
+
+    light, leaked, pixels = run("fast")
+    threaded, _, threaded_pixels = run("fast", LP_NUM_THREADS="2")
+    paper, _, _ = run("paper")
+    assert leaked == "False"
+    assert light < threaded and light < paper
+    assert pixels == threaded_pixels
 
 
 def test_task_classes_named():

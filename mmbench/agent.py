@@ -174,7 +174,10 @@ class Lockstep:
         # arrays of one shape: ``np.array`` stacks them as ``np.stack`` does, with less
         # dispatch per array
         obs = {k: np.array([o[k] for o in self.obs]) for k in self.keys}
-        with torch.no_grad():  # per thread: ``run_overlapped`` calls this on a worker
+        # per thread (``run_overlapped`` calls this on a worker); inference mode rather
+        # than no_grad: the same kernels, less bookkeeping per op (a Hopper forward of 10
+        # envs 3.46 -> 3.31 ms); what it makes never enters autograd (state, actions)
+        with torch.inference_mode():
             feats, self.state = self.agent.model.step(obs_to_torch(obs, self.agent.device),
                                                       self.prev_a, self.state, evaluate=True)
             act_t = self.agent.actor.deterministic(feats)

@@ -54,6 +54,9 @@ _PROBE = ("import mujoco.{b} as m; c = m.GLContext(8, 8); c.make_current(); "
 _lock = threading.Lock()
 _backend: str | None = None
 _live: weakref.WeakSet[RGBDRenderer] = weakref.WeakSet()
+#: each thread's GL context, shared by the renderers made on that thread (``shared_context``)
+_per_thread = threading.local()
+_shared: list[Any] = []
 
 
 class BackendUnavailable(RuntimeError):
@@ -127,6 +130,27 @@ def gl_context(width: int, height: int, light: bool = False) -> Any:
     except Exception as err:  # ImportError, GLError, AttributeError from a missing library
         raise BackendUnavailable(f"cannot create an OpenGL context with MUJOCO_GL={backend} "
                                  f"({type(err).__name__}: {err}); " + _install_hint()) from err
+
+
+def shared_context(width: int, height: int, light: bool = False) -> Any:
+    """The calling thread's GL context, made by its first renderer and shared by every
+    renderer made on this thread after it.
+
+    Why: on Mesa's llvmpipe the first ``MjrContext`` of a GL context costs ~200 ms (the
+    context compiles its shaders), a later one in the same context ~6 ms, so a context per
+    renderer made building an env 0.2 s, most of an evaluation cell's set-up. Each renderer
+    keeps its own ``MjrContext`` (offscreen buffers, textures) and binds it at every render:
+    the pixels are those of a context each, bit for bit (tests/test_mujoco.py). A renderer
+    renders on the thread that made it, as before (a context is current on one thread at a
+    time). ``light`` (see ``_rasterizer``) counts where this makes the process's first
+    context."""
+    pid, ctx = getattr(_per_thread, "context", (None, None))
+    if ctx is None or pid != os.getpid():  # a forked child makes its own
+        ctx = gl_context(width, height, light=light)
+        _per_thread.context = (os.getpid(), ctx)
+        with _lock:
+            _shared.append(ctx)
+    return ctx
 
 
 @contextmanager
@@ -213,7 +237,7 @@ class RGBDRenderer:
         vis.offwidth = max(vis.offwidth, self.width)  # the offscreen buffer must hold the image
         vis.offheight = max(vis.offheight, self.height)
         light = model.vis.quality.offsamples == 0 and model.vis.quality.shadowsize == 0
-        self._gl = gl_context(self.width, self.height, light=light)
+        self._gl = shared_context(self.width, self.height, light=light)
         self._gl.make_current()
         self._con: mujoco.MjrContext | None = self._context()
         #: a context without MSAA for exact depth (and segmentation ids) when the model
@@ -369,7 +393,8 @@ class RGBDRenderer:
         return lut[np.minimum(ids, ngeom + 1)]
 
     def close(self) -> None:
-        """Free the GL resources now (GC order of contexts is not to be relied on)."""
+        """Free this renderer's GL resources now (GC order is not to be relied on); the
+        thread's shared GL context stays for the next renderer (freed at exit)."""
         if self._con is not None:
             try:
                 self._gl.make_current()
@@ -379,7 +404,6 @@ class RGBDRenderer:
             finally:
                 self._con = None
                 self._exact = None
-                self._gl.free()
 
     def __del__(self) -> None:
         try:
@@ -395,5 +419,10 @@ def _close_all() -> None:
     for r in list(_live):
         try:
             r.close()
+        except Exception:
+            pass
+    for ctx in _shared:
+        try:
+            ctx.free()
         except Exception:
             pass

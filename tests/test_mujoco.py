@@ -5,9 +5,11 @@ Fast preset and small images throughout so the file runs in well under a minute 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import gymnasium as gym
@@ -202,6 +204,9 @@ def test_camera_is_gymnasium_s(name):
     for _ in range(6):
         obs, *_ = env.step(env.action_space.sample())
     ref.set_state(env._env.data.qpos.copy(), env._env.data.qvel.copy())
+    # Gymnasium's viewer makes its GL context current once, when it is made; the task's
+    # steps made the thread's own context current since
+    ref.mujoco_renderer._get_viewer("rgb_array").make_context_current()
     img = ref.render()
     assert np.abs(img.astype(int) - obs["rgb"].transpose(1, 2, 0)).max() <= 2
     env.close()
@@ -364,6 +369,49 @@ def test_a_light_frame_is_rasterized_on_the_calling_thread_with_the_same_pixels(
     assert leaked == "False"
     assert light < threaded and light < paper
     assert pixels == threaded_pixels
+
+
+def _rollout_digests(cells: list[tuple[str, str]], steps: int = 6) -> tuple[list[str], list]:
+    """Each env's digest of ``steps`` seeded steps (observations and masks), the envs
+    stepped in turn; and their renderers."""
+    envs = [_task(name, quality=quality) for name, quality in cells]
+    digests = [hashlib.sha256() for _ in envs]
+    rngs = [np.random.default_rng(0) for _ in envs]  # each env's own rollout, wherever it is
+    for env in envs:
+        env.unwrapped.set_background(True)
+        env.reset(seed=0)
+    for _ in range(steps):
+        for env, h, rng in zip(envs, digests, rngs, strict=True):
+            obs, _, _, _, info = env.step(
+                rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
+            for k in sorted(obs):
+                h.update(obs[k].tobytes())
+            for k in sorted(info["background"]):
+                h.update(info["background"][k].tobytes())
+    renderers = [env.unwrapped._renderer for env in envs]
+    for env in envs:
+        env.close()
+    return [h.hexdigest() for h in digests], renderers
+
+
+def test_renderers_of_a_thread_share_one_gl_context_and_keep_their_pixels():
+    """The thread's GL context is shared (``render.shared_context``): what one renderer
+    draws must not depend on what the others in it draw (another model, MSAA and shadows,
+    one closed and made again), nor may another thread's renderer share it."""
+    (alone,), _ = _rollout_digests([("mujoco/Hopper-v5", "fast")])
+    mixed, renderers = _rollout_digests([("mujoco/Walker2d-v5", "paper"),
+                                         ("mujoco/Hopper-v5", "fast"),
+                                         ("mujoco/Ant-v5", "fast")])
+    assert mixed[1] == alone
+    assert len({id(r._gl) for r in renderers}) == 1
+    again, _ = _rollout_digests([("mujoco/Walker2d-v5", "paper")])
+    assert again[0] == mixed[0]
+    other: list = []
+    worker = threading.Thread(target=lambda: other.extend(
+        _rollout_digests([("mujoco/Hopper-v5", "fast")])))
+    worker.start()
+    worker.join()
+    assert other[0] == [alone] and other[1][0]._gl is not renderers[0]._gl
 
 
 def test_task_classes_named():

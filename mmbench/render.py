@@ -5,9 +5,10 @@ context in a child process. PyOpenGL fixes its platform at its first import, so 
 in-process attempt would poison the fallback; the child keeps this process clean. The
 choice is exported (``MUJOCO_GL``, ``PYOPENGL_PLATFORM``) so later children skip the probe.
 
-``RGBDRenderer`` owns its GL context and ``MjrContext`` and reads colour and depth with one
-``mjr_render`` + one ``mjr_readPixels``: two renders (``mujoco.Renderer`` with depth
-enabled, Gymnasium's ``rgb_array`` then ``depth_array``) cost 1.6-1.9x (bench/render.py).
+``RGBDRenderer`` owns an ``MjrContext`` in its thread's shared GL context
+(``shared_context``) and reads colour and depth with one ``mjr_render`` + one
+``mjr_readPixels``: two renders (``mujoco.Renderer`` with depth enabled, Gymnasium's
+``rgb_array`` then ``depth_array``) cost 1.6-1.9x (bench/render.py).
 The background segmentation is a second render and therefore optional.
 
 Depth is exact in both presets. With multisampling (the ``paper`` preset's 4x MSAA)

@@ -274,6 +274,15 @@ def stepping(task: str, size: int, quality: str, steps: int) -> tuple[float, str
 def threads_rows(cells: list[str], rounds: int, steps: int) -> None:
     """``--threads``: each ``task:size:quality`` stepped on the calling thread and on
     Mesa's default threads, in fresh processes taking turns."""
+    from mmbench.render import QUALITIES
+    from mmbench.tasks import TASKS
+    for cell in cells:  # every cell checked before any is timed
+        parts = cell.split(":")
+        if (len(parts) != 3 or not parts[1].isdigit() or parts[2] not in QUALITIES
+                or parts[0] not in TASKS or not parts[0].startswith(("mujoco/", "fetch/"))):
+            raise SystemExit(f"error: --threads cell {cell!r}: expected TASK:SIZE:QUALITY, "
+                             "TASK a mujoco/ or fetch/ task, SIZE an integer, QUALITY one of "
+                             f"{', '.join(QUALITIES)}")
     default = str(os.cpu_count() or 1)  # llvmpipe's default: one rasterizer per core
     print(f"raw stepping, steps/s, LP_NUM_THREADS=0 vs {default} (Mesa's default), "
           f"{rounds} rounds of {steps} steps, fresh processes taking turns")

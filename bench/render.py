@@ -280,9 +280,10 @@ def threads_rows(cells: list[str], rounds: int, steps: int) -> None:
         parts = cell.split(":")
         if (len(parts) != 3 or not parts[1].isdigit() or parts[2] not in QUALITIES
                 or parts[0] not in TASKS or not parts[0].startswith(("mujoco/", "fetch/"))):
-            raise SystemExit(f"error: --threads cell {cell!r}: expected TASK:SIZE:QUALITY, "
-                             "TASK a mujoco/ or fetch/ task, SIZE an integer, QUALITY one of "
-                             f"{', '.join(QUALITIES)}")
+            print(f"error: --threads cell {cell!r}: expected TASK:SIZE:QUALITY, TASK a "
+                  f"mujoco/ or fetch/ task, SIZE an integer, QUALITY one of "
+                  f"{', '.join(QUALITIES)}", file=sys.stderr)
+            raise SystemExit(2)
     default = str(os.cpu_count() or 1)  # llvmpipe's default: one rasterizer per core
     print(f"raw stepping, steps/s, LP_NUM_THREADS=0 vs {default} (Mesa's default), "
           f"{rounds} rounds of {steps} steps, fresh processes taking turns")

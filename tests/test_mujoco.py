@@ -118,21 +118,37 @@ def test_same_seed_same_observations(name):
     b.close()
 
 
-def test_dynamics_and_rewards_are_gymnasium_s():
-    ours = _task("mujoco/Hopper-v5")
-    plain = gym.make("Hopper-v5").unwrapped
-    rng = np.random.default_rng(1)
-    _, info = ours.reset(seed=3)
-    state, _ = plain.reset(seed=3)
-    np.testing.assert_array_equal(info["state"], state.astype(np.float32))
-    for _ in range(25):
-        a = rng.uniform(-1, 1, 3).astype(np.float32)
-        _, r1, t1, _, info = ours.step(a)
-        state, r2, t2, _, _ = plain.step(a)
+ALL_TASKS = ["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5",
+             "InvertedPendulum-v5"]
+
+
+@pytest.mark.parametrize("env_id", ALL_TASKS)
+def test_dynamics_rewards_and_info_are_gymnasium_s(env_id):
+    """100 random float32 steps from each of 3 seeds beside the plain env (a termination
+    resets both with the same new seed): state, reward, termination and every ``info``
+    number with 0 difference. Ant's and Humanoid's rewards read body poses that a render
+    on the env's own MjData would refresh (issue 38)."""
+    ours = _task(f"mujoco/{env_id}", image_size=16)
+    plain = gym.make(env_id).unwrapped
+    for seed in (0, 1, 2):
+        rng = np.random.default_rng(seed)
+        _, info = ours.reset(seed=seed)
+        state, _ = plain.reset(seed=seed)
         np.testing.assert_array_equal(info["state"], state.astype(np.float32))
-        assert r1 == r2 and t1 == t2
-        if t1:
-            break
+        resets = 0
+        for _ in range(100):
+            a = rng.uniform(plain.action_space.low, plain.action_space.high).astype(np.float32)
+            _, r1, t1, _, info = ours.step(a)
+            state, r2, t2, _, plain_info = plain.step(a)
+            np.testing.assert_array_equal(info["state"], state.astype(np.float32))
+            assert r1 == r2 and t1 == t2
+            for key, value in plain_info.items():
+                np.testing.assert_array_equal(np.asarray(info[key]), np.asarray(value),
+                                              err_msg=f"{env_id} info[{key!r}]")
+            if t1:
+                resets += 1
+                _, info = ours.reset(seed=1000 * seed + resets)
+                plain.reset(seed=1000 * seed + resets)
     ours.close()
     plain.close()
 

@@ -124,6 +124,7 @@ class MujocoRGBD(RenderedTask):
         apply_quality(model, self.quality)
         camera = spec.camera if spec.camera is not None else gymnasium_free_camera(self._env)
         self._renderer = RGBDRenderer(model, self.image_size, self.image_size, camera)
+        self._view = mujoco.MjData(model)  # what the camera sees; the env's data untouched
         self.task_params = {
             "env_id": spec.env_id, "image_size": self.image_size, "quality": self.quality,
             "depth_range": [dmin, dmax], "max_steps": self.max_steps,
@@ -161,14 +162,16 @@ class MujocoRGBD(RenderedTask):
     def _observe(self) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
         if self._renderer is None:
             raise RuntimeError("the task was closed")
-        model, data = self._env.model, self._env.data
+        model, view = self._env.model, self._view
         # mj_step leaves poses one substep behind qpos; recompute them (and the tracking
-        # camera) so the images show the state in info["state"]. The next mj_step
-        # recomputes them anyway, so the dynamics are unchanged.
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        mujoco.mj_camlight(model, data)
-        rgb, depth, background = self._renderer.render(data, self.segmentation)
+        # camera) so the images show the state in info["state"]. On a copy: Ant's and
+        # Humanoid's rewards read the env's body poses before their next mj_step, so
+        # refreshing the env's own MjData would change the reward Gymnasium computes.
+        mujoco.mj_copyData(view, model, self._env.data)
+        mujoco.mj_kinematics(model, view)
+        mujoco.mj_comPos(model, view)
+        mujoco.mj_camlight(model, view)
+        rgb, depth, background = self._renderer.render(view, self.segmentation)
         obs = {"rgb": np.ascontiguousarray(rgb.transpose(2, 0, 1)),
                "depth": depth_to_uint8(depth, *self.depth_range)[None]}
         self._last_obs = obs

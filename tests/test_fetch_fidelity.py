@@ -27,6 +27,7 @@ from mmbench.tasks.fetch import (
     ROBOT,
     SPECS,
     TABLE,
+    TABLE_FACE_MARGIN,
     TABLE_MARGIN,
     TABLE_TOP,
     mocap_geoms,
@@ -111,6 +112,59 @@ def test_the_table_is_kept_or_removed_as_a_whole(name):
             kept[pix[pix >= 0]] = True  # every valid pixel is in the cloud (points = H * W)
             assert kept[top.reshape(-1)].mean() == want, (name, select, seed)
         env.close()
+
+
+def _table_box(env) -> tuple[np.ndarray, np.ndarray]:
+    """The table0 box's (centre, half sizes) in the world, from the model."""
+    model = env._env.model
+    g = next(i for i in range(model.ngeom)
+             if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
+                                  int(model.geom_bodyid[i])) == "table0")
+    return env._env.data.geom_xpos[g].copy(), model.geom_size[g].copy()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_crop_face_is_a_margin_inside_the_table_top(name):
+    """No side face of the crop box lies on (or within TABLE_FACE_MARGIN of) a table face:
+    on PickAndPlace the box's x and y faces were the table's own, Slide's cleared them by
+    0.18 and 0.58 mm."""
+    env = _task(name)
+    env.reset(seed=0)
+    centre, half = _table_box(env)
+    lo, hi = centre[:2] - half[:2], centre[:2] + half[:2]
+    box = env.crop
+    assert np.all(box[0, :2] - lo >= TABLE_FACE_MARGIN - 1e-12), (box, lo)
+    assert np.all(hi - box[1, :2] >= TABLE_FACE_MARGIN - 1e-12), (box, hi)
+    env.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_table_s_side_faces_are_kept_at_0_or_100_percent(name):
+    """Every visible pixel of each table side face (within the box's height) is in the cloud
+    in none of the frames or in all of them, under both selections: a face on a crop plane
+    kept a random 43-52% of them (issue 38). The faces are outside the box, so 0%."""
+    seen = 0
+    for select in POINTS_SELECT:
+        env = _task(name, image_size=64, points=64 * 64, points_select=select)
+        for seed in (0, 1, 2):
+            env.reset(seed=seed)
+            centre, half = _table_box(env)
+            origin, rays = env._renderer.camera_rays()
+            _, depth, _ = env._renderer.render(env._view, False)
+            labels, _ = env._renderer.labels()
+            xyz = back_project(depth, origin, rays).reshape(-1, 3)
+            kept = np.zeros(len(xyz), bool)
+            pix = env._last_pixels
+            kept[pix[pix >= 0]] = True
+            side = (labels.reshape(-1) == TABLE) & (xyz[:, 2] >= env.crop[0, 2]) \
+                & (xyz[:, 2] < TABLE_TOP - 1e-4)
+            for axis in (0, 1):
+                for face in (centre[axis] - half[axis], centre[axis] + half[axis]):
+                    on = side & (np.abs(xyz[:, axis] - face) < 1e-4)
+                    seen += int(on.sum())
+                    assert kept[on].mean() == 0.0 if on.any() else True, (name, select, face)
+        env.close()
+    assert seen > 20, (name, seen)  # the faces are in view: the test is not vacuous
 
 
 # -- the cloud's selection ------------------------------------------------------------------

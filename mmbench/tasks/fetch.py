@@ -75,6 +75,11 @@ TABLE_TOP = 0.40
 #: the crop's floor lies this far below the table top: back-projected table pixels scatter
 #: by ~1e-6 m around 0.40, so a floor at exactly 0.40 kept a random ~60% of them, in stripes
 TABLE_MARGIN = 0.01
+#: every side face of a crop box lies at least this far inside the table top's edges, so
+#: the table's side faces (which the lowered floor would otherwise bring into the box) are
+#: outside it whole: a crop face on a table face kept a random ~half of its pixels, by the
+#: ~1e-6 m rounding of back-projection (issue 38). The top is cut by a straight line there.
+TABLE_FACE_MARGIN = 0.01
 #: ``points_select``: which pixels of the crop box make up the cloud
 #:   objects   - the object, the goal marker and the robot (the authors' selection, from
 #:               MuJoCo's segmentation ids, so lighting and colours cannot change it)
@@ -96,8 +101,8 @@ class FetchSpec:
     module: str
     cls: str
     # workspace box [[xmin, ymin, zmin], [xmax, ymax, zmax]] (metres, world frame): the
-    # table top (z 0.40, the floor TABLE_MARGIN below it) and the volume above it that the
-    # goal and the object can reach
+    # table top (z 0.40, the floor TABLE_MARGIN below it) less a TABLE_FACE_MARGIN rim, and
+    # the volume above it that the goal and the object can reach
     crop: tuple[tuple[float, float, float], tuple[float, float, float]]
     depth_range: tuple[float, float]
     description: str
@@ -109,10 +114,10 @@ class FetchSpec:
 SPECS: dict[str, FetchSpec] = {s.env_id: s for s in (
     FetchSpec("FetchPickAndPlace-v4", "gymnasium_robotics.envs.fetch.pick_and_place",
               "MujocoFetchPickAndPlaceEnv",
-              ((1.05, 0.40, TABLE_TOP - TABLE_MARGIN), (1.55, 1.10, 0.90)),
+              ((1.06, 0.41, TABLE_TOP - TABLE_MARGIN), (1.54, 1.09, 0.90)),
               (0.5, 3.0), "pick the block and place it at the goal (on the table or in the air)"),
     FetchSpec("FetchSlide-v4", "gymnasium_robotics.envs.fetch.slide", "MujocoFetchSlideEnv",
-              ((0.70, 0.30, TABLE_TOP - TABLE_MARGIN), (1.95, 1.20, 0.60)), (0.5, 3.0),
+              ((0.71, 0.32, TABLE_TOP - TABLE_MARGIN), (1.93, 1.19, 0.60)), (0.5, 3.0),
               "hit the puck so it slides to a goal beyond the arm's reach"),
 )}
 

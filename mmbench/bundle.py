@@ -5,7 +5,9 @@ back is what was packed (``read_bundle`` refuses a bundle whose files do not mat
 
 An archive holds ``manifest.json`` (what made it and the checksum of every other file),
 ``manifest.sha256`` (the manifest's own checksum), ``results/*.parquet`` and
-``configs/<run_id>.json`` (each run's ``config.json``, its cost record included).
+``configs/<run_id>.json`` (each run's ``config.json``, its cost record included), and
+what the report reads beside a results folder: ``probe/*.parquet`` (``mmbench probe``'s
+cells) and ``films/`` (``evaluate --record``'s films with their indexes).
 """
 
 from __future__ import annotations
@@ -14,9 +16,7 @@ import hashlib
 import io
 import json
 import platform
-import subprocess
 import tarfile
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ import pandas as pd
 from mmbench import results as schema
 from mmbench.config import typed
 from mmbench.io import atomic_write
-from mmbench.report.load import Run, is_bundle, label_of, load_results, normalise
+from mmbench.report.load import Run, config_files, is_bundle, label_of, load_results, normalise
 from mmbench.train import cpu_kind
 from mmbench.version import __version__
 
@@ -50,22 +50,18 @@ def source_of(arg: Path, runs: Path | None = None) -> tuple[Path, Path | None]:
 
 def _git_commit() -> str:
     """The commit of the mmbench checkout that packs, "unknown" off a git checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], check=True,
-                             capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() or "unknown"
+    from mmbench.inventory import checkout_commit
+    return checkout_commit() or "unknown"
 
 
 def _versions() -> dict[str, str]:
+    """mmbench's version and each installed package's as it reports itself (torch with
+    its build's tag: ``inventory.package_version``)."""
+    from mmbench.inventory import package_version
     out = {"mmbench": __version__}
     for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
+        if (v := package_version(name)) != "not installed":
+            out[name] = v
     return out
 
 
@@ -81,7 +77,7 @@ def _configs(run_ids: set[str], runs: Path | None) -> dict[str, bytes]:
     found: dict[str, bytes] = {}
     if runs is None:
         return found
-    for path in sorted(Path(runs).rglob("config.json")):
+    for path in config_files(Path(runs)):
         try:
             rid = json.loads(path.read_text()).get("run_id", path.parent.name)
         except (OSError, ValueError, AttributeError):
@@ -109,15 +105,59 @@ def _plugins(df: pd.DataFrame) -> list[str]:
     return sorted(seen)
 
 
+def _beside(results: Path) -> dict[str, bytes]:
+    """What the report reads beside a results folder, packed so that a bundle's report
+    has it too: the probe's cells (``probe/*.parquet``) and the films ``evaluate
+    --record`` left (``films/``: each cell's ``*.films.json`` index and the GIF / MP4 files
+    it names). A results file has none beside it."""
+    from mmbench.probe import probe_folder
+    from mmbench.store import FILMS_SUFFIX
+    results = Path(results)
+    if not results.is_dir():
+        return {}
+    probe = probe_folder(results)
+    out = {f"probe/{f.name}": f.read_bytes()
+           for f in sorted(probe.glob("*.parquet")) if probe.is_dir() and f.is_file()}
+    for idx in sorted(results.glob(f"*{FILMS_SUFFIX}")):
+        try:
+            films = list(json.loads(idx.read_text(encoding="utf-8"))["films"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # not an index of ours: the report would show no film of it either
+        names = [Path(str(f.get("file", ""))).name for f in films if isinstance(f, dict)]
+        found = [results / n for n in names
+                 if Path(n).suffix in (".gif", ".mp4") and (results / n).is_file()]
+        if found:
+            out[f"films/{idx.name}"] = idx.read_bytes()
+            out |= {f"films/{p.name}": p.read_bytes() for p in found}
+    return out
+
+
+def _run_commits(configs: dict[str, bytes]) -> dict[str, str | None]:
+    """Each packed run's training commit (``config.json``'s ``"git_commit"``; None where
+    it was trained off a checkout or before commits were recorded)."""
+    out: dict[str, str | None] = {}
+    for rid, data in configs.items():
+        try:
+            commit = json.loads(data).get("git_commit")
+        except (ValueError, AttributeError):
+            commit = None
+        out[rid] = commit if isinstance(commit, str) else None
+    return out
+
+
 def members(results: Path, runs: Path | None = None) -> dict[str, bytes]:
-    """Every file of the bundle by its name in the archive, the manifest last."""
+    """Every file of the bundle by its name in the archive, the manifest last.
+    ``git_commit``: the checkout that packed; ``run_commits``: the one that trained each
+    packed run."""
     files = {f"results/{f.name}": f.read_bytes() for f in _result_files(results)}
     df = load_results(results)
     run_ids = set(df["run_id"].astype(str)) - {""}
     configs = _configs(run_ids, runs)
     files |= {f"configs/{rid}.json": data for rid, data in sorted(configs.items())}
+    files |= _beside(results)
     manifest = {"format": FORMAT, "source": str(results), "versions": _versions(),
                 "plugins": _plugins(df), "git_commit": _git_commit(),
+                "run_commits": _run_commits(configs),
                 "machine": _machine(), "runs": sorted(run_ids),
                 "runs_without_config": sorted(run_ids - set(configs)),
                 "files": {name: _sha(data) for name, data in files.items()}}
@@ -218,6 +258,14 @@ def load_sources(paths: list[Path]) -> pd.DataFrame:
     return normalise(pd.concat(frames, ignore_index=True))
 
 
+def verified_members(path: Path) -> dict[str, bytes]:
+    """Every file of the bundle by name, once ``verify`` passed: for readers of what it
+    packs beside the results (the probe's cells)."""
+    files = _read_members(Path(path))
+    verify(path, files)
+    return files
+
+
 def cost_runs(paths: list[Path]) -> list[Run]:
     """The runs packed in the bundles among ``paths`` (their configs, each with its cost
     record), named as ``load_sources`` names their rows, for the report's cost table and
@@ -247,5 +295,5 @@ def cost_runs(paths: list[Path]) -> list[Run]:
     return out
 
 
-__all__ = ["cost_runs", "is_bundle", "load_sources", "read_bundle", "verify",
-           "write_bundle"]
+__all__ = ["cost_runs", "is_bundle", "load_sources", "read_bundle", "verified_members",
+           "verify", "write_bundle"]

@@ -83,7 +83,7 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_
                   help="mmbench: robust multimodal state estimation benchmarks for RL.")
 corruptions_app = typer.Typer(no_args_is_help=True, help="Inspect corruption families.")
 app.add_typer(corruptions_app, name="corruptions")
-console = Console()
+console = Console(soft_wrap=True)  # result lines never hard-wrapped: logs and CI stay grep-able
 
 
 def fail(msg: str) -> None:

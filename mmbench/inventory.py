@@ -12,19 +12,50 @@ from typing import Any
 VERSIONED = ("torch", "gymnasium", "mujoco", "gymnasium-robotics", "numpy")
 
 
-def versions() -> dict[str, str]:
-    """mmbench's version and those of the packages a result depends on (read from the
-    installed metadata: nothing heavy is imported)."""
+def package_version(name: str) -> str:
+    """The version of an installed package as it reports itself: torch's own
+    ``torch.__version__`` (``2.14.1+cu130``: the build's local tag, which its wheel's
+    metadata may lack, and which tells a CPU build from a CUDA one), the installed
+    metadata for the rest (nothing heavy imported); "not installed" where it is not."""
     from importlib import metadata
 
-    from mmbench.version import __version__
-    out = {"mmbench": __version__}
-    for name in VERSIONED:
+    if name == "torch":
         try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+            import torch
+        except ImportError:
+            return "not installed"
+        return str(torch.__version__)
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def versions() -> dict[str, str]:
+    """mmbench's version and those of the packages a result depends on
+    (``package_version``)."""
+    from mmbench.version import __version__
+    return {"mmbench": __version__} | {name: package_version(name) for name in VERSIONED}
+
+
+def checkout_commit() -> str | None:
+    """The commit of the git checkout this mmbench runs from, or None where it runs from
+    an installed package (a wheel in site-packages: no ``.git`` beside the package, so an
+    enclosing repository of someone else's is never taken for ours) or git is missing.
+    A run's ``config.json`` records it, and a bundle's manifest gives it per run."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        return None
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if len(commit) == 40 else None
 
 
 def _entry(e: Any, kind: str) -> dict[str, Any]:
@@ -90,4 +121,5 @@ def config_listing(task: str | None = None, model: str | None = None) -> dict[st
     return out
 
 
-__all__ = ["VERSIONED", "config_listing", "listing", "versions"]
+__all__ = ["VERSIONED", "checkout_commit", "config_listing", "listing", "package_version",
+           "versions"]

@@ -262,3 +262,14 @@ def folder_lock(folder: Path, what: str, echo: Callable[[str], object] | None = 
         yield
     finally:
         lock.release()
+
+
+def save_torch(path: Path, obj: Any) -> None:
+    """``torch.save`` through an open file: the archive's root folder is then always
+    ``archive/`` (given a path, torch names it after the file, and ``atomic_write``'s
+    temporary names are unique), so the same run saved twice gives the same bytes and a
+    checkpoint's sha256 identifies its contents."""
+    import torch
+
+    with open(path, "wb") as fh:
+        torch.save(obj, fh)

@@ -41,6 +41,7 @@ from mmbench.io import (
     load_json,
     load_torch,
     remove_dead_temporaries,
+    save_torch,
 )
 from mmbench.memory import keep_freed_memory
 from mmbench.progress import progress_bar
@@ -376,7 +377,7 @@ class Trainer:
         self.rows += rows
         self.write_log(rows)
         if validate and self.step < self.cfg.train.steps:
-            atomic_write(self.resume_path, lambda p: torch.save(self.snapshot(), p))
+            atomic_write(self.resume_path, lambda p: save_torch(p, self.snapshot()))
             hold_after_snapshot()
         return rows[-1]
 
@@ -392,7 +393,11 @@ class Trainer:
 
     def finish(self) -> None:
         self.writer.close()
-        final = self.rows[-1]["eval_return"] if self.rows else float("nan")
+        # the final weights' clean return is known only if a validation fell on the last
+        # step; otherwise the checkpoint records none (never a NaN or an older number)
+        last = self.rows[-1] if self.rows else {}
+        final = (float(last["eval_return"]) if last.get("step") == self.step
+                 and math.isfinite(last.get("eval_return", math.nan)) else None)
         if not (self.run_dir / BEST).exists():
             self.save_checkpoint("best", final)
         self.save_checkpoint("final", final)
@@ -476,10 +481,11 @@ class Trainer:
         frame = pd.DataFrame(self.rows)
         atomic_write(self.run_dir / "log.csv", lambda p: frame.to_csv(p, index=False))
 
-    def save_checkpoint(self, name: str, clean_return: float) -> None:
+    def save_checkpoint(self, name: str, clean_return: float | None) -> None:
+        """``clean_return``: the validation return of these weights, absent if unmeasured."""
         state = {"agent": self.agent.state_dict(), "step": self.step,
-                 "clean_return": clean_return}
-        atomic_write(self.run_dir / checkpoint_file(name), lambda p: torch.save(state, p))
+                 **({} if clean_return is None else {"clean_return": clean_return})}
+        atomic_write(self.run_dir / checkpoint_file(name), lambda p: save_torch(p, state))
 
     def hyperparameter_table(self) -> str:
         """The resolved config as a Markdown table (TensorBoard's text tab)."""

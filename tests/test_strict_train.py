@@ -90,8 +90,33 @@ def test_without_a_finite_validation_the_best_checkpoint_is_the_final_one(tmp_pa
                                                                           monkeypatch):
     run, _ = scripted_run(monkeypatch, tmp_path, [math.nan] * 6)
     best, final = load(run, "best"), load(run, "final")
-    assert best["step"] == final["step"] == 60 and math.isnan(best["clean_return"])
+    assert best["step"] == final["step"] == 60
+    assert "clean_return" not in best and "clean_return" not in final  # unmeasured: absent
     assert all(torch.equal(best["agent"][k], final["agent"][k]) for k in final["agent"])
+
+
+def test_the_final_return_is_absent_when_no_validation_falls_on_the_last_step(tmp_path,
+                                                                               monkeypatch):
+    """A 65-step run of 10-step episodes ends mid-episode, after its last validation at
+    step 60: the final weights were never validated, so the final checkpoint records no
+    return (it once held NaN); the best keeps its own."""
+    run, script = scripted_run(monkeypatch, tmp_path, [-1, -2, -3, -4], eval_every=25,
+                               steps=65)
+    final, best = load(run, "final"), load(run, "best")
+    assert final["step"] == 65 and "clean_return" not in final
+    assert best["clean_return"] == -1.0 and best["step"] < 65
+
+
+def test_the_same_run_twice_gives_byte_identical_checkpoints(tmp_path, monkeypatch):
+    """Same seed, two folders: every checkpoint file has the same bytes and the sha256 that
+    ``config.json`` records is the same (torch named the archive's root after the
+    temporary file, so the digests differed though the tensors were equal)."""
+    a, _ = scripted_run(monkeypatch, tmp_path / "a", [-5, -3, -4, -3, -6, -7])
+    b, _ = scripted_run(monkeypatch, tmp_path / "b", [-5, -3, -4, -3, -6, -7])
+    for name in ("checkpoint_best.pt", "checkpoint_final.pt"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    sums = [json.loads((r / "config.json").read_text())["checksums"] for r in (a, b)]
+    assert sums[0] == sums[1] and len(sums[0]) == 2
 
 
 def test_validation_every_n_steps_at_the_first_episode_boundary_after(tmp_path, monkeypatch):
@@ -423,7 +448,7 @@ def test_a_run_shorter_than_an_episode_still_finishes(tmp_path, monkeypatch):
     assert script.calls == [] and not (run / "resume.pt").exists()
     for name in ("best", "final"):
         ckpt = load(run, name)
-        assert ckpt["step"] == 5 and math.isnan(ckpt["clean_return"])
+        assert ckpt["step"] == 5 and "clean_return" not in ckpt
     assert T.run_status(run, cfg(steps=5)) == "finished"
 
 

@@ -193,10 +193,47 @@ def html_section(adv: pd.DataFrame, figure_dir: Path | None = None) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         for p in fingerprint_figures(adv, Path(figure_dir or tmp), pdf=False):
             data = base64.b64encode(p.read_bytes()).decode("ascii")
-            out.append(f'<figure class="wide"><img alt="{e(p.stem)}" '
+            out.append(f'<figure class="natural"><img alt="{e(p.stem)}" '
                        f'src="data:image/png;base64,{data}"><figcaption>{e(p.stem)}'
                        "</figcaption></figure>")
     return "\n".join(out)
+
+
+#: inches per character of the 8 pt title and legend (DejaVu Sans averages 0.55 em)
+CHAR_IN = 0.062
+
+
+def _fingerprint_figure(plt, key: tuple, g: pd.DataFrame):
+    """The figure of one (task, variant, corruption, mods, modality): wide enough for its
+    bars, its legend and its whole title (a figure sized by its bars alone cut a short
+    title's ends off)."""
+    models, advs, keys = _models(g), _adversaries(g), sorted(set(g["key"]))
+    title = f"Reliance fingerprint: {_title(key)}"
+    legend_in = 0.5 + CHAR_IN * max(map(len, keys))
+    bars_in = 1.2 + 0.9 * len(models) * len(advs) + legend_in
+    fig, ax = plt.subplots(figsize=(max(bars_in, 0.8 + legend_in + CHAR_IN * len(title)), 2.6))
+    x, labels = 0.0, []
+    colours = plt.get_cmap("tab10")
+    ticks = []
+    for m in models:
+        for a in advs:
+            cells = g[(g["model"] == m) & (g["adversary"] == a)].set_index("key")
+            bottom = 0.0
+            for i, k in enumerate(keys):
+                share = float(cells.loc[k, "share"]) if k in cells.index else 0.0
+                ax.bar(x, share, 0.8, bottom=bottom, color=colours(i),
+                       label=k if (m, a) == (models[0], advs[0]) else None)
+                bottom += share
+            ticks.append(x)
+            labels.append(f"{display(m)}\n{a}")
+            x += 1.0
+        x += 0.5
+    ax.set_xticks(ticks, labels)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("share of spent budget")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    return fig
 
 
 def fingerprint_figures(adv: pd.DataFrame, out_dir: Path, pdf: bool = True) -> list[Path]:
@@ -210,31 +247,8 @@ def fingerprint_figures(adv: pd.DataFrame, out_dir: Path, pdf: bool = True) -> l
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    fp = fingerprint(adv)
-    for key, g in fp.groupby(GROUP, sort=True):
-        models, advs, keys = _models(g), _adversaries(g), sorted(set(g["key"]))
-        fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(models) * len(advs), 2.6))
-        x, labels = 0.0, []
-        colours = plt.get_cmap("tab10")
-        ticks = []
-        for m in models:
-            for a in advs:
-                cells = g[(g["model"] == m) & (g["adversary"] == a)].set_index("key")
-                bottom = 0.0
-                for i, k in enumerate(keys):
-                    share = float(cells.loc[k, "share"]) if k in cells.index else 0.0
-                    ax.bar(x, share, 0.8, bottom=bottom, color=colours(i),
-                           label=k if (m, a) == (models[0], advs[0]) else None)
-                    bottom += share
-                ticks.append(x)
-                labels.append(f"{display(m)}\n{a}")
-                x += 1.0
-            x += 0.5
-        ax.set_xticks(ticks, labels)
-        ax.set_ylim(0, 1)
-        ax.set_ylabel("share of spent budget")
-        ax.set_title(f"Reliance fingerprint: {_title(key)}")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    for key, g in fingerprint(adv).groupby(GROUP, sort=True):
+        fig = _fingerprint_figure(plt, key, g)
         task, variant, fam, mods, modality = key
         name = f"reliance_{task}_{variant}_{fam}_m{mods}_{modality}".replace("/", "-")
         paths += _save(fig, out_dir, name.replace("__", "_"), pdf)

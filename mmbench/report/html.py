@@ -51,6 +51,7 @@ figcaption{font-size:.85em;color:#555}
 nav a{margin-right:1em}
 .canary{color:#b00;font-weight:bold}
 figure.film{width:auto}figure.film img,figure.film video{width:auto;max-width:100%}
+figure.natural{width:auto}figure.natural img{width:auto;max-width:100%}
 """
 
 

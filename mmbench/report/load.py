@@ -90,12 +90,32 @@ class Run:
     cost: dict = field(default_factory=dict)
 
 
+def config_files(root: Path) -> list[Path]:
+    """Every ``config.json`` under ``root`` at any depth, through symlinked folders too (a
+    run folder linked in from another disk, which ``Path.rglob`` of Python 3.11 skips),
+    each real folder visited once: a link back up the tree is not followed around."""
+    import os
+    seen: set[str] = set()
+    found = []
+    for folder, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(folder)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
+        dirs[:] = [d for d in sorted(dirs)
+                   if os.path.realpath(os.path.join(folder, d)) not in seen]
+        if "config.json" in files:
+            found.append(Path(folder) / "config.json")
+    return sorted(found)
+
+
 def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
     """Run folders under ``root`` (any depth: suites nest them as ``out/variant/run``),
     recognised by ``config.json`` + ``log.csv``; only ``run_ids`` when given (those the
     results came from)."""
     runs = []
-    for cfg_path in sorted(Path(root).rglob("config.json")):
+    for cfg_path in config_files(Path(root)):
         log = cfg_path.parent / "log.csv"
         if not log.exists():
             continue

@@ -33,6 +33,8 @@ METRICS: tuple[tuple[str, str, int], ...] = (
     ("weight_clean", "w clean", 2), ("r2", "R²", 2),
 )
 KEY = ["task", "variant", "corruption", "mods", "modality"]
+#: the HTML page's navigation link to the probe's section (``with_probe``)
+PROBE_LINK = "Probe"
 
 NOTE = (
     "Probe (mmbench probe; docs/probe.md): the fused policy features unless named. Spearman "
@@ -289,15 +291,37 @@ def _trajectories(plt, g: pd.DataFrame, models: list[str], levels: list[float], 
 
 # -- reading and the probe-only report -----------------------------------------------------
 
+def _bundled_probe(path: Path) -> pd.DataFrame | None:
+    """The probe cells a bundle packed (``probe/*.parquet``, verified), None without."""
+    import io
+
+    from mmbench.bundle import verified_members
+    files = verified_members(path)
+    frames = []
+    for name, data in sorted(files.items()):
+        if name.startswith("probe/") and name.endswith(".parquet"):
+            try:
+                frames.append(pd.read_parquet(io.BytesIO(data)))
+            except Exception as e:  # pyarrow raises several types for a damaged file
+                first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                raise ValueError(f"bundle '{path}': corrupt probe file '{name}': {first}"
+                                 ) from None
+    return pd.concat(frames, ignore_index=True) if frames else None
+
+
 def load_probe(sources: list[Path]) -> pd.DataFrame | None:
-    """The probe cells beside each results folder (none beside a file or a bundle); from
-    more than one source, each model named with its source, as ``load_sources`` does."""
-    from mmbench.report.load import label_of
+    """The probe cells beside each results folder or packed in each bundle (none beside a
+    file); from more than one source, each model named with its source, as
+    ``load_sources`` does."""
+    from mmbench.report.load import is_bundle, label_of
     frames = []
     for p in sources:
-        if not Path(p).is_dir():
+        if is_bundle(p) and Path(p).is_file():
+            df = _bundled_probe(Path(p))
+        elif Path(p).is_dir():
+            df = read_probe(Path(p))
+        else:
             continue
-        df = read_probe(Path(p))
         if df is None:
             continue
         if len(sources) > 1:
@@ -338,6 +362,7 @@ def with_probe(text: str, probe: pd.DataFrame | None, fmt: str, figures_dir: Pat
         folder = Path(figures_dir) if figures_dir is not None else Path(tmp)
         section = probe_section(probe, "html", probe_figures(probe, folder,
                                                               pdf=figures_dir is not None))
+    text = text.replace("</nav>", f'<a href="#probe">{PROBE_LINK}</a></nav>', 1)
     return (text[: -len(end)] + section + end) if text.endswith(end) else text + section
 
 

@@ -148,6 +148,21 @@ def cpu_kind() -> dict[str, str]:
             "isa": torch.backends.cpu.get_cpu_capability()}
 
 
+def _commits(before: dict[str, Any]) -> dict[str, Any]:
+    """``config.json``'s ``"git_commit"``: the commit of the checkout that trained the run
+    (absent off a checkout: ``inventory.checkout_commit``), the first attempt's; where a
+    resumed attempt ran another commit, every one under ``"git_commits"``."""
+    from mmbench.inventory import checkout_commit
+    commits = list(before.get("git_commits") or
+                   ([before["git_commit"]] if before.get("git_commit") else []))
+    now = checkout_commit()
+    if now is not None and now not in commits:
+        commits.append(now)
+    if not commits:
+        return {}
+    return {"git_commit": commits[0], **({"git_commits": commits} if len(commits) > 1 else {})}
+
+
 def count_parameters(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
@@ -470,7 +485,7 @@ class Trainer:
                 "version": __version__, "run_id": run_id(self.cfg),
                 "modalities": contract(self.envs[0]).modalities, "torch": torch.__version__,
                 "device": str(self.device), "cpus": cpus,
-                **({"stacks": stacks} if stacks else {})}
+                **({"stacks": stacks} if stacks else {}), **_commits(before)}
         atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2, default=str))
 
     def write_log(self, rows: list[dict[str, Any]]) -> None:

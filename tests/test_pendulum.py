@@ -86,6 +86,35 @@ def test_dynamics_match_gymnasium_pendulum():
         assert math.cos(env._th) == pytest.approx(math.cos(ref.state[0]), rel=1e-5, abs=1e-6)
 
 
+def _max_drift(dtype) -> tuple[float, float]:
+    """20 episodes of 200 random ``dtype`` actions beside Pendulum-v1, both reset with the
+    same seed: the largest |angle| and |reward| differences."""
+    import gymnasium as gym
+
+    env, ref = PendulumAV(image_size=16), gym.make("Pendulum-v1").unwrapped
+    dth = dr = 0.0
+    for ep in range(20):
+        env.reset(seed=ep)
+        ref.reset(seed=ep)
+        rng = np.random.default_rng(ep)
+        for _ in range(200):
+            a = rng.uniform(-2, 2, 1).astype(dtype)
+            _, r, *_ = env.step(a)
+            _, r_ref, *_ = ref.step(a)
+            dth, dr = max(dth, abs(env._th - ref.state[0])), max(dr, abs(r - r_ref))
+    return dth, dr
+
+
+def test_sigma_0_is_pendulum_v1_exactly_in_float64_arithmetic():
+    """sigma = 0 steps as Pendulum-v1 bit for bit on float64 actions. On float32 actions
+    NumPy 2 makes Gymnasium compute ``3/(m l^2) u`` and ``0.001 u^2`` in float32, while
+    mmbench keeps the float64 arithmetic for every dtype (docs/fidelity.md): then the two
+    drift by float32 rounding, measured here as small but not zero."""
+    assert _max_drift(np.float64) == (0.0, 0.0)
+    dth, dr = _max_drift(np.float32)
+    assert 0.0 < dth < 1e-2 and 0.0 < dr < 1e-1, (dth, dr)
+
+
 def test_stochastic_variant_differs_but_is_seeded():
     def final(sigma, seed):
         env = PendulumAV(image_size=24, sigma=sigma)

@@ -135,9 +135,12 @@ class PendulumAV(MultiModalEnv):
         return self._observe()
 
     def step(self, action):
-        # Gymnasium's Pendulum-v1 on Python floats, each operation the one numpy did on its
-        # scalars (a comparison clips as ``np.clip`` does, NaN passing through), at a
-        # fraction of the cost
+        # Gymnasium's Pendulum-v1 in float64 on Python floats (a comparison clips as
+        # ``np.clip`` does, NaN passing through), at a fraction of the cost: bit for bit
+        # Pendulum-v1 given float64 actions. Given float32 actions NumPy 2 makes Gymnasium
+        # compute ``3/(m l^2) u`` and ``0.001 u^2`` in float32; here they stay float64, a
+        # drift of up to 3.5e-5 rad and 2.7e-4 in reward over 20 random episodes
+        # (docs/fidelity.md, tests/test_pendulum.py)
         if isinstance(action, np.ndarray) and action.dtype.kind == "f" and action.size:
             u = float(action.item(0))
         else:

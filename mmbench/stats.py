@@ -17,15 +17,19 @@ before) shrank the intervals to about 55% coverage where they said 95%
   the index trick) was measured first and covers 71% / 83% / 91% at 3 / 5 / 10 seeds
   (``bench/coverage.py``); neither scipy nor rliable offers a studentized interval over
   clustered rows, so these few vectorised lines are written here.
-* ``seed_bootstrap`` — a percentile bootstrap that resamples whole seeds, within each task
-  when rows come from several (rliable's stratification), for statistics with no
-  closed-form interval.
 * Below ``MIN_SEEDS`` seeds no interval is given at all: at 2 seeds a bootstrap "95% CI"
   is the range of the two values (51% coverage) and a t interval is ±12.7 standard errors.
 * ``normalised_auc`` — the area under a severity curve between a random policy's return (0)
   and the model's own clean return (1): bounded where the clean return crosses zero.
-* ``compare_cells`` — ours against a published cell (mean ± std over its seeds, possibly the
-  best k of them), with a null distribution simulated for exactly that selection.
+* ``compare_cell`` — ours against a published cell (mean ± std over its seeds, possibly the
+  best k of them), with a null distribution simulated for exactly that selection;
+  ``stouffer`` pools such cells (a shift shared by a row of cells, which one-by-one tests
+  at a report's multiplicity cannot find) and ``NullModel.pooled_mdd`` states the power
+  of that pooled rule.
+* ``beats_every`` — "ours beats every other model": supported by an intersection-union
+  test (every comparator's interval above 0), contradicted only when some comparator beats
+  ours after Holm over the comparators. Choosing one comparator by its point estimate
+  (the rule before) contradicted identical models 7-17% of the time at a nominal 2.5%.
 
 Every random draw uses its own ``numpy.random.default_rng``: the same results give the same
 numbers.
@@ -43,11 +47,14 @@ DDOF = 1
 ALPHA = 0.05
 #: fewer seeds than this get no interval (see the module docstring)
 MIN_SEEDS = 3
-#: bootstrap resamples; 2000 puts the Monte-Carlo error of a 95% bound well below the
-#: seed-to-seed spread at 3-10 seeds
-REPS = 2000
-#: draws of the simulated null distribution of a published comparison
-NULL_DRAWS = 200_000
+#: draws of the simulated null distribution of a published comparison: Benjamini-Hochberg
+#: over a report's ~1100 cells compares p with thresholds down to 0.05 / 1100 = 4.5e-5,
+#: which 2 million draws put about 90 null draws beyond (200k of before: about 9)
+NULL_DRAWS = 2_000_000
+#: the draws the MDD's power curve is read from (its Monte-Carlo error ~0.1 point)
+POWER_DRAWS = 200_000
+#: the draws a pooled MDD's z moments are read from (Monte-Carlo error of a mean ~0.016)
+MOMENT_DRAWS = 4_000
 POWER = 0.8
 
 
@@ -195,34 +202,6 @@ def iqm_t_batch(x: np.ndarray, alpha: float = ALPHA) -> tuple[np.ndarray, ...]:
     return point - h, point + h, point
 
 
-def seed_bootstrap(scores: np.ndarray, statistic: str = "iqm", strata: np.ndarray | None = None,
-                   reps: int = REPS, alpha: float = ALPHA, seed: int = 0) -> Interval:
-    """Percentile bootstrap that resamples whole seeds (rows of ``scores``, all their columns
-    together), independently within each stratum (``strata[i]``: row i's task).
-
-    For statistics with no better interval; a percentile bootstrap still under-covers at
-    few seeds (``bench/coverage.py``), so prefer ``iqm_t`` / ``mean_t`` where they apply.
-    """
-    fn = {"iqm": _pooled_iqm, "mean": lambda v: v.mean(axis=(-2, -1))}[statistic]
-    s = np.asarray(scores, float)
-    s = s[:, None] if s.ndim == 1 else s
-    keep = ~np.isnan(s).any(axis=1)
-    s = s[keep]
-    g = np.zeros(len(keep), int) if strata is None else np.asarray(strata)
-    g = g[keep]
-    if s.shape[0] == 0:
-        return _none(0, "seed bootstrap")
-    point = float(fn(s[None])[0])
-    groups = [np.flatnonzero(g == k) for k in np.unique(g)]
-    if min(len(ix) for ix in groups) < MIN_SEEDS:
-        return Interval(point, float("nan"), float("nan"), int(s.shape[0]), "seed bootstrap")
-    rng = np.random.default_rng(seed)
-    idx = np.concatenate([ix[rng.integers(0, ix.size, size=(reps, ix.size))] for ix in groups],
-                         axis=1)
-    lo, hi = np.quantile(fn(s[idx]), [alpha / 2, 1 - alpha / 2])
-    return Interval(point, float(lo), float(hi), int(s.shape[0]), "seed bootstrap")
-
-
 # -- normalised area under a severity curve ---------------------------------------------------
 
 def normalised_curve(curve: np.ndarray, clean: float, floor: float) -> np.ndarray:
@@ -269,43 +248,118 @@ class NullModel:
 
     crit: float  # |T| exceeded with probability ALPHA under the null
     t_null: np.ndarray  # sorted |T| draws
-    dm: np.ndarray  # the draws' mean differences and standard errors, in sigma units
+    t_signed: np.ndarray  # sorted T draws (not symmetric when only one side is selected)
+    dm: np.ndarray  # POWER_DRAWS of the mean differences and standard errors, sigma units
     se: np.ndarray
     sd_bias_ours: float  # E[s_ours / sigma], E[s_paper / sigma] for the selection
     sd_bias_paper: float
 
     def p_value(self, t: float) -> float:
+        """Two-sided: the share of null draws with |T| at least ``|t|`` (+1 for the
+        observed one, so never 0: its floor is 1 / (NULL_DRAWS + 1))."""
         over = self.t_null.size - np.searchsorted(self.t_null, abs(t), side="left")
         return float((over + 1) / (self.t_null.size + 1))
 
-    def power(self, shift: float) -> float:
-        """P(|T| > crit) when our seeds are shifted by ``shift`` sigma."""
-        return float(np.mean(np.abs((self.dm + shift) / self.se) > self.crit))
+    def z(self, t: np.ndarray | float) -> np.ndarray:
+        """Signed normal score of T under the simulated null: Phi^-1(F(t)), F the null
+        CDF of T (mid-rank, so never 0 or 1). Standard normal under the null whatever the
+        selection, so cells of different seed counts pool (``stouffer``)."""
+        n = self.t_signed.size
+        t = np.asarray(t, float)
+        below = np.searchsorted(self.t_signed, t, side="left")
+        ties = np.searchsorted(self.t_signed, t, side="right") - below
+        return _sp.ndtri((below + 0.5 * ties + 0.5) / (n + 1))
 
-    @cached_property
-    def mdd_sigma(self) -> float:
-        """The smallest shift, in sigma units, detected with probability ``POWER``."""
+    def power(self, shift: float, crit: float | None = None) -> float:
+        """P(|T| > crit) when our seeds are shifted by ``shift`` sigma (crit: the raw 5%
+        test's by default)."""
+        c = self.crit if crit is None else crit
+        return float(np.mean(np.abs((self.dm + shift) / self.se) > c))
+
+    def _solve(self, power) -> float:
+        """The smallest shift (sigma units) whose ``power(shift)`` reaches ``POWER``."""
         lo, hi = 0.0, 1.0
-        while self.power(hi) < POWER:
+        while power(hi) < POWER:
             lo, hi = hi, hi * 2
         for _ in range(30):
             mid = (lo + hi) / 2
-            lo, hi = (mid, hi) if self.power(mid) < POWER else (lo, mid)
+            lo, hi = (mid, hi) if power(mid) < POWER else (lo, mid)
         return hi
+
+    @cached_property
+    def mdd_sigma(self) -> float:
+        """The smallest shift, in sigma units, the raw 5% test of one cell detects with
+        probability ``POWER``."""
+        return self._solve(self.power)
+
+    def crit_at(self, alpha: float) -> float:
+        """|T| exceeded with probability ``alpha`` under the null (a stricter threshold:
+        a multiplicity-corrected rule's)."""
+        return float(np.quantile(self.t_null, 1 - alpha))
+
+    def mdd_sigma_at(self, alpha: float) -> float:
+        """As ``mdd_sigma`` for the one-cell test at level ``alpha``."""
+        return self._solve(lambda d: self.power(d, self.crit_at(alpha)))
+
+    @cached_property
+    def z_curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(shifts, mean, variance) of a cell's z when our seeds are shifted by each shift
+        (sigma units, a 0.05 grid to 40), from the first ``MOMENT_DRAWS`` power draws: the
+        pooled MDD of every row reads it (interpolated) instead of re-simulating."""
+        grid = np.arange(0.0, 40.0 + 1e-9, 0.05)
+        d, se = self.dm[:MOMENT_DRAWS], self.se[:MOMENT_DRAWS]
+        z = np.stack([self.z((d + g) / se) for g in grid])
+        return grid, z.mean(axis=1), z.var(axis=1)
+
+    def pooled_power(self, shifts: np.ndarray, rho: float = 0.0,
+                     alpha: float = ALPHA) -> float:
+        """P(``stouffer`` over cells rejects at two-sided ``alpha``) when our seeds of each
+        cell are shifted by ``shifts`` (sigma units, one per cell, same sign): each cell's
+        z has the simulated moments at its shift, the sum is normal with the cells'
+        equicorrelation ``rho`` (the shift scales no spread)."""
+        grid, mu, var = self.z_curve
+        x = np.minimum(np.abs(np.asarray(shifts, float)), grid[-1])
+        m = x.size
+        sd0 = float(np.sqrt(m + m * (m - 1) * max(rho, 0.0)))
+        mean = float(np.interp(x, grid, mu).sum()) / sd0
+        sd = float(np.sqrt(np.interp(x, grid, var).mean()))
+        zc = float(_sp.ndtri(1 - alpha / 2))
+        return float(_sp.ndtr((abs(mean) - zc) / sd) + _sp.ndtr((-abs(mean) - zc) / sd))
+
+    def pooled_mdd(self, sigmas: np.ndarray, rho: float = 0.0, alpha: float = ALPHA
+                   ) -> float:
+        """The smallest shift (return units) shared by cells of seed-to-seed ``sigmas``
+        that ``stouffer`` over them finds with probability ``POWER`` at ``alpha``."""
+        s = np.maximum(np.asarray(sigmas, float), 1e-9)
+        return self._solve(lambda d: self.pooled_power(d / s, rho, alpha))
+
+
+def _null_draws(rng: np.random.Generator, draws: int, n: int, k: int,
+                chunk: int = 250_000) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) of the best ``k`` of ``n`` standard normals, ``draws`` times, made in
+    chunks (2 million x 5 at once would hold 80 MB per side)."""
+    m, s = [], []
+    for i in range(0, draws, chunk):
+        x = top_k(rng.standard_normal((min(chunk, draws - i), n)), k)
+        m.append(x.mean(axis=1))
+        s.append(x.std(axis=1, ddof=1))
+    return np.concatenate(m), np.concatenate(s)
 
 
 @cache
 def null_model(n_ours: int, k_ours: int, n_paper: int, k_paper: int,
                draws: int = NULL_DRAWS, alpha: float = ALPHA) -> NullModel:
     rng = np.random.default_rng(20261218 + 1009 * n_ours + 101 * k_ours + 11 * n_paper + k_paper)
-    o = top_k(rng.standard_normal((draws, n_ours)), k_ours)
-    p = top_k(rng.standard_normal((draws, n_paper)), k_paper)
-    so, sp = o.std(axis=1, ddof=1), p.std(axis=1, ddof=1)
-    dm = o.mean(axis=1) - p.mean(axis=1)
-    se = np.sqrt(so ** 2 / o.shape[1] + sp ** 2 / p.shape[1])
-    t = np.sort(np.abs(dm / se))
-    crit = float(np.quantile(t, 1 - alpha))
-    return NullModel(crit, t, dm, se, float(so.mean()), float(sp.mean()))
+    mo, so = _null_draws(rng, draws, n_ours, k_ours)
+    mp, sp = _null_draws(rng, draws, n_paper, k_paper)
+    dm = mo - mp
+    se = np.sqrt(so ** 2 / k_ours + sp ** 2 / k_paper)
+    t = dm / se
+    t_abs = np.sort(np.abs(t))
+    crit = float(np.quantile(t_abs, 1 - alpha))
+    keep = min(POWER_DRAWS, draws)
+    return NullModel(crit, t_abs, np.sort(t), dm[:keep].copy(), se[:keep].copy(),
+                     float(so.mean()), float(sp.mean()))
 
 
 @dataclass(frozen=True)
@@ -314,8 +368,10 @@ class CellTest:
     lo: float
     hi: float
     p: float
-    mdd: float  # minimum detectable difference at POWER, in return units
+    mdd: float  # minimum detectable difference at POWER of the raw 5% test, return units
     sigma: float  # the seed-to-seed sigma the MDD is scaled by
+    z: float = float("nan")  # T's signed normal score under the simulated null
+    n: int = 0  # our seeds behind it
 
 
 def compare_cell(ours: np.ndarray, paper_mean: float, paper_std: float, n_paper: int,
@@ -334,14 +390,28 @@ def compare_cell(ours: np.ndarray, paper_mean: float, paper_std: float, n_paper:
     nm = null_model(n, k, n_paper, k_paper)
     se = float(np.sqrt(so ** 2 / k + paper_std ** 2 / k_paper))
     diff = mo - paper_mean
-    t = diff / se if se > 0 else (0.0 if diff == 0 else np.inf)
+    t = diff / se if se > 0 else (0.0 if diff == 0 else np.copysign(np.inf, diff))
     # sigma from every seed of ours and the paper's std corrected for its selection
     s_ours = float(x.std(ddof=1))
     s_paper = paper_std / nm.sd_bias_paper
     sigma = float(np.sqrt(((n - 1) * s_ours ** 2 + (n_paper - 1) * s_paper ** 2)
                           / (n + n_paper - 2)))
     return CellTest(diff, diff - nm.crit * se, diff + nm.crit * se, nm.p_value(t),
-                    nm.mdd_sigma * sigma, sigma)
+                    nm.mdd_sigma * sigma, sigma, float(nm.z(t)), n)
+
+
+def stouffer(z: np.ndarray, rho: float = 0.0) -> tuple[float, float]:
+    """(Z, two-sided p) of Stouffer's combination of standard-normal scores ``z`` whose
+    pairwise correlation is ``rho`` (0: independent): Z = sum(z) / sqrt(m + m(m-1) rho).
+    One test of "no shift shared by these cells": a shift of 3 sigma in each of 6 cells,
+    which a per-cell Benjamini-Hochberg over 1100 cells misses, gives Z near 7."""
+    z = np.asarray(z, float)
+    z = z[~np.isnan(z)]
+    m = z.size
+    if m == 0:
+        return float("nan"), float("nan")
+    zz = float(z.sum() / np.sqrt(m + m * (m - 1) * max(rho, 0.0)))
+    return zz, float(2 * _sp.ndtr(-abs(zz)))
 
 
 def holm(p: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
@@ -367,3 +437,64 @@ def benjamini_hochberg(p: np.ndarray, alpha: float = ALPHA) -> np.ndarray:
     if ok.any():
         reject[order[: np.flatnonzero(ok).max() + 1]] = True
     return reject
+
+
+# -- "ours beats every other model", valid whichever comparator looks best ----------------
+
+SUPPORTED, CONTRADICTED, INCONCLUSIVE = "supported", "contradicted", "inconclusive"
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """``beats_every``'s answer: the verdict, each comparator's interval of ours − it and
+    one-sided p of "it beats ours", and the comparator the verdict rests on."""
+
+    verdict: str
+    intervals: dict[str, Interval]
+    p_worse: dict[str, float]
+    holm: dict[str, bool]  # rejected "ours is not below it" after Holm over comparators
+    deciding: str | None  # the smallest margin (supported, inconclusive) or the
+    #                      comparator beating ours with the smallest p (contradicted)
+
+
+def _p_below(iv: Interval, d: np.ndarray) -> float:
+    """One-sided Student-t p of "mean of ``d`` >= 0" against "< 0" (1 without an interval:
+    no evidence either way)."""
+    if not iv.has_ci:
+        return 1.0
+    n, sd = d.size, float(d.std(ddof=1))
+    if sd == 0:
+        return 0.0 if iv.point < 0 else 1.0
+    return float(_sp.stdtr(n - 1, iv.point / (sd / np.sqrt(n))))
+
+
+def beats_every(diffs: dict[str, np.ndarray], alpha: float = ALPHA) -> Verdict:
+    """Is ours above every comparator? ``diffs[x]``: per-seed values of ours − x (paired
+    seeds, a seed's columns averaged first as ``mean_t`` does).
+
+    * **supported** when every comparator's (1 - alpha) interval lies above 0: an
+      intersection-union test, so "ours beats them all" is claimed wrongly at most
+      alpha / 2 of the time without any correction, whichever comparator is closest;
+    * **contradicted** when some comparator beats ours after Holm's correction over the
+      comparators at alpha / 2 (one-sided, as the interval's lower tail): picking the
+      comparator that looks best and testing it alone (the rule before) contradicted
+      identical models 7-17% of the time at a nominal 2.5%;
+    * **inconclusive** otherwise (or without comparators, or below ``MIN_SEEDS``)."""
+    keys = list(diffs)
+    if not keys:
+        return Verdict(INCONCLUSIVE, {}, {}, {}, None)
+    rows = {k: _seed_rows(diffs[k]).mean(axis=1) for k in keys}
+    ivs = {k: mean_t(rows[k], alpha) for k in keys}
+    p = {k: _p_below(ivs[k], rows[k]) for k in keys}
+    rej = dict(zip(keys, holm(np.array([p[k] for k in keys]), alpha / 2).tolist(),
+                   strict=True))
+    if all(iv.has_ci and iv.lo > 0 for iv in ivs.values()):
+        return Verdict(SUPPORTED, ivs, p, rej, min(keys, key=lambda k: ivs[k].lo))
+    beaten = [k for k in keys if rej[k]]
+    if beaten:
+        return Verdict(CONTRADICTED, ivs, p, rej, min(beaten, key=lambda k: p[k]))
+    with_ci = [k for k in keys if ivs[k].has_ci]
+    closest = (min(with_ci, key=lambda k: ivs[k].lo) if with_ci
+               else min(keys, key=lambda k: ivs[k].point if not np.isnan(ivs[k].point)
+                        else np.inf))
+    return Verdict(INCONCLUSIVE, ivs, p, rej, closest)

@@ -1,24 +1,33 @@
 """Whether the paper's qualitative claims hold in our numbers, with their uncertainty.
 
-Each claim becomes, on every table it applies to, one statistic where a positive value is
-what the paper claims, computed per seed (seeds are paired across models: the same
-evaluation streams) and given a 95% paired Student-t interval over seeds. Its verdict on
-that table is **supported** (the interval lies above 0), **contradicted** (below 0) or
-**inconclusive at n seeds** (it holds 0, or there are fewer than ``stats.MIN_SEEDS`` seeds
-for an interval); never a verdict from a point estimate. The comparator is the other model
-that is best by its point estimate (a selection; it makes the test harder, not easier).
+Each claim says MetricMM does better than the other models. On every table it applies to,
+it becomes, for each other model X, one per-seed statistic of MetricMM against X where a
+positive value is what the paper claims (seeds are paired across models: the same
+evaluation streams), with a 95% paired Student-t interval over the paired seeds. The
+verdict on that table (``stats.beats_every``) is **supported** when every other model's
+interval lies above 0 (an intersection-union test: valid however the closest comparator
+came to be the closest), **contradicted** when some model beats MetricMM after Holm's
+correction over the comparators (one-sided, 2.5%), **inconclusive at n seeds** otherwise;
+never a verdict from a point estimate. Choosing the comparator by its point estimate and
+testing it alone, as before, contradicted identical models 7-17% of the time at a nominal
+2.5% (``bench/claims_null.py``).
 
-1. *Flattest severity curve*: normalised AUC of MetricMM minus the best other's.
-2. *Advantage grows with the level*: (MetricMM − best other) at the highest level minus the
-   same at the lowest, the best other being the best by its mean over the table.
-3. *Uniform sensitivity across modalities* (modality tables): the best other's spread (max −
-   min over the single-modality columns) minus MetricMM's.
-4. *Most reliable under persistence K = 3 and 10*: MetricMM minus the best other, mean over
-   the corrupted levels (> 0), for tables with persist 3 or 10.
+A model whose clean return is not above a uniform-random policy's (``tables.learned``) is
+"not learned": no comparator (a flat curve at the floor is not robustness) and the section
+says so.
+
+1. *Flattest severity curve*: normalised AUC of MetricMM minus X's.
+2. *Advantage grows with the level*: (MetricMM − X) at the highest level minus the same at
+   the lowest.
+3. *Uniform sensitivity across modalities* (modality tables): X's spread (max − min over the
+   single-modality columns) minus MetricMM's.
+4. *Most reliable under persistence K = 3 and 10*: MetricMM minus X, mean over the
+   corrupted levels (> 0), for tables with persist 3 or 10.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,28 +37,46 @@ from mmbench import stats as S
 from mmbench.report.names import ANY, OURS, display, task_display
 from mmbench.report.tables import ModelStats, Table, paired_diff, tex
 
-SUPPORTED, CONTRADICTED = "supported", "contradicted"
+SUPPORTED, CONTRADICTED = S.SUPPORTED, S.CONTRADICTED
+#: the claims' interval level: 95% two-sided, so each verdict's error rate is <= 2.5%
+ALPHA = S.ALPHA
 
 
 @dataclass
 class Test:
     table: str
     task: str
-    measure: str  # what the interval is of, in words
-    interval: S.Interval
+    measure: Callable[[str], str]  # what the interval is of, in words, for comparator x
+    result: S.Verdict
+
+    @property
+    def interval(self) -> S.Interval:
+        """The interval of the comparator the verdict rests on."""
+        return self.result.intervals[self.result.deciding]
 
     @property
     def verdict(self) -> str:
-        side = self.interval.side()
-        if side > 0:
-            return SUPPORTED
-        if side < 0:
-            return CONTRADICTED
+        v = self.result.verdict
+        if v in (SUPPORTED, CONTRADICTED):
+            return v
         return f"inconclusive at n = {self.interval.n} seeds"
 
     def sentence(self) -> str:
-        return (f"on {self.task} (table {self.table}): {self.verdict} — {self.measure} "
-                f"{self.interval.text()}")
+        r, k = self.result, len(self.result.intervals)
+        x = r.deciding
+        iv = self.interval
+        n = f" (n = {iv.n} paired seeds)" if iv.has_ci or iv.n >= S.MIN_SEEDS else ""
+        why = {SUPPORTED: f"above 0 against all {k} other model{'s' if k != 1 else ''}, "
+                          f"the closest shown",
+               CONTRADICTED: f"{display(x)} beats MetricMM after Holm over the {k} "
+                             f"comparators (one-sided p = {_p(r.p_worse[x])})"}.get(
+            r.verdict, f"the closest of {k} other model{'s' if k != 1 else ''} shown")
+        return (f"on {self.task} (table {self.table}): {self.verdict} — {self.measure(x)} "
+                f"{iv.text()}{n}; {why}")
+
+
+def _p(p: float) -> str:
+    return f"{p:.1e}" if p < 0.001 else f"{p:.3f}"
 
 
 @dataclass
@@ -58,12 +85,14 @@ class Claim:
     paper: str  # where the paper says it (and on which tasks)
     tests: list[Test] = field(default_factory=list)
     detail: str = ""
+    #: the models left out as comparators and why, one phrase each
+    excluded: list[str] = field(default_factory=list)
 
     @property
     def verdict(self) -> str:
         if not self.tests:
             return "not testable here"
-        v = [t.verdict for t in self.tests]
+        v = [t.result.verdict for t in self.tests]
         sup, con = v.count(SUPPORTED), v.count(CONTRADICTED)
         inc = len(v) - sup - con
         parts = [f"{k} {what}" for k, what in ((sup, SUPPORTED), (inc, "inconclusive"),
@@ -72,26 +101,28 @@ class Claim:
 
     def lines(self) -> list[str]:
         head = f"{self.title} (the paper: {self.paper}): {self.verdict}"
-        if not self.tests:
-            return [f"{head} — {self.detail}."]
-        return [head] + [t.sentence() for t in self.tests]
+        out = [f"{head} — {self.detail}."] if not self.tests else [
+            head] + [t.sentence() for t in self.tests]
+        if self.excluded:
+            out.append("not comparators (not learned: clean return not above a uniform-"
+                       "random policy's): " + "; ".join(self.excluded))
+        return out
 
 
 def _others(t: Table, st: dict[str, ModelStats]) -> list[str]:
-    return [m for m in t.models if m != OURS and m in st and not t.mean.loc[m].isna().all()]
+    """The comparators: every other model with a value, but those not learned."""
+    return [m for m in t.models if m != OURS and m in st and st[m].learned is not False
+            and not t.mean.loc[m].isna().all()]
 
 
-def _best(values: dict[str, float], highest: bool = True) -> str | None:
-    v = {m: x for m, x in values.items() if not np.isnan(x)}
-    if not v:
-        return None
-    return (max if highest else min)(v, key=v.get)
+def not_learned(t: Table, st: dict[str, ModelStats]) -> list[str]:
+    return [m for m in t.models if m in st and st[m].learned is False]
 
 
-def _paired(ours: pd.Series, other: pd.Series) -> S.Interval:
-    """Mean over seeds of ``ours - other`` where both have the seed, Student t."""
+def _aligned(ours: pd.Series, other: pd.Series) -> np.ndarray:
+    """Per seed ``ours - other`` where both have the seed."""
     j = pd.concat([ours, other], axis=1, join="inner").dropna()
-    return S.paired_t(j.iloc[:, 0].to_numpy(float), j.iloc[:, 1].to_numpy(float))
+    return (j.iloc[:, 0] - j.iloc[:, 1]).to_numpy(float)
 
 
 def _gap(t: Table, other: str, cols: list) -> pd.DataFrame:
@@ -99,37 +130,46 @@ def _gap(t: Table, other: str, cols: list) -> pd.DataFrame:
     return -paired_diff(t, other).reindex(columns=cols)
 
 
-def _flattest(t: Table, st: dict[str, ModelStats]) -> Test | None:
-    auc = {m: st[m].auc.point for m in _others(t, st) if st[m].auc_seeds is not None}
-    best = _best(auc)
-    if best is None or st[OURS].auc_seeds is None or np.isnan(st[OURS].auc.point):
+def _test(t: Table, diffs: dict[str, np.ndarray], measure: Callable[[str], str]
+          ) -> Test | None:
+    if not diffs:
         return None
-    return Test(t.label, _task(t), f"norm. AUC of MetricMM − {display(best)}",
-                _paired(st[OURS].auc_seeds, st[best].auc_seeds))
+    return Test(t.label, _task(t), measure, S.beats_every(diffs, ALPHA))
+
+
+def _flattest(t: Table, st: dict[str, ModelStats]) -> Test | None:
+    if st[OURS].auc_seeds is None or np.isnan(st[OURS].auc.point):
+        return None
+    diffs = {m: _aligned(st[OURS].auc_seeds, st[m].auc_seeds) for m in _others(t, st)
+             if st[m].auc_seeds is not None and not np.isnan(st[m].auc.point)}
+    return _test(t, diffs, lambda x: f"norm. AUC of MetricMM − {display(x)}")
 
 
 def _grows(t: Table, st: dict[str, ModelStats]) -> Test | None:
     cols = [c for c in t.columns if not np.isnan(t.mean.loc[OURS, c])]
-    best = _best({m: float(t.mean.loc[m, cols].mean()) for m in _others(t, st)})
-    if best is None or len(cols) < 3:
+    if len(cols) < 3:
         return None
-    g = _gap(t, best, cols).dropna(axis=1, how="all")
-    if g.shape[1] < 3:
-        return None
-    growth = (g.iloc[:, -1] - g.iloc[:, 0]).dropna()
-    return Test(t.label, _task(t), f"(MetricMM − {display(best)}) at level {g.columns[-1]:g} "
-                f"minus at {g.columns[0]:g}", S.mean_t(growth.to_numpy(float)))
+    diffs, span = {}, {}
+    for m in _others(t, st):
+        g = _gap(t, m, cols).dropna(axis=1, how="all")
+        if g.shape[1] >= 3:
+            diffs[m] = (g.iloc[:, -1] - g.iloc[:, 0]).dropna().to_numpy(float)
+            span[m] = (g.columns[-1], g.columns[0])
+    return _test(t, diffs, lambda x: f"(MetricMM − {display(x)}) at level {span[x][0]:g} "
+                 f"minus at {span[x][1]:g}")
 
 
 def _persistent(t: Table, st: dict[str, ModelStats]) -> Test | None:
     corrupted = [c for c in t.columns if c > 0 and not np.isnan(t.mean.loc[OURS, c])]
-    best = _best({m: float(t.mean.loc[m, corrupted].mean(skipna=False))
-                  for m in _others(t, st)})
-    if best is None or not corrupted:
+    if not corrupted:
         return None
-    g = _gap(t, best, corrupted).dropna()
-    return Test(t.label, _task(t), f"MetricMM − {display(best)}, mean over the corrupted "
-                "levels", S.mean_t(g.to_numpy(float)))
+    diffs = {}
+    for m in _others(t, st):
+        if np.isnan(t.mean.loc[m, corrupted].mean(skipna=False)):
+            continue
+        diffs[m] = _gap(t, m, corrupted).dropna().to_numpy(float)
+    return _test(t, diffs, lambda x: f"MetricMM − {display(x)}, mean over the corrupted "
+                 "levels")
 
 
 def _per_seed_spread(t: Table, m: str) -> pd.Series:
@@ -141,11 +181,12 @@ def _per_seed_spread(t: Table, m: str) -> pd.Series:
 
 
 def _uniform(t: Table, st: dict[str, ModelStats]) -> Test | None:
-    best = _best({m: st[m].spread for m in _others(t, st)}, highest=False)
-    if best is None or np.isnan(st[OURS].spread):
+    if np.isnan(st[OURS].spread):
         return None
-    return Test(t.label, _task(t), f"spread of {display(best)} − spread of MetricMM",
-                _paired(_per_seed_spread(t, best), _per_seed_spread(t, OURS)))
+    ours = _per_seed_spread(t, OURS)
+    diffs = {m: _aligned(_per_seed_spread(t, m), ours) for m in _others(t, st)
+             if not np.isnan(st[m].spread)}
+    return _test(t, diffs, lambda x: f"spread of {display(x)} − spread of MetricMM")
 
 
 def _task(t: Table) -> str:
@@ -161,6 +202,11 @@ def evaluate_claims(tables: list[Table], stats: dict[str, dict[str, ModelStats]]
                  "Figure sticky, Fetch")
     for t in tables:
         st = stats.get(t.label, {})
+        gone = [f"{display(m)} on {t.label} (clean {st[m].clean:.2f} vs random "
+                f"{st[m].floor:.2f})" for m in not_learned(t, st) if m != OURS]
+        for claim in ((flat, grow) + ((pers,) if t.key["persist"] in (3, 10) else ())
+                      if t.kind == "severity" else (unif,)):
+            claim.excluded += gone
         if OURS not in st or t.mean.loc[OURS].isna().all() or not _others(t, st):
             continue
         if t.kind == "severity":
@@ -180,12 +226,17 @@ def evaluate_claims(tables: list[Table], stats: dict[str, dict[str, ModelStats]]
     return [flat, grow, unif, pers]
 
 
-METHOD = ("Each claim is tested on every table it applies to by one per-seed statistic that "
-          "is positive when the claim holds, paired across models by seed (same evaluation "
-          "streams), with a 95% Student-t interval over the n seeds: supported = the "
-          "interval lies above 0, contradicted = below 0, inconclusive = it holds 0 or n < "
-          f"{S.MIN_SEEDS} (no interval). The comparator is the best other model by its "
-          "point estimate. Intervals are per table, not corrected for testing several.")
+METHOD = ("Each claim is tested on every table it applies to against every other model X by "
+          "one per-seed statistic of MetricMM against X that is positive when the claim "
+          "holds (sign: MetricMM − X, or X − MetricMM for a spread, so positive is always "
+          "the paper's side), paired by seed (same evaluation streams), with a 95% "
+          "Student-t interval over the n paired seeds: supported = every X's interval "
+          "lies above 0 (intersection-union test, error <= 2.5% whichever X is closest), "
+          "contradicted = some X beats MetricMM after Holm over the comparators (one-sided "
+          f"2.5%), inconclusive otherwise or when n < {S.MIN_SEEDS} (no interval). The "
+          "interval shown is the closest comparator's (or the one that beats MetricMM). "
+          "Not learned models (clean return not above a uniform-random policy's) are no "
+          "comparators. Per table: several tables are not corrected for together.")
 
 
 def claims_markdown(claims: list[Claim]) -> str:

@@ -9,9 +9,19 @@ two summaries over its standard error, and its null distribution is simulated fo
 the seed counts and the selection (``stats.null_model``), so a cell's p-value is right
 even when both sides keep only their best 3 of 5 seeds. Beside it: the difference with its
 95% interval and the **minimum detectable difference** (MDD) at 80% power for those seed
-counts. Cells are flagged after a Benjamini-Hochberg control over the whole report
-(false-discovery rate 5%), and every summary says how many raw p < 0.05 are expected by
-chance. "No difference detected" is not "reproduced": read it with the MDD.
+counts, labelled "raw 5%": the power of that cell's test alone. Cells are flagged after a
+Benjamini-Hochberg control over the whole report (false-discovery rate 5%), and every
+summary says how many raw p < 0.05 are expected by chance. "No difference detected" is not
+"reproduced": read it with the MDD of the rule the verdict uses.
+
+**A shift shared by a row.** One flag among ~1100 cells needs |T| near 27 (p < 4.5e-5),
+80% power only at about 7 times the raw MDD: a -10 shift in every MetricMM cell of a
+table, p <= 0.006 in each, was flagged nowhere. So beside the cells, each model's row of a
+table is tested as one: Stouffer's Z over its cells' signed null scores (``NullModel.z``),
+the cells' correlation (one trained agent behind all levels of a seed) estimated from our
+seeds, and the rows flagged after Holm over every row of the report. A table's verdict
+names the shifted rows, and when nothing is flagged states the MDD of that pooled rule
+(a shift shared by a row's cells, at Holm's first threshold over the report's rows).
 
 **Selection** (``--published-selection``). The authors' ``make_tables.py`` kept the **top 3
 of 5 seeds** (``shared/paper/README.md``), so the published means are biased upward and
@@ -88,6 +98,25 @@ def _published_gap(pub: pd.DataFrame) -> pd.Series:
     return pub.assign(col=col).groupby(["table", "col"])["mean"].apply(gap)
 
 
+def _cell_correlation(t: Table) -> float:
+    """The mean correlation between a table's columns of our per-seed means, over seeds
+    and averaged over models (clipped at 0, rounded to 0.05): how much a seed shared by all
+    levels ties a row's cells together, which Stouffer's Z must not count as independent
+    evidence. The paper's side is taken to be tied as much (the null: the same method)."""
+    rs = []
+    for _, ps in t.per_seed.groupby(level="model"):
+        ps = ps.dropna(axis=1, how="all").dropna()
+        if len(ps) < S.MIN_SEEDS or ps.shape[1] < 2:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):  # a constant column: NaN
+            r = np.corrcoef(ps.to_numpy(float).T)
+        off = r[~np.eye(len(r), dtype=bool)]
+        if np.isfinite(off).all():
+            rs.append(float(off.mean()))
+    rho = float(np.mean(rs)) if rs else 0.0
+    return round(min(max(rho, 0.0), 1.0) * 20) / 20
+
+
 def _per_seed_lookup(t: Table) -> tuple[np.ndarray, pd.Series, dict]:
     """The table's per-seed means as one array, each model's rows and each column's index
     found once: a ``.loc`` per published cell cost most of the comparison."""
@@ -108,6 +137,7 @@ def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataF
         if p.empty:
             continue
         seeds, rows, col = _per_seed_lookup(t)
+        rho = _cell_correlation(t)
         for r in p.itertuples():
             c = r.level if t.kind == "severity" else r.modality
             if r.model not in t.models or c not in t.columns:
@@ -130,6 +160,8 @@ def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataF
                 "diff_lo": nan if test is None else test.lo,
                 "diff_hi": nan if test is None else test.hi,
                 "p": nan if test is None else test.p, "mdd": nan if test is None else test.mdd,
+                "z": nan if test is None else test.z,
+                "sigma": nan if test is None else test.sigma, "rho": rho,
                 "paper_gap": float(gaps.get((t.label, f"{r.level}|{r.modality}"), nan)),
                 "selection": selection})
     c = pd.DataFrame(out)
@@ -143,30 +175,93 @@ def compare(tables: list[Table], selection: str = DEFAULT_SELECTION) -> pd.DataF
     c["differs"], c["holm"] = flag, holm
     c["verdict"] = np.where(~judged, f"n/a (n < {S.MIN_SEEDS})",
                             np.where(flag, "DIFFERS", "no difference detected"))
+    return _pool_rows(c, k_ours, k_paper)
+
+
+def _pool_rows(c: pd.DataFrame, k_ours: int | None, k_paper: int) -> pd.DataFrame:
+    """Each (table, model) row's Stouffer test over its judged cells, flagged after Holm
+    over every row of the report; the pooled rule's MDD (the shift shared by the row's
+    cells found with 80% power at Holm's first threshold alpha / rows, each cell at its
+    own sigma), in return units."""
+    j = c[c["p"].notna()]
+    keys = list(j.groupby(["table", "model"], sort=False).groups)
+    z, p, mdd = {}, {}, {}
+    for key, g in j.groupby(["table", "model"], sort=False):
+        z[key], p[key] = S.stouffer(g["z"].to_numpy(float), float(g["rho"].iloc[0]))
+    rows = len(keys)
+    reject = dict(zip(keys, S.holm(np.array([p[k] for k in keys])).tolist(), strict=True)) \
+        if keys else {}
+    for key, g in j.groupby(["table", "model"], sort=False):
+        n = int(g["ours_seeds"].mode().iloc[0])
+        nm = S.null_model(n, n if k_ours is None else k_ours, PAPER_SEEDS, k_paper)
+        mdd[key] = nm.pooled_mdd(g["sigma"].to_numpy(float), float(g["rho"].iloc[0]),
+                                 S.ALPHA / rows)
+    key = list(zip(c["table"], c["model"], strict=True))
+    nan = float("nan")
+    c["row_z"] = [z.get(k, nan) for k in key]
+    c["row_p"] = [p.get(k, nan) for k in key]
+    c["row_differs"] = [bool(reject.get(k, False)) for k in key]
+    c["row_mdd"] = [mdd.get(k, nan) for k in key]
+    c["rows"] = rows
     return c
 
 
+def fmt_p(p: float, simulated: bool = True) -> str:
+    """p to three decimals, in scientific notation below 0.001 (never "0.000"), and a
+    simulated p at its floor (no null draw as extreme) as the bound it is."""
+    if np.isnan(p):
+        return "–"
+    floor = 1 / (S.NULL_DRAWS + 1)
+    if simulated and p <= floor * 1.000001:
+        return f"< {floor * 1.000001:.0e}".replace("e-0", "e-")
+    return f"{p:.3f}" if p >= 0.001 else f"{p:.1e}"
+
+
+def _shifted_rows(c: pd.DataFrame) -> list[str]:
+    j = c[c["p"].notna() & c["row_differs"]]
+    out = []
+    for (table, model), g in j.groupby(["table", "model"], sort=False):
+        out.append(f"{display(model)} in {table} shifted by {g['diff'].mean():+.2f} on "
+                   f"average over its {len(g)} cells (pooled Z {g['row_z'].iloc[0]:+.2f}, "
+                   f"p {fmt_p(float(g['row_p'].iloc[0]), False)})")
+    return out
+
+
 def verdict(c: pd.DataFrame) -> str:
-    """One verdict for a set of compared cells."""
+    """One verdict for a set of compared cells: the cells flagged one by one, then the
+    rows flagged by the pooled test; without either, "underpowered" or "consistent" by the
+    MDD of the pooled rule (the raw 5% test's MDD describes no rule this verdict uses)."""
     j = c[c["p"].notna()] if not c.empty else c
     if j.empty:
         return f"not judged (fewer than {S.MIN_SEEDS} seeds of ours in every cell)"
     k = int(j["differs"].sum())
-    if k:
-        return f"inconsistent in {k} cell{'s' if k != 1 else ''}"
-    mdd, gap = float(j["mdd"].median()), float(j["paper_gap"].median())
+    shifted = _shifted_rows(j)
+    if k or shifted:
+        parts = [f"inconsistent in {k} cell{'s' if k != 1 else ''}"] if k else [
+            "inconsistent"]
+        if shifted:
+            rows = int(j["rows"].iloc[0])
+            parts.append(f"{len(shifted)} row{'s' if len(shifted) != 1 else ''} shifted "
+                         f"after Holm over {rows} rows: " + "; ".join(shifted))
+        return "; ".join(parts)
+    mdd, gap = float(j["row_mdd"].median()), float(j["paper_gap"].median())
+    rule = (f"median MDD {mdd:.2f} of the pooled row test, a shift shared by a model's "
+            f"cells at Holm's first threshold over {int(j['rows'].iloc[0])} rows")
     if not np.isnan(gap) and mdd > gap:
-        return (f"underpowered (median MDD {mdd:.2f} > median published gap {gap:.2f} "
-                "between a column's best and second-best model)")
-    return f"consistent (median MDD {mdd:.2f})"
+        return (f"underpowered ({rule} > median published gap {gap:.2f} between a "
+                "column's best and second-best model)")
+    return f"consistent ({rule})"
 
 
 def _counts(c: pd.DataFrame) -> str:
     j = c[c["p"].notna()]
     raw = int((j["p"] < S.ALPHA).sum())
+    rows = j.drop_duplicates(["table", "model"])
     return (f"{len(j)} of {len(c)} cells judged: {raw} with p < {S.ALPHA:g} where "
             f"{S.ALPHA * len(j):.1f} are expected by chance; {int(j['differs'].sum())} "
-            f"differ after Benjamini-Hochberg (Holm: {int(j['holm'].sum())})")
+            f"differ after Benjamini-Hochberg (Holm: {int(j['holm'].sum())}); "
+            f"{int(rows['row_differs'].sum())} of {len(rows)} model rows shifted by the "
+            "pooled test")
 
 
 def per_table(c: pd.DataFrame) -> list[tuple[str, str, str]]:
@@ -188,12 +283,12 @@ def _rows(c: pd.DataFrame) -> list[list[str]]:
         rows.append([r.table, display(r.model), setting or f"{r.level:g}",
                      f"{ours} ({kept})", f"{r.paper_mean:.2f} ± {r.paper_std:.2f} "
                      f"({paper_kept})", diff, "–" if np.isnan(r.mdd) else f"{r.mdd:.2f}",
-                     "–" if np.isnan(r.p) else f"{r.p:.3f}", r.verdict])
+                     fmt_p(r.p), r.verdict])
     return rows
 
 
 HEAD = ["Table", "Model", "Level / setting", "Ours (seeds)", "Paper (seeds)",
-        "Δ [95% CI]", "MDD (80%)", "p", "Verdict"]
+        "Δ [95% CI, unadjusted]", "MDD (raw 5%, 80%)", "p", "Verdict"]
 
 
 def note(selection: str) -> str:
@@ -204,19 +299,27 @@ def note(selection: str) -> str:
            f"selection {selection}: every seed of ours; the paper's cells read as means over "
            f"{PAPER_SEEDS} seeds (if they are its code's best 3 of 5, their std is too small "
            "and identical methods are flagged about 18% of the time)")
-    return (f"{how}. Δ: ours − paper, 95% interval; p: two-sided, null distribution simulated "
-            "for these seed counts and this selection (normal seeds, one sigma); MDD: the "
-            "shift detected with 80% power at this cell's seed counts and pooled sigma; "
-            "DIFFERS: flagged after Benjamini-Hochberg at 5% over all judged cells; n/a: fewer "
-            f"than {S.MIN_SEEDS} seeds of ours.")
+    return (f"{how}. Δ: ours − paper (negative: ours below the paper's), 95% interval of "
+            "the cell alone, unadjusted for the number of cells; p: two-sided, null "
+            "distribution simulated for these seed counts and this selection (normal seeds, "
+            f"one sigma; {S.NULL_DRAWS:,} draws); MDD (raw 5%): the shift the cell's own 5% "
+            "test detects with 80% power at its seed counts and pooled sigma, not the power "
+            "of the Benjamini-Hochberg flag; DIFFERS: flagged after Benjamini-Hochberg at "
+            "5% over all judged cells; a model's row is tested as one (Stouffer over its "
+            "cells, their correlation from our seeds, Holm over the report's rows), and the "
+            f"verdicts give that rule's MDD; n/a: fewer than {S.MIN_SEEDS} seeds of ours.")
 
 
 def summary_line(c: pd.DataFrame) -> str:
     if c.empty:
         return ("No cell of these results has a published counterpart (the paper's tables are "
                 "Fetch's: fetch/PickAndPlace-v4 and fetch/Slide-v4).")
+    rows = c[c["p"].notna()].drop_duplicates(["table", "model"])
+    zz, pp = S.stouffer(rows["row_z"].to_numpy(float))
+    overall = ("" if rows.empty else f"; all {len(rows)} rows pooled (a shift of the whole "
+               f"reproduction): Z {zz:+.2f}, p {fmt_p(pp, False)}")
     return (f"Overall: {verdict(c)} — {len(c)} cells over {c['table'].nunique()} published "
-            f"tables, {_counts(c)}; selection {c['selection'].iloc[0]}.")
+            f"tables, {_counts(c)}{overall}; selection {c['selection'].iloc[0]}.")
 
 
 def comparison_markdown(c: pd.DataFrame) -> str:

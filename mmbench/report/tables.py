@@ -350,6 +350,11 @@ class ModelStats:
     delta_last: S.Interval  # ... at the last column (highest level)
     spread: float  # modality tables: max - min of the mean over single-modality columns
     auc_seeds: pd.Series | None = None  # per-seed normalised AUC (the claims pair them)
+    #: clean return above a uniform-random policy's (None: no clean level or no stored
+    #: random return); False: "not learned", no normalised AUC and no claims comparator
+    learned: bool | None = None
+    clean: float = float("nan")  # mean clean return over seeds, and the random policy's
+    floor: float = float("nan")
 
 
 @cache
@@ -416,7 +421,8 @@ def table_stats(t: Table) -> dict[str, ModelStats]:
             continue
         ps = t.per_seed.loc[m].dropna(axis=1, how="all")  # seeds x evaluated columns
         iqm = S.iqm_t(ps.to_numpy(float))
-        aucs = per_seed_auc(t, m)
+        clean, floor, learned = learned_state(t, m)
+        aucs = None if learned is False else per_seed_auc(t, m)
         auc = _nan_iv() if aucs is None else S.mean_t(aucs.dropna().to_numpy(float))
         delta = delta_last = _nan_iv()
         if m != OURS and OURS in t.models:
@@ -431,32 +437,68 @@ def table_stats(t: Table) -> dict[str, ModelStats]:
             single = [c for c in t.columns if c != ANY]
             vals = t.mean.loc[m, single].dropna()
             spread = float(vals.max() - vals.min()) if len(vals) >= 2 else float("nan")
-        out[m] = ModelStats(iqm, auc, delta, delta_last, spread, aucs)
+        out[m] = ModelStats(iqm, auc, delta, delta_last, spread, aucs, learned, clean, floor)
     return out
+
+
+def learned_state(t: Table, m: str) -> tuple[float, float, bool | None]:
+    """(mean clean return over seeds, the random policy's, whether the first is above the
+    second): a model no better than random when clean has learnt nothing a severity curve
+    could measure (its normalised AUC would divide by a gap <= 0, or by noise)."""
+    floor = random_returns().get(str(t.key["task"]))
+    if t.kind != "severity" or 0.0 not in t.columns or floor is None:
+        return float("nan"), float("nan"), None
+    clean = float(t.mean.loc[m, 0.0]) if m in t.mean.index else float("nan")
+    if np.isnan(clean):
+        return clean, float(floor), None
+    return clean, float(floor), bool(clean > floor)
+
+
+def _iv(iv: S.Interval, nd: int = 2, n: int | None = None) -> str:
+    """An interval cell; with its n after it where it differs from the row's (``n``)."""
+    text = iv.text(nd, why=False)
+    if iv.has_ci and n is not None and iv.n != n:
+        text += f" (n = {iv.n})"
+    return text
+
+
+def _paired_iv(iv: S.Interval) -> str:
+    """A Δ cell: the paired seeds behind it always stated (they may be fewer than either
+    model's own)."""
+    text = iv.text(why=False)
+    return text if text == "–" else f"{text} (paired n = {iv.n})"
+
+
+def _ci(label: str, ivs: list[S.Interval]) -> str:
+    """A column's header: "[95% CI]" only where the column shows an interval."""
+    level = f"{100 * (1 - S.ALPHA):g}%"
+    return f"{label} [{level} CI]" if any(iv.has_ci for iv in ivs) else label
 
 
 def stats_rows(t: Table, st: dict[str, ModelStats]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the statistics table under ``t`` (plain text cells)."""
     last = t.column_labels[-1] if t.columns else ""
-    head = ["Model", "n", "IQM [95% CI]"]
+    shown = [m for m in t.models if m in st]
+    others = [st[m] for m in shown if m != OURS]
+    head = ["Model", "n", _ci("IQM", [st[m].iqm for m in shown])]
     if t.kind == "severity":
-        head.append("norm. AUC [95% CI]")
-    head.append("Δ to MetricMM [95% CI]")
+        head.append(_ci("norm. AUC", [st[m].auc for m in shown]))
+    head.append(_ci("Δ to MetricMM", [s.delta for s in others]))
     if t.kind == "severity":
-        head.append(f"Δ at {last} [95% CI]")
+        head.append(_ci(f"Δ at {last}", [s.delta_last for s in others]))
     else:
         head.append("spread over modalities")
     rows = []
-    for m in t.models:
-        if m not in st:
-            continue
+    for m in shown:
         s = st[m]
-        r = [display(m), str(s.iqm.n), s.iqm.text(why=False)]
+        name = display(m) + (" (not learned)" if s.learned is False else "")
+        r = [name, str(s.iqm.n), _iv(s.iqm)]
         if t.kind == "severity":
-            r.append(s.auc.text(3, why=False))
-        r.append("(reference)" if m == OURS else s.delta.text(why=False))
+            r.append(f"– (clean {s.clean:.2f} ≤ random {s.floor:.2f})" if s.learned is False
+                     else _iv(s.auc, 3, s.iqm.n))
+        r.append("(reference)" if m == OURS else _paired_iv(s.delta))
         if t.kind == "severity":
-            r.append("(reference)" if m == OURS else s.delta_last.text(why=False))
+            r.append("(reference)" if m == OURS else _paired_iv(s.delta_last))
         else:
             r.append("–" if np.isnan(s.spread) else f"{s.spread:.2f}")
         rows.append(r)
@@ -471,17 +513,26 @@ STATS_NOTE = (
     "degrees of freedom). norm. AUC: area under the return rescaled so that a uniform-random "
     "policy's return on the task is 0 and the model's own clean return 1 (stored per task, "
     "scripts/random_returns.py), over the levels, divided by their span; 1 = flat, needs "
-    "level 0; 95% Student-t CI over seeds. Δ: paired difference to MetricMM (same seeds, "
-    "episodes and corruption events), per seed first, then the mean over seeds with a 95% "
-    "paired Student-t CI. Coverage of these intervals on simulated experiments with a seed "
-    "effect: python bench/coverage.py.")
+    "level 0; 95% Student-t CI over seeds (its n after it where a seed has no AUC). Above 1: "
+    "the model's corrupted returns average above its own clean return (noise in the clean "
+    "level, or a corruption that does not hurt it), not a better than flat curve. Not "
+    "learned: mean clean return not above the random policy's, so no AUC (and no claims "
+    "comparator). Δ: model − MetricMM (negative: below MetricMM), paired (same seeds, "
+    "episodes and corruption events), per seed first, then the mean over the paired seeds "
+    "(paired n, which may be fewer than either model's n) with a 95% paired Student-t CI. "
+    "Intervals are per cell, unadjusted for the number of cells. Coverage of these "
+    "intervals on simulated experiments with a seed effect: python bench/coverage.py.")
 
 
 def stats_title(t: Table, st: dict[str, ModelStats]) -> str:
     few = [m for m, s in st.items() if s.iqm.n < S.MIN_SEEDS]
     why = (f"; {'all models' if len(few) == len(st) else ', '.join(map(display, few))}: "
            f"fewer than {S.MIN_SEEDS} seeds, point estimates only, no interval" if few else "")
-    return f"Beyond the paper ({t.label}, {t.seed_text}{why})"
+    above = [display(m) for m, s in st.items() if s.auc.point > 1]
+    auc = (f"; norm. AUC above 1 ({', '.join(above)}): corrupted returns averaging above the "
+           "model's own clean return, not a curve better than flat" if above else "")
+    return (f"Beyond the paper ({t.label}, {t.seed_text}{why}; Δ = model − MetricMM, "
+            f"negative below it{auc})")
 
 
 def stats_markdown(t: Table, st: dict[str, ModelStats]) -> str:

@@ -251,9 +251,12 @@ def config_cmd(
 
 @app.command()
 def train(
-    task: Annotated[str, typer.Option(help="registered task name")] = "pendulum-av",
-    model: Annotated[str, typer.Option(help="registered model name")] = "metricmm",
-    seed: int = 0,
+    task: Annotated[str | None, typer.Option(
+        help="registered task name (default: --config's, else pendulum-av)")] = None,
+    model: Annotated[str | None, typer.Option(
+        help="registered model name (default: --config's, else metricmm)")] = None,
+    seed: Annotated[int | None, typer.Option(
+        help="training seed (default: a run config.json's, else 0)")] = None,
     seeds: Annotated[str | None, typer.Option(
         help="several seeds in this process, e.g. 0,1,2: one run folder each, networks "
              "batched (vmap) where the model allows")] = None,
@@ -262,7 +265,10 @@ def train(
         "(default: stacked on CUDA, one after another on a CPU, where it is faster)")] = None,
     steps: Annotated[int | None, typer.Option(help="environment steps")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="key=value override")] = None,
-    config: Annotated[Path | None, typer.Option(help="TOML file of overrides")] = None,
+    config: Annotated[Path | None, typer.Option(
+        help="train like these settings: a run's config.json (its whole config), a suite "
+             "file (its task, train, sac, model and corruption tables; a variant's with "
+             "--set variant=NAME) or a TOML file of overrides")] = None,
     out: Path = Path("runs"),
     progress: bool = True,
 ) -> None:
@@ -273,7 +279,7 @@ def train(
 
     with _Guard():
         cfg = _train_config(task, model, seed, steps, set_, config)
-        seed_list = [seed] if seeds is None else _seeds(seeds)
+        seed_list = [cfg.seed] if seeds is None else _seeds(seeds)
         check_output(out, "--out")
         cfgs = [cfg.with_seed(s) for s in seed_list]
         for c in cfgs:  # a damaged or foreign run folder: refuse now
@@ -297,35 +303,72 @@ def train(
         console.print(f"run folder: {run_dir}")
 
 
-def _train_config(task: str, model: str, seed: int, steps: int | None,
-                  sets: list[str] | None, config: Path | None) -> Config:
-    """The run config of ``mmbench train``: defaults, the ``--config`` file, ``--set``
-    values, then the options, resolved and checked (the device included) before any
-    folder exists."""
-    import tomllib
-
+def _train_config(task: str | None, model: str | None, seed: int | None,
+                  steps: int | None, sets: list[str] | None, config: Path | None) -> Config:
+    """The run config of ``mmbench train``: defaults, the ``--config`` layers
+    (``_config_layers``), ``--set`` values, then the options given, resolved and checked
+    (the device included) before any folder exists. A task, model or seed not given is
+    the config's, else pendulum-av, metricmm, 0."""
     from mmbench.agent import pick_device
     from mmbench.config import check_option, parse_sets
-    from mmbench.io import read_text
     from mmbench.resolve import resolve
 
-    check_option("--seed", seed)
-    if steps is not None:
-        check_option("--steps", steps)
-    file_over = {}
-    if config is not None:
-        if not config.is_file():
-            raise FileNotFoundError(f"config file '{config}' not found")
-        try:
-            file_over = tomllib.loads(read_text(config))
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{config}: not valid TOML ({e})") from None
-    cli: dict[str, Any] = {"task": {"name": task}, "model": {"name": model}, "seed": seed}
+    for name, value in (("--seed", seed), ("--steps", steps)):
+        if value is not None:
+            check_option(name, value)
+    parsed = parse_sets(sets or [])
+    layers, tasks = _config_layers(config, parsed.get("variant"))
+    if task is None and len(tasks) > 1:
+        raise ValueError(f"--config {config}: the suite trains {', '.join(tasks)}; name one "
+                         "with --task")
+    cli: dict[str, Any] = {}
+    if task is not None or tasks:
+        cli["task"] = {"name": task or tasks[0]}
+    if model is not None:
+        cli["model"] = {"name": model}
+    if seed is not None:
+        cli["seed"] = seed
     if steps is not None:
         cli["train"] = {"steps": steps}
-    cfg = resolve(file_over, parse_sets(sets or []), cli)
+    cfg = resolve({"task": {"name": "pendulum-av"}, "model": {"name": "metricmm"}},
+                  *layers, parsed, cli)
     pick_device(cfg.train.device)
     return cfg
+
+
+def _config_layers(config: Path | None, variant: Any = None
+                   ) -> tuple[list[dict[str, Any]], list[str]]:
+    """``train --config``'s layers of settings and the tasks it names: a run's
+    ``config.json`` (its whole resolved config: the same run again, or another model
+    ``--model`` trained like it), a suite file (``suite.loader.run_tables``) or a TOML file
+    of overrides. Read as data and checked by ``resolve`` like any other layer."""
+    import json
+    import tomllib
+
+    from mmbench.io import read_text
+    from mmbench.suite.loader import is_suite_spec, run_tables
+
+    if config is None:
+        return [], []
+    if not config.is_file():
+        raise FileNotFoundError(f"config file '{config}' not found")
+    text = read_text(config)
+    if config.suffix == ".json":
+        try:
+            meta = json.loads(text)
+        except ValueError as e:
+            raise ValueError(f"{config}: not valid JSON ({e})") from None
+        if not (isinstance(meta, dict) and isinstance(meta.get("config"), dict)):
+            raise ValueError(f"{config}: not a run's config.json (no \"config\" table); "
+                             "give a run folder's config.json, a suite or a TOML file")
+        return [meta["config"]], []
+    try:
+        spec = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{config}: not valid TOML ({e})") from None
+    if is_suite_spec(spec):
+        return run_tables(config, None if variant is None else str(variant))
+    return [spec], []
 
 
 def _seeds(text: str) -> list[int]:
@@ -357,7 +400,8 @@ def evaluate(
     results: Annotated[Path, typer.Option(help="results folder (Parquet)")] = Path("results"),
     eval_seed: int = 0,
     set_: Annotated[list[str] | None, typer.Option(
-        "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10")] = None,
+        "--set", help="corruption parameter, e.g. corruption.gaussian.sigma=10, or a run-time "
+        "setting: train.threads, train.device")] = None,
     device: str | None = None,
     modality: Annotated[str, typer.Option(
         help="corrupt only this modality (e.g. depth); 'any': draw --mods of them")] = "any",
@@ -381,6 +425,7 @@ def evaluate(
         fail(f"--record {record}: must be >= 0 (0: no films)")
     budgets = _adversary_options(ctx, adversary, budget, record)
     with _Guard():  # every request checked against every run before the first episode
+        set_, device = _runtime_options(set_, device)
         over = _evaluate_overrides(runs, corruption, set_, episodes=episodes,
                                    persist=persist, eval_seed=eval_seed, mods=mods)
         plan = _evaluation_plan(runs, corruption, mods, lv, episodes, persist, modality,
@@ -477,15 +522,55 @@ def _evaluate_overrides(runs: list[Path], corruption: str, sets: list[str] | Non
     if corruption != "all":
         CORRUPTIONS.entry(corruption)
     parsed = parse_sets(sets or [])
-    other = sorted(set(parsed) - {"corruption"})
-    if other:
-        raise ValueError(f"--set {other[0]}...: evaluate takes corruption.<family>.<key> "
-                         "only (training keys are the run's own)")
+    from mmbench.config import _dotted
+    for key, value in _dotted({k: v for k, v in parsed.items() if k != "corruption"}).items():
+        raise _training_key(key, value)
     over = parsed.get("corruption")
     if over is not None:
         for r in runs:
             check_corruption_table(task_suite(typed(load_run(r)["config"]).task.name), over)
     return over
+
+
+#: ``--set`` keys of the run config that ``evaluate`` / ``record`` take: where and how
+#: fast it runs, never what is computed (a result row is the same under any of them)
+RUNTIME_SETS = ("train.threads", "train.device")
+
+
+def _training_key(key: str, value: Any) -> ValueError:
+    """The refusal of a ``--set`` key that ``evaluate`` / ``record`` do not take."""
+    return ValueError(f"--set {key}={value!r}: a training setting is the run's own (it "
+                      "changes what was trained and so the results); evaluate takes "
+                      f"corruption.<family>.<key> and the run-time {', '.join(RUNTIME_SETS)}")
+
+
+def _runtime_options(sets: list[str] | None, device: str | None
+                     ) -> tuple[list[str], str | None]:
+    """The ``--set train.*`` values of ``evaluate`` / ``record`` taken out of ``sets``:
+    ``train.threads`` applied to this process (torch's CPU threads; 0: its default),
+    ``train.device`` returned as the device (``--device`` wins where both agree, a
+    disagreement is refused). Any other training key is refused in one line saying why.
+    The other ``--set`` values, and the device."""
+    from mmbench.config import _dotted, check_section, parse_sets
+    rest, train = [], []
+    for item in sets or []:
+        (train if item.strip().startswith("train.") else rest).append(item)
+    if not train:
+        return rest, device
+    for key, value in _dotted(parse_sets(train)).items():
+        if key not in RUNTIME_SETS:
+            raise _training_key(key, value)
+    runtime = parse_sets(train)["train"]
+    check_section(Config, {"train": runtime})
+    if "device" in runtime:
+        if device is not None and device != runtime["device"]:
+            raise ValueError(f"--device {device} and --set train.device="
+                             f"{runtime['device']}: give one")
+        device = str(runtime["device"])
+    if runtime.get("threads"):
+        import torch
+        torch.set_num_threads(int(runtime["threads"]))
+    return rest, device
 
 
 def _evaluation_plan(runs: list[Path], corruption: str, mods: int, levels: list[float],
@@ -736,7 +821,8 @@ def _write_report(text: str, df: Any, out: Path | None, figures: Path | None,
 
 @app.command()
 def run(
-    suite: Annotated[Path, typer.Argument(help="suite TOML file")],
+    suite: Annotated[Path, typer.Argument(
+        help="suite TOML file, or the name of a shipped one (e.g. quickstart)")],
     jobs: Annotated[int | None, typer.Option(help="parallel worker processes (local)")] = None,
     dry_run: Annotated[bool, typer.Option(
         "--dry-run", help="print the grid, what is done and left, and its estimated cost; "
@@ -750,8 +836,10 @@ def run(
     was interrupted; two runners of one suite share the work)."""
     from mmbench.config import check_option
     from mmbench.suite import SuiteFailed, dry_run_text, run_suite
+    from mmbench.suite.loader import find_suite
 
     with _Guard():
+        suite = find_suite(suite)
         if jobs is not None:
             check_option("--jobs", jobs)
         if dry_run:
@@ -768,14 +856,17 @@ def run(
 
 
 @app.command()
-def status(suite: Annotated[Path, typer.Argument(help="suite TOML file")],
+def status(suite: Annotated[Path, typer.Argument(
+               help="suite TOML file, or the name of a shipped one")],
            json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False) -> None:
     """What of a suite is done, running (who, since when), failed (the error's last
     lines) and left; starts nothing."""
     from mmbench.suite import status_text
+    from mmbench.suite.loader import find_suite
     from mmbench.suite.runner import status_data
 
     with _Guard():
+        suite = find_suite(suite)
         if json_:
             _print_json(status_data(suite))
         else:
@@ -873,6 +964,7 @@ def record_cmd(
     with _Guard():
         if corruption == "all":
             raise ValueError("--corruption all: a film is of one family; name it")
+        set_, device = _runtime_options(set_, device)
         over = _evaluate_overrides([run], corruption, set_, episodes=episodes,
                                    persist=persist, eval_seed=eval_seed, mods=mods)
         check_out(out)

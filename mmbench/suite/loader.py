@@ -494,3 +494,68 @@ def _variant_models(path: Path, i: int, var: dict[str, Any], models: list[str]) 
         raise SuiteError(path, f"variants[{i}].models", f"none of {', '.join(listed)} "
                          f"is in suite.models; valid choices: {', '.join(models)}")
     return vmodels
+
+
+# -- a suite's run tables, and suites by name ------------------------------------------------
+
+#: the top-level keys that make a TOML file a suite rather than a file of run overrides
+SUITE_MARKS = ("suite", "include", "variants")
+
+
+def is_suite_spec(spec: dict[str, Any]) -> bool:
+    return any(k in spec for k in SUITE_MARKS)
+
+
+def run_tables(path: Path | str, variant: str | None = None
+               ) -> tuple[list[dict[str, Any]], list[str]]:
+    """What ``mmbench train --config SUITE`` trains like: the suite's run tables
+    (``[task]``, ``[train]``, ``[sac]``, ``[model]``, ``[corruption]``, includes applied),
+    then the named variant's over them (its name as the run's variant), as layers for
+    ``resolve``; and the suite's tasks. A suite of variants needs one named (each of its
+    runs is of a variant); its plugins are loaded, as ``mmbench run`` would."""
+    path = Path(path)
+    spec, _ = read_spec(path)
+    s = _suite_table(path, spec)
+    _load_plugins(path, s.get("plugins", []))
+    tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
+    layers = [{k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}]
+    variants = spec.get("variants")
+    if not variants:
+        if variant:
+            raise SuiteError(path, "variants", f"no variants; --set variant={variant} names "
+                             "none (leave it out)")
+        return layers, tasks
+    names = [v.get("name", "") for v in variants if isinstance(v, dict)]
+    if variant is None or variant not in names:
+        what = "pick one" if variant is None else f"no variant '{variant}'"
+        raise SuiteError(path, "variants", f"{what} with --set variant=<name>; valid "
+                         f"choices: {', '.join(map(str, names))}")
+    var = variants[names.index(variant)]
+    over = {k: v for k, v in var.items() if k in OVERRIDE_SECTIONS}
+    return [*layers, over, {"variant": variant}], tasks
+
+
+#: the suites shipped inside the package (``suites/*.toml`` of the checkout, as package
+#: data), found by name: ``mmbench run quickstart`` without a checkout
+SHIPPED = "suites"
+
+
+def shipped_suites() -> dict[str, Path]:
+    """The suite files the package holds, by name (their file stem)."""
+    from importlib import resources
+    folder = Path(str(resources.files("mmbench") / SHIPPED))
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))} if folder.is_dir() else {}
+
+
+def find_suite(arg: Path | str) -> Path:
+    """A suite argument as a file: a path that exists, else the name of a shipped suite
+    (``quickstart``, ``quickstart.toml``); neither is one line naming the shipped ones."""
+    path = Path(arg)
+    if path.exists() or len(path.parts) > 1:
+        return path
+    shipped = shipped_suites()
+    name = path.name.removesuffix(".toml")
+    if name in shipped:
+        return shipped[name]
+    raise FileNotFoundError(f"suite '{arg}': no such file, nor a shipped suite; shipped: "
+                            f"{', '.join(shipped) or 'none (an incomplete install)'}")

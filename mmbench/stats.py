@@ -292,15 +292,6 @@ class NullModel:
         probability ``POWER``."""
         return self._solve(self.power)
 
-    def crit_at(self, alpha: float) -> float:
-        """|T| exceeded with probability ``alpha`` under the null (a stricter threshold:
-        a multiplicity-corrected rule's)."""
-        return float(np.quantile(self.t_null, 1 - alpha))
-
-    def mdd_sigma_at(self, alpha: float) -> float:
-        """As ``mdd_sigma`` for the one-cell test at level ``alpha``."""
-        return self._solve(lambda d: self.power(d, self.crit_at(alpha)))
-
     @cached_property
     def z_curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(shifts, mean, variance) of a cell's z when our seeds are shifted by each shift

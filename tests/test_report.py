@@ -456,3 +456,165 @@ def test_latex_escaper_keeps_what_a_reader_typed():
                                        "\\textasciitilde{}x\\textasciicircum{}2")
     assert tex("{x} $y$ \\") == "\\{x\\} \\$y\\$ \\textbackslash{}"
     assert tex("± Δ – —") == "$\\pm$ $\\Delta$ -- ---"
+
+
+# -- issue 40: verdicts under selection and multiplicity, and what the tables state --------
+
+def test_the_comparison_uses_the_papers_std_not_ours():
+    """Our 3 seeds spread 0.5, the paper's cell 0.21: the interval's half-width is the
+    null's critical |T| times sqrt(ours² / 3 + paper² / 3), each side's own std."""
+    frames = [rows("fetch/Slide-v4", "metricmm", s, "failure", [0.1],
+                   lambda lv, e, s=s: 9.25 + 0.5 * (s - 1), mods=2) for s in range(3)]
+    c = compare(build_tables(normalise(pd.concat(frames))))
+    r = c.iloc[0]
+    assert (r["ours_std"], r["paper_std"]) == pytest.approx((0.5, 0.21))
+    crit = S.null_model(3, 3, 5, 3).crit
+    half = crit * np.sqrt(0.5 ** 2 / 3 + 0.21 ** 2 / 3)
+    assert (r["diff_hi"] - r["diff_lo"]) / 2 == pytest.approx(half, rel=1e-9)
+
+
+def test_p_below_a_thousandth_prints_in_scientific_notation():
+    import mmbench.report.published as P
+    assert P.fmt_p(0.0123) == "0.012" and P.fmt_p(2.4e-4) == "2.4e-04"
+    assert P.fmt_p(1 / (S.NULL_DRAWS + 1)) == "< 5e-7"  # the simulated null's floor
+    assert P.fmt_p(3e-12, simulated=False) == "3.0e-12"
+    assert "0.000" not in P.fmt_p(1e-5)
+
+
+def _one_table_experiment(P, real, table: str, shift: float, rng, i: int, monkeypatch):
+    """One synthetic experiment on ``table`` alone, both sides random (the paper's cells
+    re-drawn from their truths), ``shift`` on MetricMM: the comparison's rows."""
+    paper = redraw_published(real[real["table"] == table], rng)
+    monkeypatch.setattr(P, "published", lambda paper=paper: paper)
+    pub = real[real["table"] == table]
+    df = published_world(pub, shift, (table, "metricmm"), 5, 1000 + i)
+    return compare(build_tables(normalise(df)))
+
+
+def test_a_shift_across_one_table_is_found_by_the_row_test_at_its_stated_power(monkeypatch):
+    """PickAndPlace puzzle-2mods alone (7 model rows, so Holm's first threshold 0.05 / 7),
+    both sides random, 40 experiments. A shift of the pooled rule's MDD for MetricMM's row
+    at the true sigmas is found about 80% of the time by the row test, where Benjamini-
+    Hochberg over the table's 42 cells flags some MetricMM cell far less often; -10 is found
+    every time, and with no shift no row is flagged in more than a few experiments."""
+    import mmbench.report.published as P
+    from mmbench.coverage import true_sigma
+
+    table = "fetch_pick_and_place_puzzle_2mods"
+    real = published()
+    target = real[(real["table"] == table) & (real["model"] == "metricmm")]
+    sig = target["std"].map(true_sigma).to_numpy(float)
+    mdd = S.null_model(5, 3, 5, 3).pooled_mdd(sig, 0.0, S.ALPHA / 7)
+    rng = np.random.default_rng(43)
+    reps = 40
+    found = {0.0: 0, -mdd: 0, -10.0: 0}
+    cells = dict(found)
+    for shift in found:
+        for i in range(reps):
+            c = _one_table_experiment(P, real, table, shift, rng, i, monkeypatch)
+            ours = c[c["model"] == "metricmm"]
+            found[shift] += bool(ours["row_differs"].iloc[0])
+            cells[shift] += bool(ours["differs"].any()) if shift else bool(
+                c["row_differs"].any())
+            assert int(ours["rows"].iloc[0]) == 7
+    assert found[-10.0] == reps
+    assert abs(found[-mdd] / reps - 0.8) <= 0.2, (mdd, found)
+    assert cells[-mdd] < found[-mdd] - 8  # the cells one by one miss what the row finds
+    assert cells[0.0] <= 4  # any row flagged with no shift: family-wise 5% (expected 2)
+
+
+def test_the_verdict_names_the_shifted_row_and_states_the_pooled_rules_mdd():
+    """-5 in every MetricMM cell of one table, the paper's side at its numbers: no cell
+    flagged one by one, the row is (its mean shift and pooled p in the verdict); a table
+    with no shift states the MDD of the pooled rule, not the raw 5% test's."""
+    df = _published_results(-5.0, rng_seed=1, table=None)
+    c = build(df, "published").comparison
+    g = c[c["table"] == "fetch_slide_failure_2mods"]
+    from mmbench.report.published import verdict as v
+    assert v(g).startswith("inconsistent") and "MetricMM in fetch_slide_failure_2mods " \
+        "shifted by -" in v(g)
+    other = c[c["table"] == "fetch_slide_failure_1mods"]
+    assert "of the pooled row test" in v(other) and "MDD" in v(other)
+    md = render(df, "markdown", compare_with="published")
+    assert "Δ [95% CI, unadjusted]" in md and "MDD (raw 5%, 80%)" in md
+    assert "| 0.000 |" not in md
+
+
+def _persist_claim_df(t: float) -> pd.DataFrame:
+    """Five seeds, persistence 3: MetricMM − ConCat per seed at every level is
+    base + t * se(base), so the claims' t statistic is exactly ``t``."""
+    base = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    d = base + t * base.std(ddof=1) / np.sqrt(5)
+    frames = []
+    for s in range(5):
+        for m, v in (("metricmm", -100.0 + d[s]), ("concat", -100.0)):
+            frames.append(rows("pendulum-av", m, s, "gaussian", [0.0, 0.5, 1.0],
+                               lambda lv, e, v=v, s=s: v + 3.0 * s, persist=3))
+    return pd.concat(frames, ignore_index=True)
+
+
+def test_the_claims_intervals_are_95_percent():
+    """t = 2.5 at 5 seeds lies outside a 90% interval (2.13) and inside the 95% one
+    (2.78): inconclusive; t = 3: supported."""
+    pers = "Under persistence K = 3 and 10 it stays the most reliable (the paper: Figure " \
+           "sticky, Fetch): "
+    assert pers + "1 inconclusive" in render(_persist_claim_df(2.5), "markdown")
+    assert pers + "1 supported" in render(_persist_claim_df(3.0), "markdown")
+
+
+def test_a_model_not_above_random_is_not_learned_and_no_comparator():
+    """ConCat's clean return below the random policy's (-1200.7 on pendulum-av): its row
+    says "not learned", it gets no normalised AUC, and the claims compare MetricMM with
+    the other models only, naming it as excluded."""
+    frames = []
+    rng = np.random.default_rng(3)
+    for s in range(4):
+        for m, base, slope in (("metricmm", -150, 100), ("curl", -200, 400),
+                               ("concat", -1300, 0)):
+            noise = rng.normal(0, 5, len(LEVELS))
+            frames.append(rows("pendulum-av", m, s, "gaussian", LEVELS,
+                               lambda lv, e, b=base, sl=slope, nz=noise, s=s:
+                               b - sl * lv + nz[LEVELS.index(lv)] + 2 * s))
+    df = pd.concat(frames, ignore_index=True)
+    r = build(df)
+    st = r.stats["pendulum-av_gaussian_1mods"]
+    assert st["concat"].learned is False and np.isnan(st["concat"].auc.point)
+    assert st["curl"].learned is True and st["metricmm"].learned is True
+    md = render(df, "markdown")
+    assert "| ConCat (not learned) | 4 | " in md
+    assert "| – (clean -1297.22 ≤ random -1200.70) |" in md
+    flat = next(ln for ln in md.splitlines() if "norm. AUC of MetricMM −" in ln)
+    assert "CURL" in flat and "ConCat" not in flat and "against all 1 other model" in flat
+    assert "not comparators (not learned: clean return not above a uniform-random " \
+           "policy's): ConCat on pendulum-av_gaussian_1mods (clean -1" in md
+
+
+def test_the_statistics_table_states_n_sign_and_paired_n():
+    """ConCat with 5 seeds, MetricMM with 3: the row's n is 5, its Δ is over the 3 paired
+    seeds and says so; the caption states the sign of Δ; with 2 seeds (no interval) the
+    header has no "[95% CI]"."""
+    frames = []
+    for s in range(5):
+        frames.append(rows("fetch/Slide-v4", "concat", s, "failure", LEVELS,
+                           lambda lv, e, s=s: 6 - 8 * lv + 0.3 * s, mods=2))
+        if s < 3:
+            frames.append(rows("fetch/Slide-v4", "metricmm", s, "failure", LEVELS,
+                               lambda lv, e, s=s: 9 - 4 * lv + 0.1 * s ** 2, mods=2))
+    md = render(pd.concat(frames), "markdown")
+    line = next(ln for ln in md.splitlines() if ln.startswith("| ConCat | 5 |"))
+    assert line.count("(paired n = 3)") == 2
+    assert "Δ = model − MetricMM, negative below it" in md
+    assert "| IQM [95% CI] | norm. AUC [95% CI] | Δ to MetricMM [95% CI] |" in md
+    two = render(golden_df(), "markdown")
+    assert "| Model | n | IQM | norm. AUC | Δ to MetricMM | Δ at 0.99 |" in two
+
+
+def test_a_normalised_auc_above_one_is_explained():
+    frames = []
+    for s in range(3):
+        for m, slope in (("metricmm", -50.0), ("concat", 300.0)):
+            frames.append(rows("pendulum-av", m, s, "gaussian", LEVELS,
+                               lambda lv, e, sl=slope, s=s: -300 - sl * lv + 7 * s))
+    md = render(pd.concat(frames), "markdown")
+    assert "norm. AUC above 1 (MetricMM): corrupted returns averaging above the model's own " \
+           "clean return" in md

@@ -57,6 +57,8 @@ SUITE_KEYS = {
     "tasks": "registered task names",
     "models": "registered model names",
     "seeds": "training seeds",
+    "seeds_by_model": "a table of model = [seeds]: those models' training seeds in place of "
+                      "seeds (more seeds for the models the verdicts compare)",
     "jobs": "parallel workers of the local backend",
     "out": "folder of the run folders (default runs/<name>)",
     "results": "folder of the result cells (default results/<name>)",
@@ -393,7 +395,7 @@ def load_suite(path: Path | str) -> Suite:
     _list(path, "suite.seeds", s.get("seeds", [0]), int)
     seeds = _checked(path, check_seeds, "suite.seeds", s.get("seeds", [0]))
     jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
-    runs = _runs(path, spec, tasks, models, seeds)
+    runs = _runs(path, spec, tasks, models, seeds, _seeds_by_model(path, s, models))
     raw = spec.get("evaluate", {})
     if isinstance(raw, list):
         if not raw:
@@ -455,9 +457,27 @@ def _gpus(path: Path, s: dict[str, Any], key: str, default: float) -> float:
     return float(v)
 
 
+def _seeds_by_model(path: Path, s: dict[str, Any], models: list[str]) -> dict[str, list[int]]:
+    """``suite.seeds_by_model``: each named model's seeds (a model of the suite, a valid
+    seed list)."""
+    raw = s.get("seeds_by_model", {})
+    if not isinstance(raw, dict):
+        raise SuiteError(path, "suite.seeds_by_model", "must be a table of model = [seeds]")
+    out = {}
+    for model, seeds in raw.items():
+        if model not in models:
+            raise SuiteError(path, f"suite.seeds_by_model.{model}", "not in suite.models; "
+                             f"valid choices: {', '.join(models)}")
+        _list(path, f"suite.seeds_by_model.{model}", seeds, int)
+        out[model] = _checked(path, check_seeds, f"suite.seeds_by_model.{model}", seeds)
+    return out
+
+
 def _runs(path: Path, spec: dict[str, Any], tasks: list[str], models: list[str],
-          seeds: list[int]) -> list[Config]:
-    """Every (variant, task, model, seed) run config of the suite, resolved."""
+          seeds: list[int], seeds_by: dict[str, list[int]] | None = None) -> list[Config]:
+    """Every (variant, task, model, seed) run config of the suite, resolved (a model's
+    seeds: ``seeds_by[model]`` where given, else ``seeds``)."""
+    seeds_by = seeds_by or {}
     base = {k: spec[k] for k in OVERRIDE_SECTIONS if k in spec}
     variants = spec.get("variants", [{"name": ""}])
     if not isinstance(variants, list) or not variants:
@@ -479,7 +499,7 @@ def _runs(path: Path, spec: dict[str, Any], tasks: list[str], models: list[str],
         runs += [_resolved(path, where, base, over, {
             "task": {"name": task}, "model": {"name": model}, "seed": seed, "variant": vname})
             for task in tasks for model in _variant_models(path, i, var, models)
-            for seed in seeds]
+            for seed in seeds_by.get(model, seeds)]
     return runs
 
 

@@ -177,6 +177,13 @@ def status_data(path: Path) -> dict[str, Any]:
     return out
 
 
+def _seed_counts(runs: list) -> str:
+    """The seeds per model: ``10`` when every model has as many, else ``5-10``."""
+    counts = {len({r.seed for r in runs if r.model.name == m})
+              for m in {r.model.name for r in runs}} or {0}
+    return f"{min(counts)}-{max(counts)}" if len(counts) > 1 else str(min(counts))
+
+
 def dry_run_text(path: Path) -> str:
     """``mmbench run SUITE --dry-run``: the grid, what is done and left, and its cost."""
     from mmbench.suite.cost import estimate_plan
@@ -186,7 +193,7 @@ def dry_run_text(path: Path) -> str:
     lines = [f"suite {s.name} ({s.path}): {len(s.runs)} training runs "
              f"({len({r.task.name for r in s.runs})} task(s) x "
              f"{len({r.model.name for r in s.runs})} model(s) x "
-             f"{len({r.seed for r in s.runs})} seed(s) x "
+             f"{_seed_counts(s.runs)} seed(s) x "
              f"{len({r.variant for r in s.runs})} variant(s)), "
              f"{len(plan.cells)} evaluation cells"]
     if s.description:

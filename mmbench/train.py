@@ -271,7 +271,8 @@ class Trainer:
         begin the first episodes."""
         self.write_config()
         if self.resume_path.exists():
-            self.restore(load_torch(self.resume_path))
+            # onto this run's device: a snapshot written on a GPU continues on a CPU node
+            self.restore(load_torch(self.resume_path, map_location=self.device))
         self._clock = (time.perf_counter(), self.step)  # what ``write_cost`` measures from
         from torch.utils.tensorboard import SummaryWriter
         # TensorBoard drops what an interrupted attempt logged after the point this run
@@ -536,7 +537,7 @@ class Trainer:
             r.rng.bit_generator.state = gs
         self.env_rng.bit_generator.state = state["env_rng"]
         self.act_rng.bit_generator.state = state["act_rng"]
-        self.agent.rng.set_state(state["torch_rng"])
+        self.agent.rng.set_state(generator_state_for(self.agent.rng, state["torch_rng"]))
         self.step, self.episode, self.best = state["step"], state["episode"], state["best"]
         self.rows = state["rows"]
 
@@ -580,6 +581,24 @@ def _after_earlier_event_files(tb: Path) -> None:
             continue
     while stamps and int(wall_clock()) <= max(stamps):
         sleep(0.05)
+
+
+def generator_state_for(g: torch.Generator, state: torch.Tensor) -> torch.Tensor:
+    """``state`` as ``g`` can take it. A snapshot's generator state is of the device it was
+    written on: CUDA's Philox state (seed and offset, 16 bytes) cannot be loaded into the
+    CPU's Mersenne Twister (5056 bytes), nor the reverse. Such a state seeds a fresh state
+    of ``g``'s kind from its bytes (sha256): a resumed run's draws are then a function of
+    its snapshot, the same at every resume on that kind of device, though not the draws the
+    other device would have made (the two generators' streams differ at any seed)."""
+    state = state.detach().to("cpu", torch.uint8).contiguous()
+    mine = g.get_state()
+    if state.numel() == mine.numel():
+        return state
+    import hashlib
+    seed = int.from_bytes(hashlib.sha256(state.numpy().tobytes()).digest()[:8], "little")
+    other = torch.Generator(device=g.device)
+    other.manual_seed(seed & (2**63 - 1))
+    return other.get_state()
 
 
 def continue_global_stream(device: torch.device) -> torch.Generator:

@@ -8,7 +8,9 @@
    re-drawn from their truths, as the comparison's null assumes): per shifted cell, the
    power the report's MDD implies at that shift against how often the cell was found
    (p < 0.05, and flagged after Benjamini-Hochberg over the table), and the median stated
-   MDD against the true one.
+   MDD against the true one; then the model's row: how often the row test (Stouffer over
+   its cells, Holm over the table's rows) flagged it, against the power its pooled MDD at
+   the true sigmas states.
 
     python bench/published_power.py [--shift -2.0] [--table fetch_slide_failure_2mods]
         [--model metricmm] [--experiments 200]
@@ -59,6 +61,7 @@ def main() -> None:
                               zip(cells["level"], cells["modality"], strict=True)])
     found = {c: 0 for c in cells["col"]}
     flagged = dict(found)
+    row_flagged = any_cell = 0
     mdds: dict = {c: [] for c in cells["col"]}
     rng = np.random.default_rng(7)
     one = real[real["table"] == a.table]
@@ -68,6 +71,9 @@ def main() -> None:
         c = build(published_world(one, a.shift, target, rng_seed=1000 + i),
                   "published").comparison
         c = c[c["model"] == a.model]
+        row_flagged += bool(c["row_differs"].any())
+        any_cell += bool(c["differs"].any())
+        rows = int(c["rows"].iloc[0])
         for r in c.itertuples():
             col = r.level if not r.setting else r.setting
             found[col] += bool(r.p < S.ALPHA)
@@ -82,6 +88,13 @@ def main() -> None:
               f"{np.median(mdds[r.col]):.2f} | {100 * nm.power(abs(a.shift) / sig):.0f}% | "
               f"{100 * found[r.col] / a.experiments:.0f}% | "
               f"{100 * flagged[r.col] / a.experiments:.0f}% |")
+    sig = cells["std"].map(true_sigma).to_numpy(float)
+    pooled = nm.pooled_mdd(sig, 0.0, S.ALPHA / rows)
+    power = nm.pooled_power(abs(a.shift) / sig, 0.0, S.ALPHA / rows)
+    print(f"\nrow test ({rows} rows, Holm's first threshold {S.ALPHA / rows:.2g}): pooled MDD "
+          f"at the true sigmas {pooled:.2f}, power at the shift {100 * power:.0f}%, "
+          f"flagged {100 * row_flagged / a.experiments:.0f}%; some cell flagged after BH: "
+          f"{100 * any_cell / a.experiments:.0f}%")
 
 
 if __name__ == "__main__":

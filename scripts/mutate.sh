@@ -4,6 +4,8 @@
 #   scripts/mutate.sh                 # every module below
 #   scripts/mutate.sh metricmm store  # some of them
 #   JOBS=1 scripts/mutate.sh replay   # mutants tested in parallel (default 2)
+#   scripts/mutate.sh planted [NAME]  # the named planted bugs of scripts/planted.py, each
+#                                     # alone against the tests that must kill it
 #
 # Each module runs in its own scratch copy of the repository (.mutation/<module>/) with a
 # setup.cfg naming the file to mutate and the tests that exercise it, so a run only ever
@@ -20,6 +22,11 @@ JOBS=${JOBS:-2}
 if ! "$PY" -c "import mutmut" 2>/dev/null; then
   echo "mutate: installing the 'mutation' extra (mutmut)"
   "$PY" -m pip install -q -e ".[dev,mutation]"
+fi
+
+if [ "${1:-}" = planted ]; then
+  shift
+  exec "$PY" scripts/planted.py "$@"
 fi
 
 # module -> file to mutate | mutant-name globs (functions in scope) | targeted tests

@@ -183,7 +183,7 @@ def test_property_keys_cover_the_declared_ranges():
     assert "gaussian" in CORRUPTION_PARAMS
 
 
-@settings(max_examples=60, deadline=None,
+@settings(max_examples=60, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(key=st.sampled_from(KEYS), value=st.sampled_from(BAD))
 def test_property_every_numeric_key(tmp_path_factory, monkeypatch, key, value):
@@ -209,6 +209,23 @@ def test_property_every_numeric_key(tmp_path_factory, monkeypatch, key, value):
         assert len(calls) == 1 and "Traceback" not in res.output
         v = float(value)
         assert math.isfinite(v)
+
+
+def test_every_numeric_key_refuses_nan_and_an_integer_of_10_to_the_30(tmp_path, monkeypatch):
+    """Every key, not a sample of them (the property test above draws 60 of the 384 key x
+    value pairs, so a regression in one key slipped past it about 63% of the time): NaN is
+    refused for each, naming the key, and so is 10**30 for each integer key, and nothing
+    reaches training."""
+    calls = []
+    monkeypatch.setattr(T, "train", lambda cfg, out, progress=True, **kw: calls.append(cfg) or out)
+    for name, typ in KEYS:
+        for value in ("nan", *([str(10**30)] if typ is int else [])):
+            out = tmp_path / f"{name}-{len(value)}"
+            res = runner.invoke(app, ["train", "--out", str(out), "--no-progress",
+                                      "--set", f"{name}={value}"])
+            assert res.exit_code == 2, (name, value, res.output)
+            assert name in _error_lines(res.output)[1][0] and not out.exists()
+    assert not calls
 
 
 def test_evaluate_checks_corruption_values_like_train(made, tmp_path):

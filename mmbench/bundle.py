@@ -291,7 +291,7 @@ def cost_runs(paths: list[Path]) -> list[Run]:
             out.append(Run(Path(p), f"{label}/{rid}" if several else rid, cfg.task.name,
                            cfg.variant, cfg.model.name + (f" @ {label}" if several else ""),
                            cfg.seed, pd.DataFrame(columns=["step", "eval_return"]),
-                           meta.get("cost") or {}))
+                           meta.get("cost") or {}, dict(meta["config"])))
     return out
 
 

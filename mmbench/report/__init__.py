@@ -234,6 +234,10 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
     ids = set(r.df["run_id"].astype(str)) - {""}
     found = find_runs(runs, ids or None) if runs is not None else []
     h = header(r, source, found)
+    from mmbench.report.settings import flag_tables
+    mixed = flag_tables(r.tables, r.df, found + list(cost_runs or []))
+    if mixed:  # runs trained differently in one table: said before any table
+        h["training settings"] = mixed
     if not made_on:
         h.pop("report made on", None)
     cost = cost_frame(found + list(cost_runs or []), r.df)

@@ -16,14 +16,16 @@ from mmbench.report.tables import tex
 
 #: (column, heading) in table order
 HEADINGS = (("task", "Task"), ("model", "Model"), ("seeds", "Seeds"),
-            ("parameters", "Parameters"), ("hours", "Training hours"),
+            ("parameters", "Parameters"), ("steps", "Env steps"), ("updates", "Updates"),
+            ("hours", "Training hours"),
             ("env_sps", "Env steps/s"), ("update_sps", "Updates/s"),
             ("rss_mb", "Peak RSS (MB)"), ("gpu_mb", "Peak GPU (MB)"),
             ("eval_sps", "Eval steps/s"))
 COST_NOTE = ("Parameters: encoders, fusion, actor and critic (the critic's target copy not "
-             "counted). Hours and steps per second: mean over seeds of each run's last "
-             "training attempt; peak memory: the highest over seeds; eval steps/s: the mean "
-             "over the results' cells.")
+             "counted). Env steps and updates: those the hours were spent on (each run's "
+             "last training attempt; a range where seeds differ). Hours and steps per "
+             "second: mean over seeds of each run's last training attempt; peak memory: "
+             "the highest over seeds; eval steps/s: the mean over the results' cells.")
 
 
 def _run_row(ru: Run) -> dict[str, object] | None:
@@ -33,6 +35,7 @@ def _run_row(ru: Run) -> dict[str, object] | None:
     gpu = c.get("peak_gpu_mb")
     return {"task": ru.task + (f" ({ru.variant})" if ru.variant else ""), "model": ru.model,
             "run_id": ru.run_id, "parameters": sum(c.get("parameters", {}).values()),
+            "steps": c.get("env_steps"), "updates": c.get("updates"),
             "hours": c["train_seconds"] / 3600, "env_sps": c.get("env_steps_per_second"),
             "update_sps": c.get("updates_per_second"), "rss_mb": c.get("peak_rss_mb"),
             "gpu_mb": float("nan") if gpu is None else gpu}
@@ -54,8 +57,17 @@ def cost_frame(runs: list[Run], df: pd.DataFrame | None = None) -> pd.DataFrame:
     out = g.agg(seeds=("run_id", "nunique"), parameters=("parameters", "max"),
                 hours=("hours", "mean"), env_sps=("env_sps", "mean"),
                 update_sps=("update_sps", "mean"), rss_mb=("rss_mb", "max"),
-                gpu_mb=("gpu_mb", "max"), eval_sps=("eval_sps", "mean")).reset_index()
+                gpu_mb=("gpu_mb", "max"), eval_sps=("eval_sps", "mean"),
+                steps=("steps", _span), updates=("updates", _span)).reset_index()
     return out[[k for k, _ in HEADINGS]]
+
+
+def _span(values: pd.Series) -> str:
+    """A count over seeds as one number, or lowest-highest where seeds differ; – unknown."""
+    v = sorted({int(x) for x in values.dropna()})
+    if not v:
+        return "–"
+    return f"{v[0]:,}" if len(v) == 1 else f"{v[0]:,}-{v[-1]:,}"
 
 
 def _cell(key: str, v: object) -> str:

@@ -88,6 +88,7 @@ class Run:
     seed: int
     log: pd.DataFrame
     cost: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)  # the resolved config it was trained with
 
 
 def config_files(root: Path) -> list[Path]:
@@ -134,5 +135,5 @@ def find_runs(root: Path, run_ids: set[str] | None = None) -> list[Run]:
         if not {"step", "eval_return"} <= set(frame.columns):
             continue
         runs.append(Run(cfg_path.parent, rid, cfg.task.name, cfg.variant, cfg.model.name,
-                        cfg.seed, frame, meta.get("cost") or {}))
+                        cfg.seed, frame, meta.get("cost") or {}, dict(meta["config"])))
     return runs

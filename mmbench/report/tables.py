@@ -70,6 +70,9 @@ class Table:
     checkpoint_steps: list[int] = field(default_factory=list)  # training steps behind it
     #: (model, column) of the cells whose rows the canary flagged (``canary_flag``)
     flagged: frozenset[tuple[str, object]] = frozenset()
+    run_ids: list[str] = field(default_factory=list)  # the runs behind it
+    #: training settings its runs differ in, each with its values (``report.settings``)
+    mixed: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def levels(self) -> list[float]:
@@ -121,9 +124,19 @@ class Table:
             return (f"Return of multimodal fusion methods under {fam} corruptions applied to a "
                     f"single modality with probability {self.level:g} on {task}{persist}; "
                     f"each column names the modality that fails (all modalities: the one "
-                    f"corrupted at each step is drawn at random).")
+                    f"corrupted at each step is drawn at random)." + self.mixed_text)
         return (f"Return of multimodal fusion methods under {fam} corruptions applied {where} "
-                f"on {task}{persist}, for increasing corruption probabilities.")
+                f"on {task}{persist}, for increasing corruption probabilities."
+                + self.mixed_text)
+
+    @property
+    def mixed_text(self) -> str:
+        """The caption's warning where the table's runs were trained differently."""
+        if not self.mixed:
+            return ""
+        keys = "; ".join(f"{k} {', '.join(v)}" for k, v in self.mixed.items())
+        return (f" WARNING: its runs differ in training settings ({keys}): rows trained "
+                "differently are not comparable.")
 
     @property
     def seed_text(self) -> str:
@@ -215,7 +228,7 @@ def _make(key: dict, kind: str, g: pd.DataFrame, col: str, columns: list, models
                  sorted(int(e) for e in g["eval_seed"].unique()),
                  sorted(int(s) for s in g["seed"].unique()),
                  sorted(int(s) for s in g["checkpoint_step"].unique()),
-                 _flagged(g, col))
+                 _flagged(g, col), sorted(set(g["run_id"].astype(str)) - {""}))
 
 
 def build_tables(df: pd.DataFrame, pad_paper: bool = True) -> list[Table]:

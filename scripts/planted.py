@@ -6,7 +6,8 @@ alone in a scratch copy of the repository and run against the tests that cover i
 A bug is *killed* when its covering tests fail with it planted. Before planting, the same
 tests are run on the unplanted copy, which must pass (else the table says nothing). The
 scratch copy is ``.mutation/planted/``; the working tree is never edited. Prints one
-Markdown row per bug and exits 1 when one survives. ``docs/mutation.md`` lists them.
+Markdown row per bug and exits 1 when one survives that is not marked equivalent.
+``docs/mutation.md`` lists them.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ class Bug:
     new: str
     tests: tuple[str, ...]  # pytest node ids or files that must go red
     what: str
+    #: no input can tell it from the code (the reason in ``what``): green planted is right
+    equivalent: bool = False
 
 
 BUGS = [
@@ -108,13 +111,18 @@ BUGS = [
         ("tests/test_report.py::test_a_model_not_above_random_is_not_learned_and_no_"
          "comparator",),
         "a model below random stays a claims comparator"),
+    Bug("cost-one-q", "mmbench/train.py",
+        '"critic": count_parameters(self.agent.critic)}',
+        '"critic": count_parameters(self.agent.critic.q1)}',
+        ("tests/test_cost.py::test_the_recorded_parameter_counts_are_the_networks_widths",),
+        "the recorded critic count is one Q network of the two"),
     Bug("suite-params-stale", "mmbench/suite/units.py",
         "and {json.loads(p) == params for p in set(d[\"corruption_params\"])} == {True})",
         ")",
         ("tests/test_planted_bugs.py::test_a_changed_corruption_parameter_makes_the_cell_"
          "stale",),
         "a cell's staleness ignores its corruption parameters (kept stale by the config "
-        "hash, which holds the corruption overrides: equivalent)"),
+        "hash, which holds the corruption overrides: equivalent)", equivalent=True),
 ]
 
 
@@ -161,10 +169,12 @@ def main(names: list[str]) -> int:
         finally:
             path.write_text(text)
         killed = rc0 == 0 and rc1 != 0
-        survived += not killed
+        survived += not killed and not (b.equivalent and rc0 == 0)
+        planted = ("red (killed)" if rc1 != 0 else "green (equivalent)" if b.equivalent
+                   else "green (SURVIVED)")
         print(f"| {b.name}: {b.what} | {b.file} | {' '.join(b.tests)} | "
-              f"{'green' if rc0 == 0 else f'RED ({rc0})'} | "
-              f"{'red (killed)' if rc1 != 0 else 'green (SURVIVED)'}, {s:.0f} s |", flush=True)
+              f"{'green' if rc0 == 0 else f'RED ({rc0})'} | {planted}, {s:.0f} s |",
+              flush=True)
     return 1 if survived else 0
 
 

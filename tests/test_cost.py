@@ -103,3 +103,34 @@ def test_a_bundle_carries_its_runs_cost_into_the_report(runs, results, tmp_path)
                                              "metricmm @ lab-x", "metricmm @ lab-y"]
     text = render(load_sources(both), "markdown", cost_runs=found, made_on=False)
     assert text.count("| pendulum-av |") >= 4 and "@ lab-y" in text.split("## Cost")[1]
+
+
+def test_the_recorded_parameter_counts_are_the_networks_widths(runs):
+    """The actor and the twin critics counted from their widths (``layers`` hidden layers of
+    ``hidden`` units: weights and biases per Linear), not by the code that recorded them:
+    a count of the wrong module, or of one Q network of two, differs."""
+    import torch
+
+    from mmbench.agent import build_agent
+    from mmbench.tasks import make_env
+
+    _, dirs = runs
+    for m, d in dirs.items():
+        cost = json.loads((d / "config.json").read_text())["cost"]["parameters"]
+        cfg = resolve(TINY, {"model": {"name": m}})
+        env = make_env(cfg.task)
+        agent = build_agent(cfg, env, torch.device("cpu"), train=False)
+        env.close()
+        h, n, a = cfg.sac.hidden, cfg.sac.layers, int(env.action_space.shape[0])
+
+        def mlp(inp: int, out: int, h=h, n=n) -> int:
+            return (inp + 1) * h + (n - 1) * (h + 1) * h + (h + 1) * out
+
+        critic_in = (agent.model.feature_dim if cfg.sac.critic_input == "latent"
+                     else agent.model.state_dim)
+        assert cost["actor"] == mlp(agent.model.feature_dim, 2 * a), m
+        assert cost["critic"] == 2 * mlp(critic_in + a, 1), m
+        buffers = {k for k, _ in agent.model.encoders.named_buffers()}
+        enc = sum(t.numel() for k, t in agent.model.encoders.state_dict().items()
+                  if k not in buffers)
+        assert cost["encoders"] == enc, m

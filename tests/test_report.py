@@ -585,6 +585,10 @@ def test_a_model_not_above_random_is_not_learned_and_no_comparator():
     assert "| – (clean -1297.22 ≤ random -1200.70) |" in md
     flat = next(ln for ln in md.splitlines() if "norm. AUC of MetricMM −" in ln)
     assert "CURL" in flat and "ConCat" not in flat and "against all 1 other model" in flat
+    # the claims that read returns, not AUCs, leave it out too
+    tested = [ln for ln in md.splitlines() if ln.startswith("  - on pendulum-av")]
+    assert len(tested) == 2 and all("ConCat" not in ln and " 1 other model" in ln
+                                    for ln in tested), tested
     assert "not comparators (not learned: clean return not above a uniform-random " \
            "policy's): ConCat on pendulum-av_gaussian_1mods (clean -1" in md
 

@@ -33,6 +33,9 @@ theme:
     - toc.follow
     - content.code.copy
 
+extra_css:
+  - css/wrap.css   # code blocks wrap (issue 42: cut at 1280 px on Adding a model)
+
 plugins:
   - search
 
@@ -55,6 +58,7 @@ markdown_extensions:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Installing as a package: install.md
   - Concepts: concepts.md
   - Suites: suites.md
   - Report and statistics: report.md

@@ -1,6 +1,7 @@
 """mmbench as a package beside other tools: the wheel installs into a clean venv from the
-lock, with nothing of the repository (no scripts/, no suites/), and runs; the ranges of
-pyproject.toml hold the locked versions."""
+lock, with nothing of the repository beside it (no scripts/, no checkout's suites/), and
+trains, evaluates and runs a shipped suite by name; the ranges of pyproject.toml hold the
+locked versions."""
 
 from __future__ import annotations
 
@@ -52,8 +53,13 @@ def test_the_wheel_installs_into_a_clean_venv_and_runs_without_the_repository(tm
     venv = tmp_path / "venv"
     subprocess.run([UV, "venv", "-q", str(venv), "--python", sys.executable], check=True)
     py = venv / "bin" / "python"
-    subprocess.run([UV, "pip", "install", "-q", "--python", str(py), *_find_links(),
-                    "-c", str(ROOT / "constraints.txt"), str(wheel)], check=True)
+    install = [UV, "pip", "install", "-q", "--python", str(py), *_find_links(),
+               "-c", str(ROOT / "constraints.txt"), str(wheel)]
+    # from uv's cache and the local wheels where they hold everything, linked not copied
+    # (3 s instead of copying torch; no index asked)
+    if subprocess.run([*install, "--offline", "--link-mode", "symlink"],
+                      capture_output=True).returncode != 0:
+        subprocess.run(install, check=True)
     work = tmp_path / "elsewhere"  # no checkout beside it: only what the wheel holds
     work.mkdir()
     mm = venv / "bin" / "mmbench"
@@ -72,7 +78,19 @@ def test_the_wheel_installs_into_a_clean_venv_and_runs_without_the_repository(tm
         "--set", "task.params.max_steps=10", "--set", "train.learning_starts=10",
         "--set", "train.eval_every=30", "--set", "train.eval_episodes=1",
         "--set", "sac.batch_size=8", "--model", "concat", "--out", "runs")
-    assert (work / "runs" / "pendulum-av__concat__seed0" / "checkpoint_final.pt").exists()
+    run_dir = work / "runs" / "pendulum-av__concat__seed0"
+    assert (run_dir / "checkpoint_final.pt").exists()
+    # ... and evaluated from there
+    assert "gaussian (mods 1): 0:" in run("evaluate", str(run_dir), "--levels", "0,1",
+                                          "--episodes", "1", "--results", "results")
+    assert list((work / "results").glob("*.parquet"))
+    # the shipped suites travel as package data: run by name, no checkout beside it
+    assert "estimated CPU-hours" in run("run", "quickstart", "--dry-run")
+    import torch
+    assert f"torch {torch.__version__}" in run("--version")
+    res = subprocess.run([str(py), "-m", "mmbench", "--version"], cwd=work,
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0 and res.stdout.startswith("mmbench "), res.stderr
     # the cost table travels with the package: the dry run of a suite estimates its hours
     (work / "s.toml").write_text('[suite]\ntasks = ["pendulum-av"]\nmodels = ["concat"]\n')
     assert "estimated CPU-hours" in run("run", "s.toml", "--dry-run")

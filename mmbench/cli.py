@@ -722,6 +722,10 @@ def report(
         help="top3: ours and the paper's each as their best 3 seeds (as the authors' "
              "make_tables.py kept) | all: every seed of ours, the paper's as 5-seed means")]
         = "top3",
+    with_: Annotated[list[Path] | None, typer.Option(
+        "--with", help="a shipped reference bundle whose models are reported beside "
+                       "--results, paired by seed on the same corruption streams, once "
+                       "every setting but the model is checked equal; repeatable")] = None,
 ) -> None:
     """The paper's tables, statistics, claims and figures from the results store."""
     from mmbench.report import check_options
@@ -734,13 +738,19 @@ def report(
             raise FileNotFoundError(f"--runs '{runs}' is not a folder")
         _check_report_outputs(out, figures)
         df, probe, source = _report_sources(sources)
+        if with_:
+            from mmbench.reference import with_reference
+            if df is None:
+                raise ValueError("--with: --results holds no result rows to compare")
+            df = with_reference(df, sources, runs, with_)
+            source += " with the reference " + ", ".join(map(str, with_))
         # the folders this call makes, removed again (with what it put in them) on failure
         made = (_created_folders(out.parent) if out is not None else []) + (
             _created_folders(figures) if figures is not None else [])
         try:
             fig_dir = figures if format == "html" else None
             text = _report_text(df, probe, sources, source, format, compare, standalone,
-                                published_selection, runs, fig_dir)
+                                published_selection, runs, fig_dir, with_ or [])
             paths = _write_report(text, df, out, figures, runs, format)
             if probe is not None and figures is not None and format != "html":
                 paths += probe_figures(probe, figures)
@@ -775,7 +785,7 @@ def _report_sources(sources: list[Path]) -> tuple[Any, Any, str]:
 
 def _report_text(df: Any, probe: Any, sources: list[Path], source: str, format: str,
                  compare: str | None, standalone: bool, selection: str, runs: Path | None,
-                 fig_dir: Path | None) -> str:
+                 fig_dir: Path | None, references: list[Path] | None = None) -> str:
     """The whole report in ``format``: the results' (with the runs' costs, a bundle's
     included) and the probe's section, or the probe's alone."""
     from mmbench.bundle import cost_runs
@@ -785,7 +795,9 @@ def _report_text(df: Any, probe: Any, sources: list[Path], source: str, format: 
         return probe_only(probe, format, source, standalone, fig_dir)
     return with_probe(render(df, format, compare_with=compare, standalone=standalone,
                              selection=selection, runs=runs, source=source,
-                             figures_dir=fig_dir, cost_runs=cost_runs(sources)),
+                             figures_dir=fig_dir,
+                             cost_runs=cost_runs(sources) + [
+                                 r for ref in references or [] for r in cost_runs([ref])]),
                       probe, format, fig_dir)
 
 
@@ -831,6 +843,9 @@ def run(
     address: Annotated[str | None, typer.Option(
         help="Ray cluster address (--backend ray; default: RAY_ADDRESS or a local "
              "instance)")] = None,
+    models: Annotated[str | None, typer.Option(
+        help="comma-separated models in place of the suite's, every other setting the "
+             "suite's (a new model run like a shipped reference's baselines)")] = None,
 ) -> None:
     """Run a whole suite: train, evaluate, report (skipping what is done, resuming what
     was interrupted; two runners of one suite share the work)."""
@@ -842,11 +857,12 @@ def run(
         suite = find_suite(suite)
         if jobs is not None:
             check_option("--jobs", jobs)
+        names = None if models is None else [m.strip() for m in models.split(",")]
         if dry_run:
-            sys.stdout.write(dry_run_text(suite))
+            sys.stdout.write(dry_run_text(suite, names))
             return
         try:
-            report_path = run_suite(suite, jobs, console, backend, address)
+            report_path = run_suite(suite, jobs, console, backend, address, names)
         except SuiteFailed as e:
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(1) from None

@@ -69,3 +69,112 @@ def test_the_reference_suite_is_the_study_the_issue_asks_for():
     assert (ablation.corruptions, ablation.modality) == (["failure"], ["image", "sound"])
     assert all(len(g.levels) == 7 for g in suite.grids)
     assert suite.probes and suite.probes[0].grid.levels == [0.0, 0.5]
+
+
+# -- a new model against the shipped reference, without retraining it ---------------------
+FIXTURE = ROOT / "tests" / "data"
+PLUGIN = '''
+from mmbench.models.concat import ConCat
+from mmbench.plugins import register
+
+
+class TinyFusion(ConCat):
+    """ConCat under another name: the new method of a lab."""
+
+
+register("model", "tiny-fusion", TinyFusion)
+'''
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """``mmbench run reference-tiny.toml --models tiny-fusion``: the plugin model alone,
+    with the tiny reference's settings, in a scratch folder."""
+    import os
+
+    from mmbench import plugins
+    from mmbench.suite import run_suite
+    root = tmp_path_factory.mktemp("lab")
+    (root / "tiny_fusion.py").write_text(PLUGIN)
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        plugins.load(str(root / "tiny_fusion.py"))
+        report = run_suite(FIXTURE / "reference-tiny.toml", models=["tiny-fusion"])
+    finally:
+        os.chdir(cwd)
+    return root, report
+
+
+def _report(root, *args):
+    from typer.testing import CliRunner
+
+    from mmbench.cli import app
+    return CliRunner().invoke(app, ["report", "--results",
+                                    str(root / "results" / "reference-tiny"), *args])
+
+
+def test_a_new_model_is_reported_beside_the_shipped_baselines(trained):
+    root, report = trained
+    assert report.name == "reference-tiny--tiny-fusion.md"  # the suite's report untouched
+    runs = {p.name for p in (root / "runs" / "reference-tiny").iterdir()
+            if not p.name.startswith(".")}  # not the suite's .locks
+    assert all("tiny-fusion" in r for r in runs) and len(runs) == 2  # nothing retrained
+    res = _report(root, "--runs", str(root / "runs"), "--with",
+                  str(FIXTURE / "reference-tiny.tar.gz"))
+    assert res.exit_code == 0, res.output
+    table = res.stdout.split("**Table: pendulum-av_failure_1mods.**")[1].split("\n\n")[1]
+    models = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
+    assert {"tiny-fusion", "ConCat", "MetricMM"} <= set(models), table
+    # tiny-fusion is ConCat under another name, trained apart with the same seeds: paired
+    # streams and equal settings give it ConCat's numbers cell for cell, where the fixture
+    # was made on this CPU kind (float results are exact per kind, not across kinds)
+    import json
+    import tarfile
+
+    from mmbench.train import cpu_kind
+    with tarfile.open(FIXTURE / "reference-tiny.tar.gz") as tar:
+        made_on = json.load(tar.extractfile("manifest.json"))["machine"]["cpu"]
+    cells = {line.split("|")[1].strip(): line.split("|")[2:] for line in table.splitlines()[2:]}
+    if made_on == cpu_kind():
+        assert cells["tiny-fusion"] == cells["ConCat"] != cells["MetricMM"]
+    assert "with the reference" in res.stdout
+
+
+def test_other_settings_are_refused_naming_the_keys(trained, tmp_path):
+    import json
+    import shutil
+    root, _ = trained
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    for cfg in runs.rglob("config.json"):
+        meta = json.loads(cfg.read_text())
+        meta["config"]["train"]["steps"] = 60
+        meta["config"]["sac"]["batch_size"] = 16
+        cfg.write_text(json.dumps(meta))
+    res = _report(root, "--runs", str(runs), "--with", str(FIXTURE / "reference-tiny.tar.gz"))
+    assert res.exit_code == 2
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and "not comparable" in err[0]
+    assert "sac.batch_size = 16 vs 8" in err[0] and "train.steps = 60 vs 50" in err[0]
+
+
+def test_unknown_settings_or_a_model_in_both_are_refused(trained):
+    root, _ = trained
+    res = _report(root, "--with", str(FIXTURE / "reference-tiny.tar.gz"))  # no --runs
+    assert res.exit_code == 2 and "settings of run" in res.stderr and "--runs" in res.stderr
+    res = _report(root, "--runs", str(root / "runs"), "--with",
+                  str(root / "results" / "reference-tiny"))
+    assert res.exit_code == 2 and "verified bundle" in res.stderr
+
+
+def test_the_tiny_reference_fixture_is_the_tiny_suite_s():
+    """The committed fixture's run configs are what the committed suite resolves to (so a
+    change of defaults that would make the fixture stale fails here, not in a user's
+    comparison)."""
+    from mmbench.reference import _configs_of_bundle, compared
+    shipped = _configs_of_bundle(FIXTURE / "reference-tiny.tar.gz")
+    suite = load_suite(FIXTURE / "reference-tiny.toml")
+    assert len(shipped) == len(suite.runs) == 4
+    want = {compared(cfg.raw) == compared(next(iter(shipped.values()))) for cfg in suite.runs}
+    assert want == {True}

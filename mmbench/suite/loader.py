@@ -383,19 +383,29 @@ def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> Config:
         raise SuiteError(path, key, str(e)) from None
 
 
-def load_suite(path: Path | str) -> Suite:
-    """Read, merge and check a suite; nothing is written and no run is started."""
+def load_suite(path: Path | str, models: list[str] | None = None) -> Suite:
+    """Read, merge and check a suite; nothing is written and no run is started.
+    ``models`` (``mmbench run --models``): these registered models in place of the suite's,
+    with every other setting the suite's, e.g. a new model trained and evaluated exactly
+    as a shipped reference's baselines were; the report gets their names in its file name."""
     path = Path(path)
     spec, files = read_spec(path)
     s = _suite_table(path, spec)
     _load_plugins(path, s.get("plugins", []))
     name = str(s.get("name", path.stem))
     tasks = _names(path, "suite.tasks", s["tasks"], TASKS)
-    models = _names(path, "suite.models", s["models"], MODELS)
+    suite_models = _names(path, "suite.models", s["models"], MODELS)
     _list(path, "suite.seeds", s.get("seeds", [0]), int)
     seeds = _checked(path, check_seeds, "suite.seeds", s.get("seeds", [0]))
     jobs = _positive_int(path, "suite.jobs", s.get("jobs", 1))
-    runs = _runs(path, spec, tasks, models, seeds, _seeds_by_model(path, s, models))
+    seeds_by = _seeds_by_model(path, s, suite_models)
+    report = Path(s.get("report", f"reports/{name}.md"))
+    if models is None:
+        models = suite_models
+    else:
+        models = _names(path, "--models", models, MODELS)
+        report = report.with_name(f"{report.stem}--{'+'.join(models)}{report.suffix}")
+    runs = _runs(path, spec, tasks, models, seeds, seeds_by)
     raw = spec.get("evaluate", {})
     if isinstance(raw, list):
         if not raw:
@@ -415,7 +425,7 @@ def load_suite(path: Path | str) -> Suite:
     probes = [_probe_grid(path, f"probe[{i}]", g, tasks) for i, g in enumerate(praw)]
     return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
                  Path(s.get("results", f"results/{name}")),
-                 Path(s.get("report", f"reports/{name}.md")), jobs,
+                 report, jobs,
                  str(s.get("description", "")), gpr, gpc, files, stack, probes)
 
 

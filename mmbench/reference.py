@@ -1,0 +1,169 @@
+"""``mmbench report --with BUNDLE``: a new model beside shipped reference results, without
+retraining the reference's models.
+
+The paired design makes this sound: every model evaluated at the same evaluation seed meets
+the same episode starts and the same corruption events, so a new model's cells pair with a
+shipped baseline's by (cell, level, episode) and by seed index, exactly as if both had been
+run together. That holds only where everything but the model was the same. So before any
+row is combined, every run of the new results is compared with the reference's run of the
+same task and variant, key by key over the resolved config: a difference in any task,
+training, SAC, model-independent or corruption setting is one line naming the keys, never a
+silent pairing. What may differ: the model's own section, the seed, and the run-time keys
+that never change a number (``RUNTIME_KEYS``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+#: config keys a comparison ignores: the model under test, the seed, the variant's name
+#: (its settings are compared), and run-time settings that change speed, never results
+RUNTIME_KEYS = ("train.device", "train.threads")
+IGNORED_SECTIONS = ("model",)
+IGNORED_KEYS = ("seed", "variant", *RUNTIME_KEYS)
+#: how many differing keys the refusal names
+SHOWN = 6
+
+
+def flatten(cfg: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"train": {"steps": 8000}}`` as ``{"train.steps": 8000}``."""
+    out: dict[str, Any] = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def compared(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The settings of a run that must equal the reference's for its rows to pair."""
+    flat = flatten(cfg)
+    return {k: v for k, v in flat.items()
+            if k not in IGNORED_KEYS and k.split(".", 1)[0] not in IGNORED_SECTIONS}
+
+
+def differences(ours: dict[str, Any], ref: dict[str, Any]) -> list[str]:
+    """The keys whose values differ (or that one side lacks), sorted."""
+    a, b = compared(ours), compared(ref)
+    return sorted(k for k in a.keys() | b.keys() if a.get(k, "<unset>") != b.get(k, "<unset>"))
+
+
+def _where(cfg: dict[str, Any]) -> tuple[str, str]:
+    return str(cfg.get("task", {}).get("name", "")), str(cfg.get("variant", "") or "")
+
+
+def _configs_of_bundle(path: Path) -> dict[str, dict[str, Any]]:
+    from mmbench.bundle import verified_members
+    out = {}
+    for name, data in verified_members(path).items():
+        if name.startswith("configs/") and name.endswith(".json"):
+            meta = json.loads(data)
+            out[str(meta.get("run_id", name))] = meta["config"]
+    return out
+
+
+def _configs_of_runs(runs: Path, run_ids: set[str]) -> dict[str, dict[str, Any]]:
+    from mmbench.report.load import config_files
+    out = {}
+    for path in config_files(runs):
+        try:
+            meta = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        rid = str(meta.get("run_id", path.parent.name))
+        if rid in run_ids and isinstance(meta.get("config"), dict):
+            out.setdefault(rid, meta["config"])
+    return out
+
+
+def source_configs(path: Path, df: pd.DataFrame, runs: Path | None) -> dict[str, dict]:
+    """The resolved config of every run whose rows ``path`` holds: a bundle's own, else the
+    run folders under ``runs``; a run without one is refused (it cannot be compared)."""
+    from mmbench.report.load import is_bundle
+    ids = set(df["run_id"].astype(str))
+    found = _configs_of_bundle(path) if is_bundle(path) else (
+        _configs_of_runs(runs, ids) if runs is not None else {})
+    missing = sorted(ids - set(found))
+    if missing:
+        hint = ("" if is_bundle(path) else
+                " (give --runs, the folder of its run folders, or report from its bundle)")
+        raise ValueError(f"--with: the settings of run '{missing[0]}' of {path} are unknown"
+                         f"{hint}; rows are paired with a reference only when they are "
+                         f"known equal")
+    return {rid: found[rid] for rid in ids}
+
+
+def check_comparable(ours: dict[str, dict], reference: dict[str, dict], ref_path: Path
+                     ) -> None:
+    """Every run of ours against the reference's run of its task and variant: one line
+    naming the keys that differ, or the (task, variant) the reference lacks."""
+    by_where: dict[tuple[str, str], tuple[str, dict]] = {}
+    for rid, cfg in sorted(reference.items()):
+        by_where.setdefault(_where(cfg), (rid, cfg))
+    for rid, cfg in sorted(ours.items()):
+        where = _where(cfg)
+        if where not in by_where:
+            have = ", ".join(sorted({f"{t}{'/' + v if v else ''}" for t, v in by_where}))
+            raise ValueError(f"--with {ref_path}: run '{rid}' is of task "
+                             f"{where[0]}{'/' + where[1] if where[1] else ''}, which the "
+                             f"reference does not hold; it holds: {have}")
+        ref_id, ref = by_where[where]
+        diff = differences(cfg, ref)
+        if diff:
+            a, b = compared(cfg), compared(ref)
+            shown = "; ".join(f"{k} = {a.get(k, '<unset>')!r} vs {b.get(k, '<unset>')!r}"
+                              for k in diff[:SHOWN])
+            more = f" (and {len(diff) - SHOWN} more)" if len(diff) > SHOWN else ""
+            raise ValueError(f"--with {ref_path}: not comparable: run '{rid}' differs from "
+                             f"the reference's '{ref_id}' in {len(diff)} setting(s): "
+                             f"{shown}{more}")
+
+
+#: per-row settings of the evaluation that must agree wherever a family is in both
+ROW_KEYS = ("eval_seed", "corruption_params")
+
+
+def check_rows(ours: pd.DataFrame, ref: pd.DataFrame, ref_path: Path) -> None:
+    """The evaluation's own settings, family by family where both sides evaluated it: the
+    evaluation seed (the episodes and corruption streams) and the corruption parameters."""
+    for family in sorted(set(ours["corruption"].astype(str)) & set(ref["corruption"].astype(str))):
+        a = ours[ours["corruption"].astype(str) == family]
+        b = ref[ref["corruption"].astype(str) == family]
+        for col in ROW_KEYS:
+            va, vb = set(a[col].astype(str)), set(b[col].astype(str))
+            if va != vb:
+                raise ValueError(f"--with {ref_path}: not comparable: {family} was evaluated "
+                                 f"with {col} {sorted(va)} here and {sorted(vb)} in the "
+                                 "reference")
+
+
+def with_reference(df: pd.DataFrame, sources: list[Path], runs: Path | None,
+                   references: list[Path]) -> pd.DataFrame:
+    """The rows of ``df`` (from ``sources``) and of each reference bundle together, after
+    ``check_comparable``; a model in both is refused (``--with`` adds the models you did
+    not train), as are two references holding one model."""
+    from mmbench.bundle import read_bundle
+    from mmbench.report.load import is_bundle, normalise
+    if len(sources) != 1:
+        raise ValueError("--with: give one --results (the new model's) beside the reference")
+    ours = source_configs(sources[0], df, runs)
+    frames, have = [df], set(df["model"].astype(str))
+    for ref in references:
+        if not is_bundle(ref):
+            raise ValueError(f"--with '{ref}': a reference is a verified bundle (.tar.gz)")
+        rows, _ = read_bundle(ref)
+        check_comparable(ours, _configs_of_bundle(ref), ref)
+        check_rows(df, rows, ref)
+        both = sorted(have & set(rows["model"].astype(str)))
+        if both:
+            raise ValueError(f"--with {ref}: model '{both[0]}' is in the results and in the "
+                             "reference; --with adds the models you did not train")
+        have |= set(rows["model"].astype(str))
+        frames.append(rows)
+    return normalise(pd.concat(frames, ignore_index=True))

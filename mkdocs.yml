@@ -71,6 +71,7 @@ nav:
       - A corruption family: adding/corruption.md
   - Fidelity: fidelity.md
   - Benchmarks: benchmarks.md
+  - Reference results: reference-results.md
   - Reference:
       - CLI: reference/cli.md
       - Results schema: reference/results.md

@@ -10,7 +10,8 @@ round), then the variants take turns, ``--steps`` collected steps (each with its
 per turn, ``--repeats`` turns each: ``alone`` is one trainer (N = 1, the baseline), ``stack
 N`` is N trainers as one stack. A lone run's throughput times N is what N runs one after
 another give; the ratio column compares each stack with that. Compare rows of one run
-only (the machine is shared).
+only (the machine is shared). Each turn's row prints as it is measured (a time limit that
+stops the run keeps what it measured), the medians at the end.
 """
 
 from __future__ import annotations
@@ -60,7 +61,12 @@ def main() -> None:
         collect_and_update(ts, stack, args.warmup + 1)  # the warm-up, then a first update round
     times: dict[str, list[float]] = {k: [] for k in variants}
     cuda = args.device == "cuda"
-    for _ in range(args.repeats):
+    print(f"{args.model} (critic_input={args.critic}) on {args.task} {args.size}x{args.size}, "
+          f"batch {args.batch}, {args.device}, {args.threads} thread(s), torch "
+          f"{torch.__version__}; {args.steps} steps per turn, median of {args.repeats}",
+          flush=True)
+    print(f"{'turn':<6}{'variant':<10}{'seeds':>6}{'env steps/s':>13}", flush=True)
+    for turn in range(args.repeats):
         for name, (ts, stack) in variants.items():
             if cuda:
                 torch.cuda.synchronize()
@@ -69,11 +75,10 @@ def main() -> None:
             if cuda:
                 torch.cuda.synchronize()
             times[name].append(time.perf_counter() - t0)
+            print(f"{turn + 1:<6}{name:<10}{len(ts):>6}"
+                  f"{len(ts) * args.steps / times[name][-1]:>13.1f}", flush=True)
     rate = {k: len(variants[k][0]) * args.steps / float(np.median(v)) for k, v in times.items()}
     base = rate.get("alone")
-    print(f"{args.model} (critic_input={args.critic}) on {args.task} {args.size}x{args.size}, "
-          f"batch {args.batch}, {args.device}, {args.threads} thread(s), torch "
-          f"{torch.__version__}; {args.steps} steps per turn, median of {args.repeats}")
     print(f"{'variant':<10}{'seeds':>6}{'env steps/s':>13}{'vs N alone, one after another':>31}")
     for name, r in rate.items():
         n = len(variants[name][0])

@@ -17,6 +17,8 @@ ALLOWED_SKIPS: dict[str, str] = {
     "test_contracts.py": "a family that applies to none of a task's modalities fires for "
                          "test/match-target (vectors only); texture without masks is a guard "
                          "for plugin tasks",
+    "test_device_check.py": "the rehearsal's carry is downloaded from PyPI and Debian "
+                            "(unreachable offline); the rendering steps need a working EGL",
     "test_mujoco.py": "the rasterizer-thread check counts threads in Linux's /proc and needs "
                       "Mesa's llvmpipe (a GPU driver renders without its threads)",
     "test_pinned.py": "no pinned digests recorded for this machine's float numerics (a CPU "

@@ -198,6 +198,8 @@ def list_cmd(json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = Fa
     if json_:
         _print_json(data)
         return
+    from rich.markup import escape
+
     out = Console(highlight=False, soft_wrap=True)  # what was asked for: never --quiet
     for title in ("tasks", "corruptions", "models"):
         out.print(f"[bold]{title}[/]")
@@ -205,8 +207,10 @@ def list_cmd(json_: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = Fa
             extra = ""
             if title == "corruptions":
                 extra = f" [dim](applies to: {', '.join(e['kinds'])})[/]"
+            if title == "models" and e["display"] != e["name"]:
+                extra = f" [dim](report: {escape(e['display'])})[/]"
             if title == "models" and e["paper"]:
-                extra = f" [dim]— follows {e['paper']}[/]"
+                extra += f" [dim]— follows {e['paper']}[/]"
             if e["plugin"]:
                 extra += f" [dim]\\[plugin: {e['source']['package']} {e['source']['version']}][/]"
             out.print(f"  {e['name']:<28} {e['description']}{extra}", markup=True)

@@ -65,7 +65,9 @@ def _entry(e: Any, kind: str) -> dict[str, Any]:
     if kind == "corruptions":
         row["kinds"] = sorted(e.obj.kinds)
     if kind == "models":
+        from mmbench.report.names import display
         row["paper"] = getattr(e.obj, "paper", "") or ""
+        row["display"] = display(e.name)  # what the report prints
     if kind == "tasks":
         row["suite"] = e.meta.get("suite", e.name)
     return row

@@ -63,6 +63,10 @@ class FusionModel(nn.Module):
 
     #: the paper the model follows, shown by ``mmbench list``
     paper: str = ""
+    #: the name the report prints for the model ("GatedAttention"), shown by ``mmbench
+    #: list`` too; empty: the registered name. A plugin sets its own here, never in
+    #: ``mmbench/report/names.py``
+    display_name: str = ""
     #: the model's own settings (``model.<name>.<key>``); a key not here is refused
     defaults: ClassVar[dict[str, Any]] = {}
     #: the typed section of the model's table (``config.opt`` fields: type, range, one doc

@@ -54,9 +54,20 @@ def order_modalities(mods: list[str]) -> list[str]:
 
 
 def display(model: str, tex: bool = False) -> str:
+    """The report's name of a model: the paper's for the built-ins, else the registered
+    model's own ``display_name`` (a plugin's metadata), else the name as it is."""
     if tex and model in DISPLAY_TEX:
         return DISPLAY_TEX[model]
-    return DISPLAY.get(model, model)
+    return DISPLAY.get(model) or registered_display(model) or model
+
+
+def registered_display(model: str) -> str:
+    """A registered model's ``display_name`` (empty where none is set or the model is not
+    registered here: results from a plugin this machine lacks keep their name)."""
+    from mmbench.models import MODELS
+    if model not in MODELS.names():
+        return ""
+    return str(getattr(MODELS.entry(model).obj, "display_name", "") or "")
 
 
 def task_display(task: str, variant: str = "") -> str:

@@ -111,6 +111,19 @@ BUGS = [
         ("tests/test_report.py::test_a_model_not_above_random_is_not_learned_and_no_"
          "comparator",),
         "a model below random stays a claims comparator"),
+    Bug("eval-seed-train-seed", "mmbench/evaluate.py",
+        "played = run(agent, groups, self.eval_seed, on_episode=self.on_episode)",
+        "played = run(agent, groups, self.eval_seed + self.cfg.seed, "
+        "on_episode=self.on_episode)",
+        ("tests/test_planted_bugs.py::test_runs_of_different_training_seeds_meet_the_same_"
+         "episodes",),
+        "the Evaluator's episode seed mixes in the training seed (levels together)"),
+    Bug("eval-seed-train-seed-level", "mmbench/evaluate.py",
+        "played = run_episodes(agent, envs, cell.episodes, self.eval_seed,",
+        "played = run_episodes(agent, envs, cell.episodes, self.eval_seed + self.cfg.seed,",
+        ("tests/test_planted_bugs.py::test_runs_of_different_training_seeds_meet_the_same_"
+         "episodes",),
+        "the Evaluator's episode seed mixes in the training seed (a level at a time)"),
     Bug("cost-one-q", "mmbench/train.py",
         '"critic": count_parameters(self.agent.critic)}',
         '"critic": count_parameters(self.agent.critic.q1)}',

@@ -62,3 +62,37 @@ def test_a_changed_corruption_parameter_makes_the_cell_stale(tmp_path):
     new = gaussian("[corruption.gaussian]\nsigma = 31.0\n")
     assert new.path == old.path and new.params["sigma"] == 31.0 != old.params["sigma"]
     assert new.key != old.key and new.state() == "stale"
+
+
+def test_runs_of_different_training_seeds_meet_the_same_episodes(tmp_path, monkeypatch):
+    """Two runs trained with seeds 0 and 1 (every Evaluator fixture elsewhere trains seed
+    0): evaluated alike, a level at a time or levels side by side, their episodes start
+    from the same reset seeds and meet the same corruption events, so a paired difference
+    between the seeds' models cancels what they share."""
+    import mmbench.agent as A
+    from mmbench.evaluate import Cell, Evaluator
+    from mmbench.resolve import resolve
+    from mmbench.train import train
+
+    tiny = {"task": {"params": {"image_size": 24, "max_steps": 30}}, "sac": {"batch_size": 16},
+            "train": {"steps": 60, "learning_starts": 40, "eval_every": 60,
+                      "eval_episodes": 1, "device": "cpu", "threads": 1, "buffer_size": 500}}
+    seen: dict[int, list[int]] = {}
+    real = A.episode_seed
+    rows = {}
+    runs = {seed: train(resolve(tiny, {"model": {"name": "concat"}, "seed": seed}),
+                        tmp_path / "runs", progress=False) for seed in (0, 1)}
+    # batch 2: a level at a time; batch 6: both levels of the cell side by side
+    for batch in (2, 6):
+        for seed, run in runs.items():
+            seen[seed] = []
+            monkeypatch.setattr(A, "episode_seed", lambda e, i, s=seed: seen[s].append(
+                real(e, i)) or real(e, i))
+            rows[seed] = Evaluator(run, batch=batch, results=tmp_path / f"r{seed}-{batch}"
+                                   ).evaluate(Cell("gaussian", 1, (0.0, 0.6), 3)
+                                              ).sort_values(["level", "episode"])
+        assert seen[0] and seen[0] == seen[1], batch
+        assert rows[0]["seed"].tolist() != rows[1]["seed"].tolist()
+        for col in ("episode", "level", "corrupted_steps", "eval_seed", "length"):
+            assert rows[0][col].tolist() == rows[1][col].tolist(), (batch, col)
+    assert (rows[0]["corrupted_rate"] > 0).any()

@@ -1028,6 +1028,29 @@ def bundle_cmd(
                   highlight=False)
 
 
+@app.command("unbundle")
+def unbundle_cmd(
+    bundles: Annotated[list[Path], typer.Argument(help="verified bundles (.tar.gz)")],
+    results: Annotated[Path, typer.Option(help="the results folder to write the cells into "
+                                              "(a suite's suite.results)")],
+) -> None:
+    """A bundle's result and probe cells into a results folder, so that ``mmbench run``
+    of the suite that made them trains none of their runs (a study resumed from what was
+    committed); cells already there are kept."""
+    from mmbench.io import check_output
+    from mmbench.reference import extract
+
+    with _Guard():
+        check_output(results, "--results")
+        for b in bundles:
+            if not b.is_file():
+                raise FileNotFoundError(f"bundle '{b}': no such file")
+        for b in bundles:
+            n = extract(b, results)
+            console.print(f"{b}: {n['written']} cell(s) written, {n['kept']} already there "
+                          f"(kept) -> {results}", highlight=False)
+
+
 def main() -> None:  # pragma: no cover
     app()
 

@@ -15,6 +15,7 @@ that never change a number (``RUNTIME_KEYS``).
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -167,3 +168,41 @@ def with_reference(df: pd.DataFrame, sources: list[Path], runs: Path | None,
         have |= set(rows["model"].astype(str))
         frames.append(rows)
     return normalise(pd.concat(frames, ignore_index=True))
+
+
+# -- resuming a study from its committed bundles -----------------------------------------
+#: a cell's file name inside a bundle: one plain name, never a path
+_CELL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+-]{0,200}\.parquet")
+
+
+def extract(bundle: Path, results: Path) -> dict[str, int]:
+    """The verified result and probe cells of ``bundle`` written into the results folder
+    ``results`` (probe cells under its ``probe/``), so that ``mmbench run`` of the suite
+    that made them finds them done and trains none of the runs they came from
+    (``runner.settled``): a study resumes from what was committed. A cell already there is
+    kept (identical or not: a local cell may be newer); a member name that is not one
+    plain ``*.parquet`` name is refused before anything is written."""
+    from mmbench.bundle import verified_members
+    from mmbench.io import atomic_write
+    from mmbench.probe import probe_folder
+    files = verified_members(Path(bundle))
+    where = {"results/": Path(results), "probe/": probe_folder(Path(results))}
+    todo = []
+    for name, data in sorted(files.items()):
+        prefix = next((p for p in where if name.startswith(p)), None)
+        if prefix is None:
+            continue  # configs, films and the manifest stay in the bundle
+        base = name[len(prefix):]
+        if not _CELL_NAME.fullmatch(base):
+            raise ValueError(f"bundle '{bundle}': member '{name}' is not a plain cell name; "
+                             "nothing extracted")
+        todo.append((where[prefix] / base, data))
+    counts = {"written": 0, "kept": 0}
+    for path, data in todo:
+        if path.exists():
+            counts["kept"] += 1
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda p, data=data: p.write_bytes(data))
+        counts["written"] += 1
+    return counts

@@ -178,3 +178,41 @@ def test_the_tiny_reference_fixture_is_the_tiny_suite_s():
     assert len(shipped) == len(suite.runs) == 4
     want = {compared(cfg.raw) == compared(next(iter(shipped.values()))) for cfg in suite.runs}
     assert want == {True}
+
+
+# -- a study resumed from its committed bundles ---------------------------------------------
+def test_a_suite_whose_cells_come_from_a_bundle_trains_nothing(tmp_path, monkeypatch):
+    """``mmbench unbundle`` puts the tiny reference's verified cells into the suite's
+    results folder; ``mmbench run`` then trains none of their runs (no run folder is made)
+    and reports them; a second unbundle keeps what is there."""
+    from typer.testing import CliRunner
+
+    from mmbench.cli import app
+    from mmbench.suite import run_suite
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["unbundle", str(FIXTURE / "reference-tiny.tar.gz"),
+                                   "--results", "results/reference-tiny"])
+    assert res.exit_code == 0, res.output
+    assert "4 cell(s) written, 0 already there" in res.stdout  # a cell per run
+    report = run_suite(FIXTURE / "reference-tiny.toml")
+    assert not (tmp_path / "runs" / "reference-tiny").exists() or not [
+        p for p in (tmp_path / "runs" / "reference-tiny").iterdir()
+        if not p.name.startswith(".")]
+    text = report.read_text()
+    assert "MetricMM" in text and "ConCat" in text
+    res = CliRunner().invoke(app, ["unbundle", str(FIXTURE / "reference-tiny.tar.gz"),
+                                   "--results", "results/reference-tiny"])
+    assert "0 cell(s) written, 4 already there (kept)" in res.stdout
+
+
+def test_unbundle_refuses_a_member_that_is_not_a_plain_cell_name(tmp_path, monkeypatch):
+    import mmbench.bundle as B
+    from mmbench.reference import extract
+    real = B.verified_members(FIXTURE / "reference-tiny.tar.gz")
+    name = next(n for n in real if n.startswith("results/"))
+    for bad in ("results/sub/x.parquet", "results/.hidden.parquet", "probe/../x.parquet"):
+        files = {**real, bad: real[name]}
+        monkeypatch.setattr(B, "verified_members", lambda path, files=files: files)
+        with pytest.raises(ValueError, match="not a plain cell name"):
+            extract(FIXTURE / "reference-tiny.tar.gz", tmp_path / "r")
+        assert not (tmp_path / "r").exists()  # nothing written

@@ -177,6 +177,20 @@ def status_data(path: Path) -> dict[str, Any]:
     return out
 
 
+def settled(plan: Plan) -> set[Path]:
+    """The run folders that need no training although they are not trained here: every
+    evaluation and probe cell of theirs is done (cells extracted from a committed bundle,
+    ``mmbench unbundle``), so a study resumes from what was committed."""
+    out = set()
+    for u in plan.train:
+        if u.state() != "new":
+            continue  # trained or being trained here: the usual path
+        mine = [c for c in (*plan.cells, *plan.probes) if c.run.run_dir == u.run_dir]
+        if mine and all(c.done() for c in mine):
+            out.add(u.run_dir)
+    return out
+
+
 def _seed_counts(runs: list) -> str:
     """The seeds per model: ``10`` when every model has as many, else ``5-10``."""
     counts = {len({r.seed for r in runs if r.model.name == m})
@@ -362,9 +376,14 @@ def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = 
     done = sum(u.done() for u in plan.train)
     console.print(f"suite [bold]{suite.name}[/]: {len(plan.train)} runs ({done} already "
                   f"trained), {len(plan.cells)} cells; {be.describe()}", highlight=False)
-    runs = group_seeds(plan.train) if suite.stack_seeds else plan.train
+    done_elsewhere = settled(plan)
+    if done_elsewhere:
+        console.print(f"{len(done_elsewhere)} run(s) need no training: every cell of theirs "
+                      "is done (extracted from a bundle)")
+    train = [u for u in plan.train if u.run_dir not in done_elsewhere]
+    runs = group_seeds(train) if suite.stack_seeds else train
     failures = _stage(runs, be, "train", console)
-    ready = {u.run_dir for u in plan.train if u.done()}
+    ready = {u.run_dir for u in plan.train if u.done()} | done_elsewhere
     cells = [c for c in plan.cells if c.run.run_dir in ready]
     console.print(f"evaluating {sum(not c.done() for c in cells)} cell(s)"
                   + (f" ({len(plan.cells) - len(cells)} wait for failed runs)"

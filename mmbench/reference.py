@@ -8,8 +8,8 @@ run together. That holds only where everything but the model was the same. So be
 row is combined, every run of the new results is compared with the reference's run of the
 same task and variant, key by key over the resolved config: a difference in any task,
 training, SAC, model-independent or corruption setting is one line naming the keys, never a
-silent pairing. What may differ: the model's own section, the seed, and the run-time keys
-that never change a number (``RUNTIME_KEYS``).
+silent pairing. What may differ: the model's own section, the seed, the device, and the
+run-time keys that the config hash ignores too.
 """
 
 from __future__ import annotations
@@ -21,30 +21,21 @@ from typing import Any
 
 import pandas as pd
 
-#: config keys a comparison ignores: the model under test, the seed, the variant's name
-#: (its settings are compared), and run-time settings that change speed, never results
-RUNTIME_KEYS = ("train.device", "train.threads")
+from mmbench.config import _dotted, _hashed_view
+
+#: config keys a comparison ignores beyond those the config hash ignores (``train.threads``
+#: and the like: ``config.HASH_RULES``): the model under test, the seed, the variant's name
+#: (its settings are compared) and the device (it changes float rounding, not a setting)
 IGNORED_SECTIONS = ("model",)
-IGNORED_KEYS = ("seed", "variant", *RUNTIME_KEYS)
+IGNORED_KEYS = ("seed", "variant", "train.device")
 #: how many differing keys the refusal names
 SHOWN = 6
 
 
-def flatten(cfg: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """``{"train": {"steps": 8000}}`` as ``{"train.steps": 8000}``."""
-    out: dict[str, Any] = {}
-    for k, v in cfg.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def compared(cfg: dict[str, Any]) -> dict[str, Any]:
-    """The settings of a run that must equal the reference's for its rows to pair."""
-    flat = flatten(cfg)
+    """The settings of a run that must equal the reference's for its rows to pair: what
+    its config hash covers (``config._hashed_view``), less ``IGNORED_*``."""
+    flat = _dotted(_hashed_view(cfg))
     return {k: v for k, v in flat.items()
             if k not in IGNORED_KEYS and k.split(".", 1)[0] not in IGNORED_SECTIONS}
 

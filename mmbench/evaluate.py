@@ -29,7 +29,7 @@ from mmbench.corruptions.registry import ANY, target_candidates
 from mmbench.io import atomic_write_text, check_torch_file, load_json, load_torch
 from mmbench.plugins import provenance
 from mmbench.protocol import CHECKPOINTS, PAPER_LEVELS, checkpoint_file
-from mmbench.record import PANEL, Recorder
+from mmbench.record import PANEL, Recorder, film_title
 from mmbench.store import FILMS_SUFFIX, cell_name
 from mmbench.tasks import make_env, task_suite
 from mmbench.wrappers import CorruptionWrapper
@@ -400,7 +400,12 @@ class Evaluator:
         n = min(self.record_first, cell.episodes)
         outs = {i: self.results / f"{stem}__l{level:g}__ep{i}.mp4" for i in range(n)}
         self.results.mkdir(parents=True, exist_ok=True)
-        return Recorder(env, outs)
+        return Recorder(env, outs, title=self.film_title(cell, level))
+
+    def film_title(self, cell: Cell, level: float) -> tuple[str, ...]:
+        """A film's title: this run, its model and seed, the cell's family at ``level``."""
+        return film_title(self.meta["run_id"], self.cfg.model.name, self.cfg.seed,
+                          cell.corruption, level, cell.mods)
 
     def write_films(self, cell: Cell, rolled: list[tuple[float, dict]]) -> Path | None:
         """The index of the cell's films: what each shows, for the report to find them."""
@@ -438,7 +443,8 @@ class Evaluator:
         rec: Recorder | None = None
         try:
             agent = self.load_agent(envs[0])
-            rec = Recorder(envs[0], {episode: Path(out)}, panel)
+            rec = Recorder(envs[0], {episode: Path(out)}, panel,
+                           title=self.film_title(cell, float(cell.levels[0])))
             start = episode // len(envs) * len(envs)  # the batch rollout plays it in
             res = run_episodes(agent, envs, min(len(envs), cell.episodes - start),
                                self.eval_seed, first_episode=start, on_step=rec.on_step)

@@ -38,6 +38,9 @@ HEADER = 28  # two text lines: the step, then reward and return
 HEAD = 12  # the column titles
 LABEL = 12  # above each modality's panels: its name and kind (never over the picture)
 LANE = 5  # one timeline lane per modality
+TITLE = 12  # a line of the film's title: what the film shows (``film_title``)
+LANE_LABELLED = 11  # a titled film's lanes: tall enough for the modality's name beside it
+LANE_KEY = 40  # pixels left of a labelled lane, for the modality's name
 BLOCK = 16  # frame sides are multiples of this: H.264's macroblocks (and no resampling)
 BG = (255, 255, 255)
 INK = (20, 20, 20)
@@ -190,26 +193,50 @@ class Layout:
     mods: list[Modality]
     panel: int = PANEL
     horizon: int = 1000  # the steps the timeline spans (grown if an episode is longer)
+    #: lines above everything saying what the film shows (run, model, seed, family,
+    #: level); a titled film labels its timeline's lanes with their modalities too
+    title: tuple[str, ...] = ()
 
     @property
     def width(self) -> int:
         return _ceil(2 * self.panel + 3)
 
     @property
+    def top(self) -> int:
+        return TITLE * len(self.title)
+
+    @property
+    def lane(self) -> int:
+        return LANE_LABELLED if self.title else LANE
+
+    @property
+    def lane_x(self) -> int:
+        """The first pixel column of the timeline's lanes (after the names' column)."""
+        return 1 + (LANE_KEY if self.title else 0)
+
+    @property
     def height(self) -> int:
         return _ceil(self.panel_top(len(self.mods)) - LABEL + 4
-                     + len(self.mods) * (LANE + 1) + 2)
+                     + len(self.mods) * (self.lane + 1) + 2)
 
     def panel_top(self, i: int) -> int:
         """The first pixel row of modality ``i``'s panels."""
-        return HEADER + HEAD + i * (LABEL + self.panel + 1) + LABEL
+        return self.top + HEADER + HEAD + i * (LABEL + self.panel + 1) + LABEL
 
     @classmethod
-    def of(cls, env: Any, panel: int = PANEL) -> Layout:
+    def of(cls, env: Any, panel: int = PANEL, title: tuple[str, ...] = ()) -> Layout:
         inner = env.unwrapped
         steps = getattr(inner, "task_params", {}).get("max_steps") or getattr(
             getattr(env, "spec", None), "max_episode_steps", None) or 1000
-        return cls(modalities_of(env), int(panel), int(steps))
+        return cls(modalities_of(env), int(panel), int(steps), tuple(title))
+
+
+def film_title(run_id: str, model: str, seed: int, family: str, level: float,
+               mods: int = 1) -> tuple[str, ...]:
+    """A film's title lines: which run, which model and seed, which family at which level
+    (short lines: a frame is two panels wide)."""
+    return (str(run_id), f"model {model}, seed {seed}",
+            f"{family} at level {level:g}" + (f", mods {mods}" if mods != 1 else ""))
 
 
 @dataclass
@@ -251,14 +278,15 @@ class Film:
     def _timeline(self, img: np.ndarray, t: int, y0: int) -> None:
         lay = self.layout
         lay.horizon = max(lay.horizon, t)
-        span = 2 * lay.panel + 1
+        x0, h = lay.lane_x, lay.lane
+        span = 2 * lay.panel + 2 - x0
         for i, m in enumerate(lay.mods):
-            y = y0 + i * (LANE + 1)
-            img[y:y + LANE, 1:1 + span] = LANE_BG
+            y = y0 + i * (h + 1)
+            img[y:y + h, x0:x0 + span] = LANE_BG
             steps = np.asarray(self.marked.get(m.key, []), np.int64)
             if steps.size:
-                img[y:y + LANE, 1 + steps * (span - 1) // lay.horizon] = MARK
-            img[y:y + LANE, 1 + t * (span - 1) // lay.horizon] = INK  # now
+                img[y:y + h, x0 + steps * (span - 1) // lay.horizon] = MARK
+            img[y:y + h, x0 + t * (span - 1) // lay.horizon] = INK  # now
 
     def _text(self, img: np.ndarray, t: int, hit: list[str], reward: float,
               ret: float) -> np.ndarray:
@@ -266,13 +294,22 @@ class Film:
         im = Image.fromarray(img)
         d = ImageDraw.Draw(im)
         f = _font()
-        d.text((3, 1), f"episode {self.episode}  step {t}/{lay.horizon}", fill=INK, font=f)
-        d.text((3, 14), f"reward {reward:.2f}  return {ret:.1f}", fill=INK, font=f)
-        d.text((3, HEADER), "clean", fill=INK, font=f)
-        d.text((lay.panel + 4, HEADER), "received", fill=MARK if hit else INK, font=f)
+        for j, line in enumerate(lay.title):  # what the film shows
+            d.text((3, 1 + j * TITLE), line, fill=INK, font=f)
+        top = lay.top
+        d.text((3, top + 1), f"episode {self.episode}  step {t}/{lay.horizon}", fill=INK,
+               font=f)
+        d.text((3, top + 14), f"reward {reward:.2f}  return {ret:.1f}", fill=INK, font=f)
+        d.text((3, top + HEADER), "clean", fill=INK, font=f)
+        d.text((lay.panel + 4, top + HEADER), "received", fill=MARK if hit else INK, font=f)
         for i, m in enumerate(lay.mods):  # a corrupted modality's name in red
             d.text((3, lay.panel_top(i) - LABEL), f"{m.key} ({m.kind})",
                    fill=MARK if m.key in hit else INK, font=f)
+        if lay.title:  # each timeline lane named by its modality
+            y0 = lay.panel_top(len(lay.mods)) - LABEL + 4
+            for i, m in enumerate(lay.mods):
+                d.text((2, y0 + i * (lay.lane + 1) - 1), m.key[:6],
+                       fill=MARK if m.key in self.marked else INK, font=f)
         return np.asarray(im)
 
 
@@ -371,8 +408,9 @@ class Recorder:
     (index -> path written) and keeps, in ``marked``, each film's corrupted steps per
     modality; ``abort`` removes what an interrupted rollout left."""
 
-    def __init__(self, env: Any, outs: dict[int, Path], panel: int = PANEL):
-        self.layout = Layout.of(env, panel)
+    def __init__(self, env: Any, outs: dict[int, Path], panel: int = PANEL,
+                 title: tuple[str, ...] = ()):
+        self.layout = Layout.of(env, panel, title)
         self.fps = fps_of(env)
         self.outs = {int(i): Path(p) for i, p in outs.items()}
         self.films: dict[int, Film] = {}
@@ -384,7 +422,8 @@ class Recorder:
         if out is None:
             return
         if t == 0:
-            lay = Layout(self.layout.mods, self.layout.panel, self.layout.horizon)
+            lay = Layout(self.layout.mods, self.layout.panel, self.layout.horizon,
+                         self.layout.title)
             writer = open_writer(out, (lay.width, lay.height), self.fps)
             self.films[episode] = Film(lay, episode, writer)
         self.films[episode].add(t, obs, info, reward, ret)
@@ -404,4 +443,5 @@ class Recorder:
 
 
 __all__ = ["FORMATS", "PANEL", "Film", "GifWriter", "Layout", "Modality", "Mp4Writer",
-           "Recorder", "check_out", "ffmpeg_available", "modalities_of", "open_writer"]
+           "Recorder", "check_out", "ffmpeg_available", "film_title", "modalities_of",
+           "open_writer"]

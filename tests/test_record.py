@@ -26,6 +26,8 @@ from tests.helpers import shared_tiny_run
 runner = CliRunner()
 CELL = ["--corruption", "patches", "--modality", "image"]
 PANEL = 48
+#: a film's title lines (``record.film_title``: run, model and seed, family and level)
+TITLED = ("run", "model", "family")
 
 
 @pytest.fixture(scope="module")
@@ -51,14 +53,14 @@ def decode(path: Path) -> np.ndarray:
 def panels(frame: np.ndarray, row: int, panel: int = PANEL) -> tuple[np.ndarray, np.ndarray]:
     """The inside of the clean and the received panel of modality ``row`` (the red frame
     and the border left out)."""
-    y = R.Layout([None, None], panel).panel_top(row)
+    y = R.Layout([None, None], panel, title=TITLED).panel_top(row)
     inner = slice(y + 3, y + panel - 3)
     return (frame[inner, 4:panel - 3].astype(int),
             frame[inner, panel + 5:2 * panel - 2].astype(int))
 
 
 def check_film(frames: np.ndarray, length: int, marked: list[int], exact: bool) -> None:
-    lay = R.Layout([None, None], PANEL)  # two modalities: the image, the sound
+    lay = R.Layout([None, None], PANEL, title=TITLED)  # two modalities: image, sound
     assert frames.shape == (length + 1, lay.height, lay.width, 3)  # the reset, then each step
     hit = set(marked)
     assert 0 < len(hit) < length

@@ -176,3 +176,32 @@ def test_report_runs_follows_symlinked_run_folders_without_looping(lab, tmp_path
     found = find_runs(root)
     assert [r.run_id for r in found] == [run.name]
     assert found[0].path == root / "linked" / run.name
+
+
+# -- a film says what it shows -------------------------------------------------------------
+
+def test_a_film_frame_names_its_run_model_seed_family_and_level_and_labels_its_lanes(
+        lab, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from mmbench import record as R
+    from mmbench.evaluate import Cell, Evaluator
+    run, _ = lab
+    ev = Evaluator(run)
+    cell = Cell("failure", 1, (0.5,), 2)
+    title = ev.film_title(cell, 0.5)
+    assert title == (run.name, "model concat, seed 0", "failure at level 0.5")
+    out = ev.record(cell, 0, tmp_path / "f.gif", 96)["path"]
+    frame = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    lay = R.Layout([None, None], 96, title=title)
+    assert frame.shape[:2] == (lay.height, lay.width)
+
+    def inked(rows: slice, cols: slice) -> int:  # dark text pixels on the white page
+        return int((frame[rows, cols].sum(axis=2) < 200).sum())
+
+    assert inked(slice(0, lay.top), slice(0, lay.width)) > 100  # three lines of title
+    y0 = lay.panel_top(2) - R.LABEL + 4
+    for i in range(2):  # each lane's name in the column left of it
+        y = y0 + i * (lay.lane + 1)
+        assert inked(slice(y, y + lay.lane), slice(0, R.LANE_KEY)) > 5, i

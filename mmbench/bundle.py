@@ -17,6 +17,7 @@ import io
 import json
 import platform
 import tarfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -185,21 +186,66 @@ def write_bundle(source: Path, out: Path, runs: Path | None = None) -> dict[str,
     return json.loads(files[MANIFEST])
 
 
-def _read_members(path: Path) -> dict[str, bytes]:
-    """Every regular file of the archive by name; anything else in it is a refusal."""
+#: the most a bundle may unpack to, all members together (a results bundle of the paper's
+#: whole grid is a few MB): a bomb's declared size is refused at its header, before reading
+MAX_BYTES = 1 << 30
+#: the most result rows a bundle may hold (read from each Parquet footer before its rows)
+MAX_ROWS = 2_000_000
+_CHUNK = 1 << 20
+
+
+def _read_members(path: Path, max_bytes: int | None = None) -> dict[str, bytes]:
+    """Every regular file of the archive by name, streamed: each member's size (its header)
+    is checked against ``MAX_BYTES`` for all members together before any of its bytes is
+    read, and no more than that size is read; anything but a regular file is a refusal."""
+    cap = MAX_BYTES if max_bytes is None else max_bytes
     files: dict[str, bytes] = {}
+    total = 0
     try:
         with tarfile.open(path, "r:gz") as tar:
-            for m in tar.getmembers():
+            for m in tar:  # lazily: a header is checked before the next one is sought
                 if not m.isfile() or m.name in files:
                     raise ValueError(f"bundle '{path}': unexpected entry '{m.name}' (refused)")
+                total += m.size
+                if total > cap:
+                    raise ValueError(f"bundle '{path}': '{m.name}' would unpack past "
+                                     f"{cap >> 20} MiB ({m.size} bytes declared; refused: "
+                                     "not a results bundle)")
                 fh = tar.extractfile(m)
-                files[m.name] = fh.read() if fh is not None else b""
-    except (tarfile.TarError, OSError, EOFError) as e:
+                buf = bytearray()
+                while fh is not None and (block := fh.read(min(_CHUNK, m.size - len(buf)))):
+                    buf += block
+                files[m.name] = bytes(buf)
+    except (tarfile.TarError, OSError, EOFError, zlib.error) as e:
         if isinstance(e, FileNotFoundError):
             raise FileNotFoundError(f"bundle '{path}' not found") from None
         raise ValueError(f"bundle '{path}': not a readable .tar.gz ({e}) (refused)") from None
     return files
+
+
+def _frames(path: Path, files: dict[str, bytes]) -> list[pd.DataFrame]:
+    """The ``results/*.parquet`` members as frames, their row counts read from each footer
+    and held to ``MAX_ROWS`` before any row is; a damaged member is one line naming it."""
+    import pyarrow.parquet as pq
+    names = [n for n in sorted(files) if n.startswith("results/") and n.endswith(".parquet")]
+    rows = 0
+    for name in names:
+        try:
+            rows += pq.ParquetFile(io.BytesIO(files[name])).metadata.num_rows
+        except Exception as e:  # pyarrow raises several types for a damaged file
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ValueError(f"bundle '{path}': corrupt results file '{name}': {first}") from None
+        if rows > MAX_ROWS:
+            raise ValueError(f"bundle '{path}': '{name}' brings the result rows past {MAX_ROWS:,} "
+                             f"({rows:,} so far; refused: not a results bundle)")
+    frames = []
+    for name in names:
+        try:
+            frames.append(pd.read_parquet(io.BytesIO(files[name])))
+        except Exception as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ValueError(f"bundle '{path}': corrupt results file '{name}': {first}") from None
+    return frames
 
 
 def verify(path: Path, files: dict[str, bytes]) -> dict[str, Any]:
@@ -231,8 +277,7 @@ def read_bundle(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     after ``verify``."""
     files = _read_members(Path(path))
     manifest = verify(path, files)
-    frames = [pd.read_parquet(io.BytesIO(data)) for name, data in sorted(files.items())
-              if name.startswith("results/") and name.endswith(".parquet")]
+    frames = _frames(path, files)
     if not frames:
         raise ValueError(f"bundle '{path}' holds no results")
     df = pd.concat([schema.with_legacy(f) for f in frames], ignore_index=True)

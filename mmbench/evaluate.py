@@ -50,7 +50,27 @@ def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
     path = Path(run_dir) / checkpoint_file(checkpoint)
     if not path.exists():
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
-    return check_torch_file(path)
+    return check_torch_file(verify_checkpoint(path))
+
+
+def verify_checkpoint(path: Path) -> Path:
+    """Refuse a checkpoint that is not the one its run finished with: its size and sha256
+    against those ``config.json`` recorded (``train.write_checksums``), as ``train``
+    checks a finished run, before ``evaluate``, ``probe`` or ``record`` reads it. A run
+    finished before checksums were recorded is read as it is (``load_torch`` still never
+    executes it). Catches corruption and careless edits; a forger rewrites both."""
+    from mmbench.io import file_digest
+    path = Path(path)
+    try:
+        rec = load_json(path.parent / "config.json").get("checksums", {}).get(path.name)
+    except (OSError, AttributeError):
+        rec = None
+    if not isinstance(rec, dict):
+        return path
+    if path.stat().st_size != rec.get("size") or file_digest(path) != rec.get("sha256"):
+        raise ValueError(f"{path}: differs from the sha256 {path.parent / 'config.json'} "
+                         "recorded when the run finished (refused: damaged or replaced)")
+    return path
 
 
 def check_request(meta: dict[str, Any], corruption: str, mods: int, levels: list[float],
@@ -230,6 +250,7 @@ class Evaluator:
         self.device = pick_device(device or self.cfg.train.device)
         self._state: dict[str, Any] | None = None
         self._agent: Any = None
+        self._verified: Path | None = None
 
     def evaluate(self, cell: Cell) -> pd.DataFrame:
         """Evaluate one cell, write it to the results store and return its rows."""
@@ -256,7 +277,7 @@ class Evaluator:
         elif cell.budget is not None:
             raise ValueError(f"budget {cell.budget} without an adversary; valid adversaries: "
                              f"{', '.join(ADVERSARIES.names())}")
-        checkpoint_path(self.run_dir, self.checkpoint)
+        self.verified_checkpoint()
 
     def schedule(self, cell: Cell) -> tuple[dict[str, Any], Any]:
         """The cell's corruption parameters (the suite's table under the cell's overrides,
@@ -306,18 +327,41 @@ class Evaluator:
         """The run's agent with the checkpoint's weights, shaped by ``env``'s spaces (no
         extra env to build); built at the first cell and kept for the others (a tenth of
         a small MuJoCo cell): a run's cells share its spaces, and nothing in an
-        evaluation writes the weights."""
+        evaluation writes the weights. Weights of another model or shape (a checkpoint
+        copied from another run) are one line naming the file."""
         if self._agent is None:
-            self._agent = build_agent(self.cfg, env, self.device, train=False)
-            self._agent.load_state_dict(self.checkpoint_state()["agent"])
+            agent = build_agent(self.cfg, env, self.device, train=False)
+            state = self.checkpoint_state()
+            path = self.verified_checkpoint()
+            try:
+                agent.load_state_dict(state["agent"])
+            except (KeyError, TypeError, RuntimeError, ValueError) as e:
+                lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+                why = (lines[1] if len(lines) > 1 else lines[0] if lines
+                       else type(e).__name__)[:160]  # torch's first line names only the class
+                raise ValueError(f"{path}: not a checkpoint of this run's model "
+                                 f"'{self.cfg.model.name}' ({why})") from None
+            self._agent = agent
         return self._agent
 
     def checkpoint_state(self) -> dict[str, Any]:
-        """The checkpoint, read once for all the cells of this evaluator."""
+        """The checkpoint, read once for all the cells of this evaluator, after its sha256
+        is checked against the run's record (``verify_checkpoint``)."""
         if self._state is None:
-            path = checkpoint_path(self.run_dir, self.checkpoint)
-            self._state = load_torch(path, map_location=self.device)
+            path = self.verified_checkpoint()
+            state = load_torch(path, map_location=self.device)
+            if not isinstance(state, dict) or not isinstance(state.get("agent"), dict):
+                raise ValueError(f"{path}: not an mmbench checkpoint (no agent weights)")
+            self._state = state
         return self._state
+
+    def verified_checkpoint(self) -> Path:
+        """The checkpoint's path once ``checkpoint_path`` passed: its recorded sha256 and
+        a pickle of weights only (hashed once per evaluator; every cell asks before any
+        work)."""
+        if self._verified is None:
+            self._verified = checkpoint_path(self.run_dir, self.checkpoint)
+        return self._verified
 
     def rollout(self, cell: Cell, envs: list[Any], agent: Any) -> list[tuple[float, dict]]:
         """(level, episode result) of every level: ``levels_together`` levels side by side

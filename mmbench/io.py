@@ -21,6 +21,8 @@ import errno
 import hashlib
 import json
 import os
+import pickle
+import re
 import shutil
 import socket
 import tempfile
@@ -145,6 +147,34 @@ def read_text(path: Path) -> str:
 
 #: the longest file name of most file systems (ext4, xfs, tmpfs, btrfs)
 NAME_MAX = 255
+#: the characters a file name made from data keeps; any run of others becomes one "_"
+_UNSAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
+#: the longest slug, leaving room for a suffix, an extension and a temporary name's tail
+SLUG_MAX = 120
+
+
+def safe_slug(name: object, max_len: int = SLUG_MAX) -> str:
+    """A file name made from data (a task, variant, model or table label of a results
+    bundle another lab made): no separator, no leading dot, only ``[A-Za-z0-9._=+-]``, at
+    most ``max_len`` characters. A name changed on the way keeps 8 hex digits of its
+    sha256, so two different names never share a slug; a clean name stays as it is."""
+    text = str(name)
+    slug = _UNSAFE.sub("_", text).strip("._-") or "unnamed"
+    if slug == text and len(slug) <= max_len:
+        return slug
+    tag = hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    return f"{slug[:max_len - 9].rstrip('._-')}-{tag}"
+
+
+def inside(folder: Path, name: str) -> Path:
+    """``folder / name``, refused unless it lands directly in ``folder`` (after resolving
+    links): the last check before a file named from data is written."""
+    folder = Path(folder)
+    path = folder / name
+    if path.resolve().parent != folder.resolve():
+        raise ValueError(f"'{name}': a file name from the results would be written outside "
+                         f"{folder} (refused)")
+    return path
 
 
 def check_output(path: Path, what: str, kind: str = "folder") -> Path:
@@ -201,28 +231,67 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def _numpy_globals() -> list[Any]:
+    """The numpy types a snapshot's arrays (the replay, the RNG states) pickle through: the
+    whole allow-list ``load_torch`` adds to torch's tensors and containers. None of them
+    calls anything but numpy's own array constructor."""
+    import numpy as np
+    try:
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
+    dtypes = [getattr(np.dtypes, n) for n in dir(np.dtypes) if n.endswith("DType")]
+    return [np.ndarray, np.dtype, _reconstruct, *dtypes]
+
+
 def load_torch(path: Path, map_location: Any = None) -> Any:
-    """``torch.load`` of a file mmbench wrote; a truncated or foreign file is one clear error."""
+    """``torch.load`` of a checkpoint or snapshot, never executing it: ``weights_only``
+    (tensors, containers, numbers, strings and the numpy arrays of ``_numpy_globals``),
+    since run folders are shared between labs and a pickle can carry any code. A file that
+    needs anything else, or a truncated one, is one line naming it."""
     import torch
 
     path = Path(path)
     try:
-        return torch.load(path, map_location=map_location, weights_only=False)
+        with torch.serialization.safe_globals(_numpy_globals()):
+            return torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise
+    except pickle.UnpicklingError as e:  # weights_only refused a global: code, not weights
+        what = re.search(r"GLOBAL ([\w.]+)", str(e))
+        raise ValueError(f"{path}: holds {what.group(1) if what else 'an object'} besides "
+                         "tensors and arrays, which would run code when loaded (refused)"
+                         ) from None
     except Exception as e:  # zip/pickle errors of a truncated file come in many types
         raise ValueError(f"{path}: truncated or corrupt file ({type(e).__name__}); "
                          "delete it to redo that part") from None
 
 
+def _allowed_names() -> set[str]:
+    return {f"{g.__module__}.{g.__qualname__}" for g in _numpy_globals()}
+
+
 def check_torch_file(path: Path) -> Path:
     """Refuse a truncated ``torch.save`` file before any work starts (its zip directory,
-    written last, is missing), without loading it."""
+    written last, is missing), or one whose pickle names anything ``load_torch`` would
+    refuse (code, not weights), without loading it: only the pickle's opcodes are read,
+    none of its tensors."""
     import zipfile
+
+    import torch
 
     if not zipfile.is_zipfile(path):
         raise ValueError(f"{path}: truncated or corrupt file (not a complete torch archive); "
                          "delete it to redo that part")
+    try:
+        unsafe = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception as e:  # a damaged pickle inside a whole zip
+        raise ValueError(f"{path}: truncated or corrupt file ({type(e).__name__}); "
+                         "delete it to redo that part") from None
+    unsafe -= _allowed_names()
+    if unsafe:
+        raise ValueError(f"{path}: holds {sorted(unsafe)[0]} besides tensors and arrays, "
+                         "which would run code when loaded (refused)")
     return Path(path)
 
 

@@ -267,12 +267,14 @@ class Trainer:
         return self.run_dir
 
     def start(self) -> None:
-        """Write the config, continue from the snapshot if there is one, open the log and
-        begin the first episodes."""
-        self.write_config()
+        """Continue from the snapshot if there is one, write the config, open the log and
+        begin the first episodes. The snapshot is read first: one refused (corrupt, foreign,
+        carrying code) leaves ``config.json`` and its cost and checksum records as they
+        were."""
         if self.resume_path.exists():
             # onto this run's device: a snapshot written on a GPU continues on a CPU node
             self.restore(load_torch(self.resume_path, map_location=self.device))
+        self.write_config()
         self._clock = (time.perf_counter(), self.step)  # what ``write_cost`` measures from
         from torch.utils.tensorboard import SummaryWriter
         # TensorBoard drops what an interrupted attempt logged after the point this run

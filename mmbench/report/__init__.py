@@ -39,6 +39,7 @@ from mmbench.report.tables import (
     ModelStats,
     Table,
     build_tables,
+    md,
     stats_latex,
     stats_markdown,
     table_stats,
@@ -92,7 +93,7 @@ def _header_lines(h: dict[str, str]) -> list[str]:
 
 
 def _markdown(r: Report, h: dict[str, str], cost: pd.DataFrame) -> str:
-    parts = ["# mmbench report\n\n" + "\n".join(f"- **{k}**: {v}" for k, v in h.items())
+    parts = ["# mmbench report\n\n" + "\n".join(f"- **{k}**: {md(v)}" for k, v in h.items())
              + "\n", STATS_NOTE + "\n"]
     for t in r.tables:
         parts.append(to_markdown(t))

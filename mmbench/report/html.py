@@ -9,10 +9,13 @@ from __future__ import annotations
 import base64
 import html
 import json
+import os
+import stat
 from pathlib import Path
 
 import pandas as pd
 
+from mmbench.io import safe_slug
 from mmbench.report.claims import METHOD, Claim
 from mmbench.report.names import OURS_ORDER, display
 from mmbench.report.published import HEAD, _rows, note, per_table, summary_line
@@ -132,7 +135,7 @@ def _figures(paths: list[Path], tables: list[Table]) -> str:
         return ('<h2 id="figures">Figures</h2><p>No figure: the results hold no severity '
                 "curve (fewer than two levels) and no run folder was given.</p>")
     out = ['<h2 id="figures">Figures</h2>']
-    band = {t.label: f" — {t.band_text}." for t in tables if t.kind == "severity"}
+    band = {safe_slug(t.label): f" — {t.band_text}." for t in tables if t.kind == "severity"}
     for p in pngs:
         data = base64.b64encode(p.read_bytes()).decode("ascii")
         wide = p.stem == "mujoco_grid" or p.stem.startswith(("persistence_",
@@ -147,10 +150,32 @@ def _figures(paths: list[Path], tables: list[Table]) -> str:
 FILM_MAX_BYTES = 8 << 20
 
 
+def _regular_inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is a regular file (not a link, device or FIFO) directly in
+    ``folder``: a results folder from elsewhere may hold ``secret.gif -> /etc/shadow``."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISREG(st.st_mode) and path.resolve().parent == folder.resolve()
+
+
+def _read_regular(path: Path) -> bytes:
+    """A film's bytes, refusing a link swapped in since ``_regular_inside`` (O_NOFOLLOW)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+            raise OSError(f"{path}: not a regular file")
+        return fh.read()
+
+
 def _film_choices(folder: Path) -> list[tuple[dict, dict, Path]]:
-    """(cell index, film, file) of every film whose file exists beside the results."""
+    """(cell index, film, file) of every film whose file is a regular file beside the
+    results (the index too): no link is followed out of the results folder."""
     out = []
     for idx in sorted(folder.glob(f"*{FILMS_SUFFIX}")):
+        if not _regular_inside(idx, folder):
+            continue
         try:
             meta = json.loads(idx.read_text(encoding="utf-8"))
             films = list(meta["films"])
@@ -158,7 +183,7 @@ def _film_choices(folder: Path) -> list[tuple[dict, dict, Path]]:
             continue  # not an index of ours: no film rather than no report
         for f in films:
             path = folder / Path(str(f.get("file", ""))).name if isinstance(f, dict) else folder
-            if path.suffix in (".gif", ".mp4") and path.is_file():
+            if path.suffix in (".gif", ".mp4") and _regular_inside(path, folder):
                 out.append((meta, f, path))
     return out
 
@@ -199,7 +224,10 @@ def _films(found: list[tuple[dict, dict, Path]]) -> str:
         if size > FILM_MAX_BYTES:
             out.append(f"<p>{_e(what)}: {_e(path.name)} ({size >> 20} MB, not embedded)</p>")
             continue
-        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        try:
+            data = base64.b64encode(_read_regular(path)).decode("ascii")
+        except OSError:
+            continue  # replaced by a link or removed since it was found: not embedded
         media = (f'<img alt="{_e(path.stem)}" src="data:image/gif;base64,{data}">'
                  if path.suffix == ".gif" else
                  f'<video controls loop muted playsinline title="{_e(path.stem)}" '

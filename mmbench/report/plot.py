@@ -31,10 +31,13 @@ def pyplot():
 
 def save(fig, out: Path, name: str, pdf: bool, rect: tuple | None = None, dpi: int = 130
           ) -> list[Path]:
-    """PNG, and PDF unless ``pdf`` is off (the HTML page embeds only the PNGs)."""
+    """PNG, and PDF unless ``pdf`` is off (the HTML page embeds only the PNGs). ``name``
+    comes from the results (task, variant, model, table label), so it is reduced to a
+    ``safe_slug`` and each file checked to land in ``out``: a bundle never names a path."""
+    from mmbench.io import atomic_write, inside, safe_slug  # atomic: never half a figure
     fig.tight_layout(rect=rect) if rect else fig.tight_layout()
-    paths = [out / f"{name}.png"] + ([out / f"{name}.pdf"] if pdf else [])
-    from mmbench.io import atomic_write  # a temporary name, renamed: never half a figure
+    stem = safe_slug(name)
+    paths = [inside(out, f"{stem}.png")] + ([inside(out, f"{stem}.pdf")] if pdf else [])
     atomic_write(paths[0], lambda p: fig.savefig(p, dpi=dpi, format="png"))
     if pdf:
         atomic_write(paths[1], lambda p: fig.savefig(p, format="pdf"))

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from mmbench import stats as S
+from mmbench.io import safe_slug
 from mmbench.protocol import PAPER_TABLE_LEVELS
 from mmbench.report.load import normalise
 from mmbench.report.names import (
@@ -318,22 +319,40 @@ def tex(s: str) -> str:
             .replace("…", "\\ldots{}").replace("ρ", "$\\rho$"))
 
 
+#: what ``md`` replaces: HTML's three, a table's pipe, a link's brackets, code's backtick
+_MD = {"&": "&amp;", "<": "&lt;", ">": "&gt;", "|": "\\|", "[": "\\[", "]": "\\]",
+       "`": "\\`", "\r": " ", "\n": " "}
+
+
+def md(s: object) -> str:
+    """Plain text (a label, a model's name, a caption quoting a bundle's variant) for
+    Markdown: no raw HTML, no cell-ending pipe, no link, no line break that starts a
+    heading; a name from another lab's results renders as the text it is."""
+    return "".join(_MD.get(ch, ch) for ch in str(s))
+
+
+def tex_label(t: Table) -> str:
+    """The table's ``\\label`` key: its label as a ``safe_slug`` (a key holding ``}`` or
+    ``\\`` would end the command and run what follows: ``\\input``, ``\\write18``)."""
+    return safe_slug(t.label)
+
+
 def to_markdown(t: Table) -> str:
     best = best_mask(t)
-    head = "| Model | " + " | ".join(t.column_labels) + " |"
+    head = "| Model | " + " | ".join(md(c) for c in t.column_labels) + " |"
     sep = "|---|" + "---|" * len(t.columns)
-    lines = [f"**Table: {t.label}.** {t.caption}", "", head, sep]
+    lines = [f"**Table: {md(t.label)}.** {md(t.caption)}", "", head, sep]
     for m in t.models:
         cells = [_md_cell(t, m, c, bool(best.loc[m, c])) for c in t.columns]
-        lines.append(f"| {display(m)} | " + " | ".join(cells) + " |")
-    lines += ["", t.footer] + (["", t.canary_note] if t.flagged else [])
+        lines.append(f"| {md(display(m))} | " + " | ".join(cells) + " |")
+    lines += ["", md(t.footer)] + (["", md(t.canary_note)] if t.flagged else [])
     return "\n".join(lines) + "\n"
 
 
 def to_latex(t: Table) -> str:
     best = best_mask(t)
     lines = ["\\begin{table}[t]", "\\centering", "\\small",
-             f"\\caption{{{tex(t.caption)}}}", f"\\label{{tab:{t.label}}}",
+             f"\\caption{{{tex(t.caption)}}}", f"\\label{{tab:{tex_label(t)}}}",
              f"\\begin{{tabular}}{{l{'c' * len(t.columns)}}}", "\\toprule",
              "Model & " + " & ".join(tex(c) for c in t.column_labels) + " \\\\", "\\midrule"]
     ours_started = False
@@ -552,9 +571,9 @@ def stats_markdown(t: Table, st: dict[str, ModelStats]) -> str:
     head, rows = stats_rows(t, st)
     if not rows:
         return ""
-    lines = [f"*{stats_title(t, st)}.*", "", "| " + " | ".join(head) + " |",
+    lines = [f"*{md(stats_title(t, st))}.*", "", "| " + " | ".join(head) + " |",
              "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["| " + " | ".join(md(c) for c in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -564,8 +583,8 @@ def stats_latex(t: Table, st: dict[str, ModelStats]) -> str:
         return ""
     lines = ["\\begin{table}[t]", "\\centering", "\\small",
              f"\\caption{{{tex(stats_title(t, st))}: statistics of "
-             f"Table~\\ref{{tab:{t.label}}}.}}",
-             f"\\label{{tab:{t.label}_stats}}",
+             f"Table~\\ref{{tab:{tex_label(t)}}}.}}",
+             f"\\label{{tab:{tex_label(t)}_stats}}",
              f"\\begin{{tabular}}{{l{'c' * (len(head) - 1)}}}", "\\toprule",
              " & ".join(tex(h) for h in head) + " \\\\", "\\midrule"]
     lines += [" & ".join(tex(c) for c in r) + " \\\\" for r in rows]

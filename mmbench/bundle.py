@@ -251,7 +251,7 @@ def _frames(path: Path, files: dict[str, bytes]) -> list[pd.DataFrame]:
 def verify(path: Path, files: dict[str, bytes]) -> dict[str, Any]:
     """The manifest, once every file matches its checksum and nothing is missing or extra."""
     def refuse(why: str) -> ValueError:
-        return ValueError(f"bundle '{path}': {why} (refused: tampered or not a bundle)")
+        return ValueError(f"bundle '{path}': {why} (refused: damaged, edited or not a bundle)")
     if MANIFEST not in files or MANIFEST_SUM not in files:
         raise refuse(f"no {MANIFEST} / {MANIFEST_SUM}")
     if files[MANIFEST_SUM].decode(errors="replace").strip() != _sha(files[MANIFEST]):

@@ -850,6 +850,9 @@ def run(
     models: Annotated[str | None, typer.Option(
         help="comma-separated models in place of the suite's, every other setting the "
              "suite's (a new model run like a shipped reference's baselines)")] = None,
+    seeds: Annotated[str | None, typer.Option(
+        help="comma-separated seeds: only the suite's runs of these (a slice of a long "
+             "study, finished and committed before the next)")] = None,
 ) -> None:
     """Run a whole suite: train, evaluate, report (skipping what is done, resuming what
     was interrupted; two runners of one suite share the work)."""
@@ -862,11 +865,12 @@ def run(
         if jobs is not None:
             check_option("--jobs", jobs)
         names = None if models is None else [m.strip() for m in models.split(",")]
+        picked = None if seeds is None else _seeds(seeds)
         if dry_run:
-            sys.stdout.write(dry_run_text(suite, names))
+            sys.stdout.write(dry_run_text(suite, names, picked))
             return
         try:
-            report_path = run_suite(suite, jobs, console, backend, address, names)
+            report_path = run_suite(suite, jobs, console, backend, address, names, picked)
         except SuiteFailed as e:
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(1) from None

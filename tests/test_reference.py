@@ -216,3 +216,14 @@ def test_unbundle_refuses_a_member_that_is_not_a_plain_cell_name(tmp_path, monke
         with pytest.raises(ValueError, match="not a plain cell name"):
             extract(FIXTURE / "reference-tiny.tar.gz", tmp_path / "r")
         assert not (tmp_path / "r").exists()  # nothing written
+
+
+def test_run_models_and_seeds_pick_a_slice_of_the_study(tmp_path):
+    """``--models`` and ``--seeds`` pick the runs of a slice (each model its own seeds of the
+    suite), the report named after them; a seed the suite lacks is one line."""
+    suite = load_suite(ROOT / "suites" / "reference.toml", ["metricmm", "gmc"], [0, 7])
+    assert sorted((c.model.name, c.seed) for c in suite.runs) == [
+        ("gmc", 0), ("metricmm", 0), ("metricmm", 7)]
+    assert suite.report.name == "reference--metricmm+gmc--s0+7.md"
+    with pytest.raises(SuiteError, match=r"--seeds: \[12\]: no run .* valid choices: 0, 1"):
+        load_suite(ROOT / "suites" / "reference.toml", None, [12])

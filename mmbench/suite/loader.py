@@ -383,11 +383,14 @@ def _resolved(path: Path, key: str, *overrides: dict[str, Any]) -> Config:
         raise SuiteError(path, key, str(e)) from None
 
 
-def load_suite(path: Path | str, models: list[str] | None = None) -> Suite:
+def load_suite(path: Path | str, models: list[str] | None = None,
+               seeds_only: list[int] | None = None) -> Suite:
     """Read, merge and check a suite; nothing is written and no run is started.
     ``models`` (``mmbench run --models``): these registered models in place of the suite's,
     with every other setting the suite's, e.g. a new model trained and evaluated exactly
-    as a shipped reference's baselines were; the report gets their names in its file name."""
+    as a shipped reference's baselines were; ``seeds_only`` (``--seeds``): only the runs of
+    these seeds (a slice of a long study, finished and committed before the next). The
+    report gets them in its file name."""
     path = Path(path)
     spec, files = read_spec(path)
     s = _suite_table(path, spec)
@@ -406,6 +409,15 @@ def load_suite(path: Path | str, models: list[str] | None = None) -> Suite:
         models = _names(path, "--models", models, MODELS)
         report = report.with_name(f"{report.stem}--{'+'.join(models)}{report.suffix}")
     runs = _runs(path, spec, tasks, models, seeds, seeds_by)
+    if seeds_only is not None:
+        _checked(path, check_seeds, "--seeds", seeds_only)
+        have = sorted({r.seed for r in runs})
+        runs = [r for r in runs if r.seed in seeds_only]
+        if not runs:
+            raise SuiteError(path, "--seeds", f"{seeds_only}: no run of the suite has these "
+                             f"seeds; valid choices: {', '.join(map(str, have))}")
+        report = report.with_name(f"{report.stem}--s{'+'.join(map(str, seeds_only))}"
+                                  f"{report.suffix}")
     raw = spec.get("evaluate", {})
     if isinstance(raw, list):
         if not raw:

@@ -198,10 +198,11 @@ def _seed_counts(runs: list) -> str:
     return f"{min(counts)}-{max(counts)}" if len(counts) > 1 else str(min(counts))
 
 
-def dry_run_text(path: Path, models: list[str] | None = None) -> str:
+def dry_run_text(path: Path, models: list[str] | None = None,
+                 seeds: list[int] | None = None) -> str:
     """``mmbench run SUITE --dry-run``: the grid, what is done and left, and its cost."""
     from mmbench.suite.cost import estimate_plan
-    plan = plan_suite(load_suite(path, models))
+    plan = plan_suite(load_suite(path, models, seeds))
     acc = account(plan)
     s = plan.suite
     lines = [f"suite {s.name} ({s.path}): {len(s.runs)} training runs "
@@ -353,14 +354,15 @@ class SuiteFailed(RuntimeError):
 
 
 def run_suite(path: Path, jobs: int | None = None, console=None, backend: str = "local",
-              address: str | None = None, models: list[str] | None = None) -> Path:
+              address: str | None = None, models: list[str] | None = None,
+              seeds: list[int] | None = None) -> Path:
     """Train, evaluate and report everything not done yet; return the report path
     (``models``: these in place of the suite's, ``load_suite``)."""
     from rich.console import Console
 
     from mmbench.suite.backends import make_backend
     console = console or Console()
-    suite = load_suite(path, models)
+    suite = load_suite(path, models, seeds)
     for what, p, kind in (("suite.out", suite.out, "folder"),
                           ("suite.results", suite.results, "folder"),
                           ("suite.report", suite.report, "file")):

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The reference study (suites/reference.toml), slice by slice: each slice (a set of models at
+# one seed) is trained, evaluated and probed to the end, then the cumulative verified bundle
+# results/reference/reference.tar.gz is rewritten and committed with a line in
+# results/reference/SLICES.md (command, date, machine, wall time), so nothing finished is
+# lost when a session stops. It first unpacks the committed bundle into the suite's results
+# folder, so `mmbench run` trains none of the runs already there (a resumed study).
+#   scripts/reference_study.sh            # every slice not yet committed, in order
+#   JOBS=1 scripts/reference_study.sh     # one worker (default 2)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SUITE=suites/reference.toml
+BUNDLE=results/reference/reference.tar.gz
+CELLS=results/reference/cells
+LOG=results/reference/SLICES.md
+CONFIGS=results/reference/configs
+MM=.venv/bin/mmbench
+mkdir -p results/reference
+[ -f "$BUNDLE" ] && $MM unbundle "$BUNDLE" --results "$CELLS"
+[ -f "$LOG" ] || printf '%s\n\n%s\n%s\n' "# Slices of the reference study, as committed" \
+  "| slice | command | finished (UTC) | machine | wall |" "|---|---|---|---|---|" > "$LOG"
+machine=$(.venv/bin/python -c "from mmbench.train import cpu_kind; k = cpu_kind(); print(k['model'], k['isa'])")
+
+commit() {  # only these paths, through a private index (others may be committing too)
+  local msg=$1; shift
+  for try in 1 2 3 4 5; do
+    if GIT_INDEX_FILE=.git/study.index sh -c 'git read-tree HEAD && git add -f "$@" && git commit -q -m "$0"' "$msg" "$@"; then
+      git reset -q HEAD -- "$@" 2>/dev/null || true
+      return 0
+    fi
+    sleep 5
+  done
+  echo "reference_study: could not commit $*" >&2
+}
+
+slices=()
+for s in 0 1 2 3 4 5 6 7 8 9; do slices+=("metricmm,concat:$s"); done
+for s in 0 1 2 3 4; do slices+=("metricmm-noinv,metricmm-nometric,linearcomb,curl,gmc,amdf,coral:$s"); done
+for sl in "${slices[@]}"; do
+  models=${sl%%:*}; seed=${sl##*:}
+  if grep -q "| $models seed $seed |" "$LOG"; then continue; fi
+  cmd="mmbench run $SUITE --models $models --seeds $seed --jobs ${JOBS:-2}"
+  start=$(date +%s)
+  $MM run "$SUITE" --models "$models" --seeds "$seed" --jobs "${JOBS:-2}" > "reports/reference-slice.log" 2>&1 || {
+    echo "reference_study: slice $models seed $seed failed (reports/reference-slice.log)" >&2; exit 1; }
+  # every run's config.json kept beside the bundle (committed), so a later session's bundle
+  # still packs the settings of runs trained in an earlier one (their folders are gone)
+  for cfg in runs/reference/*/config.json; do
+    mkdir -p "$CONFIGS/$(basename "$(dirname "$cfg")")"
+    cp "$cfg" "$CONFIGS/$(basename "$(dirname "$cfg")")/config.json"
+  done
+  $MM bundle "$SUITE" --out "$BUNDLE" --runs "$CONFIGS"
+  wall=$(( $(date +%s) - start ))
+  printf '| %s seed %s | `%s` | %s | %s | %d min |\n' "$models" "$seed" "$cmd" \
+    "$(date -u +%Y-%m-%dT%H:%MZ)" "$machine" $(( wall / 60 )) >> "$LOG"
+  commit "Reference study: slice $models seed $seed (cumulative verified bundle; $(( wall / 60 )) min on $machine)" "$BUNDLE" "$LOG" "$CONFIGS"
+done
+echo "reference_study: every slice is committed"

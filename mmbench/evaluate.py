@@ -50,6 +50,7 @@ def checkpoint_path(run_dir: Path, checkpoint: str) -> Path:
     path = Path(run_dir) / checkpoint_file(checkpoint)
     if not path.exists():
         raise FileNotFoundError(f"run '{run_dir}' has no {checkpoint} checkpoint (unfinished?)")
+    check_torch_file(path, scan=False)  # a truncated file named as such, then its record
     return check_torch_file(verify_checkpoint(path))
 
 

@@ -271,11 +271,11 @@ def _allowed_names() -> set[str]:
     return {f"{g.__module__}.{g.__qualname__}" for g in _numpy_globals()}
 
 
-def check_torch_file(path: Path) -> Path:
+def check_torch_file(path: Path, scan: bool = True) -> Path:
     """Refuse a truncated ``torch.save`` file before any work starts (its zip directory,
-    written last, is missing), or one whose pickle names anything ``load_torch`` would
-    refuse (code, not weights), without loading it: only the pickle's opcodes are read,
-    none of its tensors."""
+    written last, is missing), or (``scan``) one whose pickle names anything ``load_torch``
+    would refuse (code, not weights), without loading it: only the pickle's opcodes are
+    read, none of its tensors."""
     import zipfile
 
     import torch
@@ -283,6 +283,8 @@ def check_torch_file(path: Path) -> Path:
     if not zipfile.is_zipfile(path):
         raise ValueError(f"{path}: truncated or corrupt file (not a complete torch archive); "
                          "delete it to redo that part")
+    if not scan:
+        return Path(path)
     try:
         unsafe = set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
     except Exception as e:  # a damaged pickle inside a whole zip

@@ -129,6 +129,13 @@ BUGS = [
         '"critic": count_parameters(self.agent.critic.q1)}',
         ("tests/test_cost.py::test_the_recorded_parameter_counts_are_the_networks_widths",),
         "the recorded critic count is one Q network of the two"),
+    Bug("nan-one-key", "mmbench/config.py",
+        "if t is float and isinstance(value, float) and not math.isfinite(value):",
+        "if t is float and isinstance(value, float) and not math.isfinite(value) \\\n"
+        "            and key != \"corruption.gaussian.mean_vector\":",
+        ("tests/test_values.py::test_every_numeric_key_refuses_nan_and_an_integer_of_10_to_"
+         "the_30",),
+        "one key (corruption.gaussian.mean_vector) lets NaN through"),
     Bug("suite-params-stale", "mmbench/suite/units.py",
         "and {json.loads(p) == params for p in set(d[\"corruption_params\"])} == {True})",
         ")",

@@ -504,6 +504,8 @@ def _run_plan(plan: list[tuple[Path, Any]], results: Path, checkpoint: str, eval
                             on_episode=lambda: bar.advance(t), record=record,
                             overlap=overlap)
                for r in dict(plan)}
+        for r, cell in plan:  # every cell refused before the first is played
+            evs[r].check(cell)
         frames = []
         for r, cell in plan:
             bar.update(t, description=f"{r.name} {cell.corruption}")

@@ -21,7 +21,7 @@ from mmbench import results as schema
 from mmbench import store
 from mmbench.adversary import ADVERSARIES, NONE, check_budgets, check_family, run_adversary
 from mmbench.agent import build_agent, pick_device, run_episodes, run_groups, run_overlapped
-from mmbench.config import TaskConfig, typed
+from mmbench.config import Config, TaskConfig, typed
 from mmbench.corruptions import CORRUPTIONS, params_for
 from mmbench.corruptions.bank import make_bank
 from mmbench.corruptions.canary import canary_flag
@@ -274,7 +274,8 @@ class Evaluator:
         check_request(self.meta, cell.corruption, cell.mods, [float(x) for x in cell.levels],
                       cell.persist, self.checkpoint, cell.target)
         if cell.adversarial:
-            check_adversary(cell.adversary, cell.budget, cell.persist, cell.corruption)
+            check_adversary(cell.adversary, cell.budget, cell.persist, cell.corruption,
+                            episode_length(self.cfg))
         elif cell.budget is not None:
             raise ValueError(f"budget {cell.budget} without an adversary; valid adversaries: "
                              f"{', '.join(ADVERSARIES.names())}")
@@ -554,9 +555,33 @@ class Evaluator:
         return df
 
 
+def episode_length(cfg: Config) -> int | None:
+    """The run's episode length ``H`` from its config (the task's ``max_steps``, its
+    default where the run did not set it), without building the task; None where the task
+    declares none."""
+    from mmbench.tasks import task_parameters
+    try:
+        params = {**task_parameters(cfg.task.name), **dict(cfg.task.params)}
+    except (KeyError, ValueError):
+        return None
+    h = params.get("max_steps")
+    return int(h) if isinstance(h, int) and not isinstance(h, bool) and h > 0 else None
+
+
+def check_budget_fits(budget: int, horizon: int | None, what: str = "--budget") -> None:
+    """A budget spends at most one corrupted step per step after the reset observation:
+    above ``H - 1`` it cannot be spent (and ``10**30`` is no number a result column holds),
+    so it is refused before any work, naming the largest that fits."""
+    if horizon is not None and budget > horizon - 1:
+        raise ValueError(f"{what} {budget}: more than the {horizon - 1} steps an episode of "
+                         f"{horizon} can corrupt (the reset observation never is); valid "
+                         f"budgets: 0 to {horizon - 1}")
+
+
 def check_adversary(adversary: str | None, budget: int | None, persist: int = 1,
-                    family: str | None = None) -> None:
-    """Refuse a bad adversary request before any work: one line naming the valid choices."""
+                    family: str | None = None, horizon: int | None = None) -> None:
+    """Refuse a bad adversary request before any work: one line naming the valid choices
+    (``horizon``: the episode length the budget must fit in)."""
     ADVERSARIES.entry(str(adversary))  # unknown: UnknownName, listing the known ones
     if family is not None:
         check_family(str(adversary), family)
@@ -564,6 +589,7 @@ def check_adversary(adversary: str | None, budget: int | None, persist: int = 1,
         raise ValueError(f"adversary '{adversary}' needs a budget (corrupted steps per "
                          "episode, e.g. --budget 5,20,50)")
     check_budgets([budget])
+    check_budget_fits(int(budget), horizon)
     if persist != 1:
         raise ValueError(f"--persist {persist}: an adversary chooses every corrupted step "
                          "itself; valid choices with --adversary: 1")

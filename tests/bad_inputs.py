@@ -259,6 +259,8 @@ def apply_setup(case: Case, base: Path, fields: dict[str, str]) -> None:
             p = base / g.format(**fields)
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_bytes(b"")
+    elif kind in GAP_SETUPS:
+        GAP_SETUPS[kind](Path(fields["run"]))
     elif kind:
         raise ValueError(f"unknown setup {case.setup!r}")
 
@@ -342,3 +344,61 @@ SUITE_SETUPS.update({
     "eval-seed": suite(evaluate="eval_seed = 4294967296"),
     "results-file": suite().replace('results = "results"', 'results = "afile"'),
 })
+
+
+#: the reliability gaps of issue 39 (item 7): each refused in one line before any work,
+#: nothing written, nothing rewritten (``config.json`` compared by its bytes)
+ADV = ("evaluate", "{run}", "--adversary", "random", "--episodes", "1", "--results", "res2")
+GAPS: list[Case] = [
+    Case("eval-budget-huge", (*ADV, "--budget", BIG), "--budget",
+         "evaluate --budget 10**30: every episode played, then a TypeError"),
+    Case("eval-budget-above-h", (*ADV, "--budget", "5,20"), "--budget 20",
+         "evaluate --budget 20 on 20-step episodes (above H - 1), after budget 5 was played"),
+    Case("suite-budget-huge", ("run", "s.toml"), "evaluate.budgets",
+         "a suite's budgets = [10**30]: a run trained first", setup="suite:budget-huge"),
+    Case("suite-budget-above-h", ("run", "s.toml"), "evaluate.budgets",
+         "a suite's budgets = [20] on 20-step episodes", setup="suite:budget-20"),
+    Case("suite-budget-inf", ("run", "s.toml"), "not an integer",
+         "a suite's budgets = [inf]: 'inf is not a int'", setup="suite:budget-inf"),
+    Case("foreign-checkpoint", EVAL, "checkpoint_best.pt", setup="foreign",
+         issue="another model's checkpoint (checksums to match): a state_dict traceback",
+         work=True),
+    Case("foreign-checkpoint-record", ("record", "{run}", "--episodes", "1", "--out", "f.gif"),
+         "checkpoint_best.pt", setup="foreign", work=True,
+         issue="record: another model's checkpoint, a state_dict traceback"),
+    Case("resume-corrupt-keeps-config", ("train", "--steps", "40", "--out", "{run_parent}",
+                                         *TINY), "resume.pt", setup="corrupt-resume", work=True,
+         issue="train over a corrupt resume.pt rewrites config.json (cost, checksums lost)"),
+]
+_ADV_SUITE = suite().replace("levels = [0.0]", 'adversary = "random"\nbudgets = {b}')
+SUITE_SETUPS.update({
+    "budget-huge": _ADV_SUITE.format(b=f"[{BIG}]"),
+    "budget-20": _ADV_SUITE.format(b="[20]"),
+    "budget-inf": _ADV_SUITE.format(b="[inf]"),
+})
+
+
+def foreign_checkpoint(run: Path) -> None:
+    """``run``'s best checkpoint replaced by weights of another shape, its recorded
+    checksum made to match (a copy from another run: only the weights tell)."""
+    import json
+
+    import torch
+
+    from mmbench.io import file_digest
+    ck = run / "checkpoint_best.pt"
+    torch.save({"agent": {"encoder.weight": torch.zeros(3)}, "step": 1}, ck)
+    meta = json.loads((run / "config.json").read_text())
+    meta["checksums"]["checkpoint_best.pt"] = {"size": ck.stat().st_size,
+                                               "sha256": file_digest(ck)}
+    (run / "config.json").write_text(json.dumps(meta, indent=2))
+
+
+def corrupt_resume(run: Path) -> None:
+    """``run`` made unfinished with a truncated ``resume.pt`` (its config.json kept)."""
+    for name in ("checkpoint_final.pt", "checkpoint_best.pt"):
+        (run / name).unlink()
+    (run / "resume.pt").write_bytes(b"PK\x03\x04 half a snapshot")
+
+
+GAP_SETUPS = {"foreign": foreign_checkpoint, "corrupt-resume": corrupt_resume}

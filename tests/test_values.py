@@ -29,6 +29,7 @@ from mmbench.config import describe
 from mmbench.resolve import CORRUPTION_PARAMS, TASK_PARAMS
 from tests.bad_inputs import (
     CASES,
+    GAPS,
     MORE,
     TINY,
     apply_setup,
@@ -111,7 +112,7 @@ def _error_lines(output: str) -> tuple[list[str], list[str]]:
     return lines, [x for x in lines if x.startswith("error: ")]
 
 
-@pytest.mark.parametrize("case", CASES + MORE, ids=[c.id for c in CASES + MORE])
+@pytest.mark.parametrize("case", CASES + MORE + GAPS, ids=[c.id for c in CASES + MORE + GAPS])
 def test_bad_input_table(case, made, tmp_path, monkeypatch):
     base = tmp_path / "ws"
     base.mkdir()

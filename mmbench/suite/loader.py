@@ -233,7 +233,9 @@ def _list(path: Path, key: str, value: Any, typ: type) -> list[Any]:
         ok = isinstance(v, typ) and not isinstance(v, bool) if typ is not float else (
             isinstance(v, int | float) and not isinstance(v, bool))
         if not ok:
-            raise SuiteError(path, key, f"{v!r} is not a {typ.__name__}")
+            kind = {int: "an integer", float: "a number", str: "a name"}.get(
+                typ, f"a {typ.__name__}")
+            raise SuiteError(path, key, f"{v!r} is not {kind}")
     return [typ(v) for v in value]
 
 
@@ -347,6 +349,21 @@ def _adversary(path: Path, key: str, raw: dict[str, Any], ev: dict[str, Any],
         raise SuiteError(path, f"{key}.budgets", str(e).removeprefix("--budget ")) from None
 
 
+def _check_budgets_fit(path: Path, runs: list[Config], grids: list[EvalGrid],
+                       raw: Any) -> None:
+    """Each grid's budgets within the episodes of every run it evaluates (``H - 1`` at
+    most, ``evaluate.check_budget_fits``): refused at loading, before a run is trained."""
+    from mmbench.evaluate import check_budget_fits, episode_length
+    for i, grid in enumerate(grids):
+        key = f"evaluate[{i}]" if isinstance(raw, list) else "evaluate"
+        for cfg in runs:
+            for b in grid.budgets:
+                try:
+                    check_budget_fits(b, episode_length(cfg), f"{cfg.task.name}:")
+                except ValueError as e:
+                    raise SuiteError(path, f"{key}.budgets", str(e)) from None
+
+
 def _check_grid_on(path: Path, key: str, grid: EvalGrid, task: str) -> None:
     """Refuse a grid cell that ``task`` cannot have: a modality it lacks, a family that
     cannot corrupt the named modality, more modalities at once than it or the family has."""
@@ -425,6 +442,7 @@ def load_suite(path: Path | str, models: list[str] | None = None,
         grids = [_grid(path, f"evaluate[{i}]", g, tasks) for i, g in enumerate(raw)]
     else:
         grids = [_grid(path, "evaluate", raw, tasks)]
+    _check_budgets_fit(path, runs, grids, raw)
     gpr, gpc = (_gpus(path, s, k, d) for k, d in (("gpus_per_run", 1.0),
                                                   ("gpus_per_cell", 0.25)))
     stack = s.get("stack_seeds", False)

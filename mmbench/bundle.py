@@ -281,7 +281,32 @@ def read_bundle(path: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     if not frames:
         raise ValueError(f"bundle '{path}' holds no results")
     df = pd.concat([schema.with_legacy(f) for f in frames], ignore_index=True)
-    return normalise(df), manifest
+    try:
+        df = normalise(df)
+    except (ValueError, TypeError) as e:  # columns missing or of another type
+        raise ValueError(f"bundle '{path}': {e}") from None
+    _check_values(path, df)
+    return df, manifest
+
+
+def _check_values(path: Path, df: pd.DataFrame) -> None:
+    """Values no run writes, refused in one line naming the bundle and the first bad row:
+    a return that is not finite (NaN, inf: every mean and interval after it) and a seed
+    outside ``[0, SEED_MAX]`` (no run trains with one)."""
+    import numpy as np
+
+    from mmbench.config import SEED_MAX
+    bad = ~np.isfinite(df["return"].to_numpy(dtype=float))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"bundle '{path}': return {df['return'].iloc[i]} in {int(bad.sum())} "
+                         f"row(s) (model {df['model'].iloc[i]!r}, seed {df['seed'].iloc[i]}); "
+                         "a return is a finite number (refused)")
+    seeds = df["seed"].to_numpy()
+    off = (seeds < 0) | (seeds > SEED_MAX)
+    if off.any():
+        raise ValueError(f"bundle '{path}': seed {seeds[off][0]} outside [0, {SEED_MAX}] "
+                         "(refused: no run trains with it)")
 
 
 def load_sources(paths: list[Path]) -> pd.DataFrame:

@@ -33,7 +33,7 @@ SCRIPT = "<script>alert(1)</script>"
 HEADING = "a|b\n# heading"
 
 
-def _edit(results: Path, out: Path, **columns: str) -> Path:
+def _edit(results: Path, out: Path, **columns: object) -> Path:
     """A copy of the results folder ``results`` with ``columns`` set on every row."""
     out.mkdir(parents=True, exist_ok=True)
     for f in sorted(Path(results).glob("*.parquet")):
@@ -44,7 +44,7 @@ def _edit(results: Path, out: Path, **columns: str) -> Path:
     return out
 
 
-def bundle(results: Path, out: Path, **columns: str) -> Path:
+def bundle(results: Path, out: Path, **columns: object) -> Path:
     """A correctly checksummed bundle of ``results`` with ``columns`` set on every row."""
     from mmbench.bundle import write_bundle
     folder = _edit(results, out.with_suffix("").with_suffix(".d"), **columns)

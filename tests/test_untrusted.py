@@ -351,3 +351,18 @@ def test_films_are_regular_files_inside_the_results_folder(tmp_path):
     os.replace(res / "cell.films.json", tmp_path / "index.json")  # the index as a link
     (res / "cell.films.json").symlink_to(tmp_path / "index.json")
     assert find_films(res) == []
+
+
+# -- 7. values no run writes -------------------------------------------------------------
+
+@pytest.mark.parametrize("column,value,says", [
+    ("return", float("nan"), "return nan"), ("return", float("inf"), "return inf"),
+    ("seed", 2**62, f"seed {2**62} outside"),
+], ids=["return-nan", "return-inf", "seed-2^62"])
+def test_bundle_values_no_run_writes_are_one_line(made, tmp_path, column, value, says):
+    b = hostile.bundle(made[1], tmp_path / "odd.tar.gz", **{column: value})
+    res = runner.invoke(app, ["report", "--results", str(b), "--out", str(tmp_path / "r.md")])
+    assert res.exit_code == 2, res.output
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: bundle '{b}': {says}"), lines
+    assert "RuntimeWarning" not in res.output and not (tmp_path / "r.md").exists()

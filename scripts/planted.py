@@ -124,6 +124,11 @@ BUGS = [
         ("tests/test_planted_bugs.py::test_runs_of_different_training_seeds_meet_the_same_"
          "episodes",),
         "the Evaluator's episode seed mixes in the training seed (a level at a time)"),
+    Bug("null-unseeded", "mmbench/stats.py",
+        "rng = np.random.default_rng(20261218 + 1009 * n_ours + 101 * k_ours + 11 * n_paper "
+        "+ k_paper)", "rng = np.random.default_rng()",
+        ("tests/test_report.py::test_the_report_is_deterministic",),
+        "the published comparison's null simulated from an unseeded generator"),
     Bug("cost-one-q", "mmbench/train.py",
         '"critic": count_parameters(self.agent.critic)}',
         '"critic": count_parameters(self.agent.critic.q1)}',

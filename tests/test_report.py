@@ -258,7 +258,29 @@ def test_a_shift_injected_into_one_model_is_found_at_the_power_the_report_states
 # -- statistics ----------------------------------------------------------------------------
 
 def test_the_report_is_deterministic():
-    assert render(golden_df(), "markdown") == render(golden_df(), "markdown")
+    """Rendered in two fresh processes with different hash seeds (set orders, module
+    caches and any unseeded generator all start anew), three seeds so that every interval,
+    comparison p-value and claim is computed: the same bytes, and this process's too."""
+    import sys
+    code = ("import sys; sys.path.insert(0, '.'); from tests.test_report import three_seeds; "
+            "from mmbench.report import render; "
+            "sys.stdout.write(render(three_seeds(), 'markdown', compare_with='published', "
+            "made_on=False))")
+    outs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True, cwd=Path(__file__).parent.parent,
+                           env={**os.environ, "PYTHONHASHSEED": str(h)}).stdout
+            for h in (1, 2)]
+    assert outs[0] == outs[1] == render(three_seeds(), "markdown", compare_with="published",
+                                        made_on=False)
+    assert "## Compared with the published numbers" in outs[0] and "| 0.0" in outs[0]
+
+
+def three_seeds() -> pd.DataFrame:
+    """The golden rows with a third seed (seed 1's rows plus an offset): every statistic,
+    comparison p-value and claim interval is computed."""
+    g = golden_df()
+    return pd.concat([g, g.query("seed == 1").assign(seed=2, **{"return": lambda d: d[
+        "return"] + 0.37 * np.sin(d["level"] * 7 + d["episode"])})], ignore_index=True)
 
 
 def test_normalised_auc_and_paired_difference():

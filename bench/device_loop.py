@@ -170,22 +170,23 @@ def env_check(a: argparse.Namespace) -> int:
             print(f"refused: import {mod} failed: no package '{missing}' ({e}); carry its "
                   "wheel (scripts/device-wheels.txt) (the check stops)")
             return 3
-    # a command parses its options (typer imports what that needs only then: pydantic)
+    # a command's options parsed (typer imports what that needs only then: pydantic,
+    # which the image lacks; `--version` exits before it)
     from typer.testing import CliRunner
 
     from mmbench.cli import app
-    res = CliRunner().invoke(app, ["--version"])
+    from mmbench.inventory import versions
+    res = CliRunner().invoke(app, ["train", "--help"])
     if res.exit_code or isinstance(res.exception, Exception):
         e = res.exception
         missing = getattr(e, "name", None) or f"{type(e).__name__}: {e}"
-        print(f"refused: `mmbench --version` failed: no package '{missing}' ({e}); carry its "
-              "wheel (scripts/device-wheels.txt) (the check stops)")
+        print(f"refused: `mmbench train --help` failed: no package '{missing}' ({e}); carry "
+              "its wheel (scripts/device-wheels.txt) (the check stops)")
         return 3
-    import mmbench
     where = {m: Path(importlib.import_module(m).__file__).parent.parent
              for m in ("mujoco", "gymnasium", "gymnasium_robotics", "stable_baselines3")}
-    print(f"mmbench {mmbench.__version__} imports, with {', '.join(CHECK_IMPORTS)}; "
-          f"`mmbench --version`: {res.stdout.strip()}; from "
+    print(f"mmbench imports, with {', '.join(CHECK_IMPORTS)}, and parses a command; "
+          + "  ".join(f"{k} {v}" for k, v in versions().items()) + "; from "
           + ", ".join(f"{m} {d}" for m, d in where.items()), flush=True)
     try:  # a child process: a GL library that hangs or crashes takes only the probe
         r = subprocess.run([sys.executable, __file__, "gl"], capture_output=True, text=True,

@@ -235,3 +235,14 @@ def test_the_rendering_steps_dry_run_where_egl_works(tmp_path):
     assert "peak memory" in log
     assert re.search(r"scaled_dot_product_attention kernel .*, fp32: ", log)
     assert re.search(r"scaled_dot_product_attention kernel .*, bf16 autocast: ", log)
+
+
+def test_the_gl_probe_reports_a_missing_egl_instead_of_raising():
+    """No EGL vendor: the probe prints why (its context made inside its try), exit 0, so
+    the loop and the check go on without rendering."""
+    env = dict(os.environ, MUJOCO_GL="egl", __EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent",
+               PYTHONPATH=str(ROOT))
+    p = subprocess.run([sys.executable, "bench/device_loop.py", "gl"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert re.fullmatch(r"no: BackendUnavailable: .+", p.stdout.strip()), p.stdout

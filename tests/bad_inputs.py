@@ -370,6 +370,13 @@ GAPS: list[Case] = [
                                          *TINY), "resume.pt", setup="corrupt-resume", work=True,
          issue="train over a corrupt resume.pt rewrites config.json (cost, checksums lost)"),
 ]
+GAPS += [
+    Case("suite-damaged-finished-run", ("run", "s.toml"), "checkpoint_final.pt",
+         "a suite's finished run with truncated checkpoints: work starts, status tracebacks",
+         setup="suite-damaged"),
+    Case("status-damaged-finished-run", ("status", "s.toml"), "checkpoint_final.pt",
+         "status of that suite: the damage only as traceback lines", setup="suite-damaged"),
+]
 _ADV_SUITE = suite().replace("levels = [0.0]", 'adversary = "random"\nbudgets = {b}')
 SUITE_SETUPS.update({
     "budget-huge": _ADV_SUITE.format(b=f"[{BIG}]"),
@@ -401,4 +408,15 @@ def corrupt_resume(run: Path) -> None:
     (run / "resume.pt").write_bytes(b"PK\x03\x04 half a snapshot")
 
 
-GAP_SETUPS = {"foreign": foreign_checkpoint, "corrupt-resume": corrupt_resume}
+def damaged_suite_run(run: Path) -> None:
+    """A suite (``s.toml`` beside ``run``'s folder) whose one run is ``run``, finished,
+    with its final checkpoint truncated."""
+    ck = run / "checkpoint_final.pt"
+    ck.write_bytes(ck.read_bytes()[:100])
+    text = suite().replace('models = ["concat"]', 'models = ["metricmm"]').replace(
+        'out = "runs"', f'out = "{run.parent.name}"')
+    (run.parent.parent / "s.toml").write_text(text)
+
+
+GAP_SETUPS = {"foreign": foreign_checkpoint, "corrupt-resume": corrupt_resume,
+              "suite-damaged": damaged_suite_run}

@@ -83,7 +83,12 @@ class TrainUnit:
         if meta and meta.get("config_hash") != config_hash(self.cfg):
             raise ValueError(f"{refusal_of_another_config(self.run_dir, meta, self.cfg)}; "
                              f"set another suite.out")
-        from mmbench.train import is_finished
+        from mmbench.train import FINAL, damage, is_finished
+        if (self.run_dir / FINAL).exists():  # finished once: damage is named, not retrained
+            bad = damage(self.run_dir)
+            if bad is not None:
+                raise ValueError(f"finished run {self.run_dir} is damaged: {bad}; delete the "
+                                 "folder to train it again")
         finished = is_finished(self.run_dir)
         if finished and meta.get("version") != __version__:
             return "stale"

@@ -34,8 +34,9 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
   torch.__version__, "CUDA available:", torch.cuda.is_available())'
 echo "lowest versions installed:"
 .venv/bin/uv pip freeze --python "$V/bin/python" | grep -iE "^(torch|numpy|gymnasium|gymnasium-robotics|mujoco|imageio|typer|rich|pandas|pyarrow|opencv-python-headless|matplotlib|scipy|tensorboard|filelock)=="
-exec "$V/bin/python" -m pytest -q -p no:cacheprovider tests/test_stats.py \
+exec "$V/bin/python" -m pytest -q -rs -p no:cacheprovider tests/test_stats.py \
   tests/test_strict_config.py tests/test_values.py tests/test_schedule.py \
   tests/test_strict_schedule.py tests/test_corruptions.py tests/test_store.py \
   tests/test_strict_store.py tests/test_report.py tests/test_pendulum.py tests/test_replay.py \
-  tests/test_contracts.py tests/test_resume_device.py tests/test_console.py "$@"
+  tests/test_contracts.py tests/test_resume_device.py tests/test_console.py \
+  tests/test_pinned.py "$@"

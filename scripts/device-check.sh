@@ -36,15 +36,17 @@
 # failed. The CUDA branches no CPU test reaches, and the step that runs each:
 #   mmbench.agent.pick_device choosing CUDA ........................ 2, 3, 4, 5, 6
 #   train.continue_global_stream's CUDA generator, write_cost on CUDA  2, 3 (train)
-#   fused Adam (train.adam="fused") and bf16 autocast on CUDA ...... 4 (bf16 on), 5 (--levers)
-#   train_seeds(stack=None) stacking by default on CUDA ............ 2, 5 (bench/seeds.py)
+#   fused Adam (train.adam's default) on CUDA ...................... 2, 3, 4, 5
+#   bf16 autocast on CUDA .......................................... 4 (bf16 on), 5 (--levers)
+#   StackedTrainers (vmapped seeds) on CUDA ........................ 2, 5 (bench/seeds.py)
 #   load_torch(map_location=CUDA): a checkpoint loaded onto the GPU  3 (evaluate --device cuda)
 #   a CUDA checkpoint loaded onto the CPU (map_location="cpu") ..... 3 (evaluate --device cpu)
 #   EGL on NVIDIA's vendor library ................................. 1 (probe), 3, 4, 6
 #   SDPA kernels on CUDA, fp32 and bf16 ............................ 4
 #   the GPU line of the cost estimate (costs.json "cuda") .......... 6 (bench/suites.py)
-# Not reached by the check: Ray placing runs on GPUs (`--backend ray`), and a CUDA snapshot
-# resumed on a CPU node (tests/test_resume_device.py simulates it on the CPU).
+# Not reached by the check: train_seeds(stack=None) choosing the stack on CUDA (`mmbench
+# train --seeds`), Ray placing runs on GPUs (`--backend ray`), and a CUDA snapshot resumed
+# on a CPU node (tests/test_resume_device.py simulates it on the CPU).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dev=${1:-cuda}

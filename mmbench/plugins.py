@@ -213,6 +213,9 @@ def load(spec: str, base: Path | None = None) -> None:
         return
     try:
         if is_file:
+            if path.is_dir():
+                raise IsADirectoryError(f"'{path}' is a folder; give a plugin file (.py) or "
+                                        "a module name")
             if not path.is_file():
                 raise FileNotFoundError(f"no such file '{path}'")
             _current = _file_source(path.resolve())

@@ -377,6 +377,10 @@ GAPS += [
     Case("status-damaged-finished-run", ("status", "s.toml"), "checkpoint_final.pt",
          "status of that suite: the damage only as traceback lines", setup="suite-damaged"),
 ]
+GAPS += [
+    Case("plugin-folder", ("list", "--plugin", "{old}/"), "is a folder",
+         "--plugin given a folder: 'no such file'"),
+]
 _ADV_SUITE = suite().replace("levels = [0.0]", 'adversary = "random"\nbudgets = {b}')
 SUITE_SETUPS.update({
     "budget-huge": _ADV_SUITE.format(b=f"[{BIG}]"),

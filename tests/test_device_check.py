@@ -246,3 +246,29 @@ def test_the_gl_probe_reports_a_missing_egl_instead_of_raising():
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert re.fullmatch(r"no: BackendUnavailable: .+", p.stdout.strip()), p.stdout
+
+
+def test_cost_measures_the_other_configurations_after_one_fails(tmp_path):
+    """A rendered task without EGL fails its configuration in one line; the pendulum's
+    after it is still measured and written, with the date, device and torch version."""
+    suite = (ROOT / "suites" / "quickstart.toml").read_text()
+    suite = re.sub(r"^tasks = .*$", 'tasks = ["mujoco/Hopper-v5", "pendulum-av"]', suite,
+                   count=1, flags=re.M)
+    suite = re.sub(r"^models = .*$", 'models = ["concat"]', suite, count=1, flags=re.M)
+    suite = re.sub(r"^seeds = .*$", "seeds = [0]", suite, count=1, flags=re.M)
+    (tmp_path / "two.toml").write_text(suite)
+    costs = tmp_path / "costs.json"
+    costs.write_text((ROOT / "mmbench" / "suite" / "costs.json").read_text())
+    env = dict(os.environ, MUJOCO_GL="egl", __EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent",
+               MMBENCH_COSTS=str(costs), PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    p = subprocess.run([sys.executable, "bench/cost.py", str(tmp_path / "two.toml"),
+                        "--machine", "test", "--updates", "1"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
+    assert re.search(r"^FAILED \S*Hopper\S* / \S+: BackendUnavailable: ", p.stdout, re.M), \
+        p.stdout
+    assert re.search(r"^update concat\|pendulum\|", p.stdout, re.M), p.stdout
+    m = json.loads(costs.read_text())["machines"]["test"]
+    assert any(k.startswith("concat|pendulum|") for k in m["update"])
+    assert not any("Hopper" in k for k in m["env"])
+    assert m["date"] == datetime.date.today().isoformat() and m["torch"] and m["device"]

@@ -82,3 +82,50 @@ def test_profile_band_brackets_the_profile():
     prof, lo, hi = A.profile_band(x, taus, reps=300)
     assert np.all(lo <= prof + 1e-12) and np.all(prof <= hi + 1e-12)
     assert np.all(np.diff(prof) <= 0)  # a survival function falls
+
+
+# -- the report's section ---------------------------------------------------------------------
+def _study(seeds: int, gap: float):
+    """Results of MetricMM and ConCat on the pendulum under two families at three levels:
+    MetricMM's return ``gap`` above ConCat's at every level, per seed a small offset."""
+    import pandas as pd
+
+    from tests.test_report import rows
+    frames = []
+    for model, base in (("metricmm", -200.0 + gap), ("concat", -200.0)):
+        for s in range(seeds):
+            for fam in ("gaussian", "failure"):
+                frames.append(rows("pendulum-av", model, s, fam, [0.0, 0.5, 0.99],
+                                   lambda lv, e, b=base, s=s: b - 100 * lv + 3 * s + e))
+    return pd.concat(frames, ignore_index=True)
+
+
+def test_the_report_s_aggregates_by_hand():
+    """Two tables, 4 seeds each: MetricMM 50 above ConCat everywhere, so P(MetricMM > ConCat)
+    is 1 in every table and its interval [1, 1]; the scores are what the normalisation
+    says (random -1232.7 per data/random_returns.json, best clean = MetricMM's)."""
+    from mmbench.report import build, render
+    from mmbench.report.tables import random_returns
+    df = _study(4, 50.0)
+    r = build(df)
+    a = r.aggregates
+    assert a is not None and a.models == ["concat", "metricmm"] and len(a.tables) == 2
+    assert (a.improvement["concat"].point, a.improvement["concat"].lo) == (1.0, 1.0)
+    floor = random_returns()["pendulum-av"]
+    best = -150.0 + 0.5 + 4.5  # MetricMM's clean mean: -150 + mean episode 0.5 + mean 3s 4.5
+    seed0 = np.mean([-150.0 - 100 * lv + 0.5 for lv in (0.0, 0.5, 0.99)])
+    assert a.scores["metricmm"][0, 0] == pytest.approx((seed0 - floor) / (best - floor))
+    text = render(df, "markdown", made_on=False)
+    assert "## Aggregates across tables" in text and "| ConCat | 4 |" in text
+    assert "1.00 [1.00, 1.00]" in text
+    tex = render(df, "latex", made_on=False)
+    assert "Aggregates across tables" in tex and "P(MetricMM" in tex and "1.00 [1.00, 1.00]" in tex
+    page = render(df, "html", made_on=False)
+    assert 'id="aggregates"' in page and "data:image/png;base64," in page
+
+
+def test_no_aggregates_below_three_seeds():
+    from mmbench.report import build, render
+    df = _study(2, 50.0)
+    assert build(df).aggregates is None
+    assert "Aggregates across tables" not in render(df, "markdown", made_on=False)

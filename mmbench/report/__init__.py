@@ -21,10 +21,12 @@ import pandas as pd
 
 from mmbench import stats as S
 from mmbench.report import adversary as adv_report
+from mmbench.report import aggregate as agg
 from mmbench.report.claims import Claim, claims_latex, claims_markdown, evaluate_claims
 from mmbench.report.cost import cost_frame, cost_html, cost_latex, cost_markdown
 from mmbench.report.figures import figures
 from mmbench.report.load import Run, find_runs, load_results, normalise
+from mmbench.report.names import OURS, order_models
 from mmbench.report.published import (
     COMPARES,
     DEFAULT_SELECTION,
@@ -40,6 +42,7 @@ from mmbench.report.tables import (
     Table,
     build_tables,
     md,
+    random_returns,
     stats_latex,
     stats_markdown,
     table_stats,
@@ -66,6 +69,8 @@ class Report:
     selection: str
     #: the budgeted adversaries' rows (``report.adversary``), kept out of the tables above
     adversarial: pd.DataFrame | None = None
+    #: rliable's aggregates across the severity tables (``report.aggregate``), or None
+    aggregates: agg.Aggregates | None = None
 
 
 def check_options(fmt: str, compare_with: str | None,
@@ -85,7 +90,20 @@ def build(df: pd.DataFrame, compare_with: str | None = None,
     tables = build_tables(df)  # no rows: no table (the CLI refuses an empty store first)
     stats = {t.label: table_stats(t) for t in tables}
     comp = compare(tables, selection) if compare_with == "published" else None
-    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), selection, adv)
+    models = order_models(sorted({m for t in tables for m in t.models}))
+    return Report(df, tables, stats, comp, evaluate_claims(tables, stats), selection, adv,
+                  agg.aggregates(tables, models, OURS, random_returns()))
+
+
+def _aggregates_html(r: Report, folder: Path) -> str:
+    """The aggregates' section with its performance-profile figure embedded."""
+    import base64
+    if r.aggregates is None:
+        return ""
+    path = Path(folder) / "aggregates_profiles.png"
+    agg.profile_figure(r.aggregates, path)
+    uri = "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+    return agg.html(r.aggregates, uri)
 
 
 def _header_lines(h: dict[str, str]) -> list[str]:
@@ -100,6 +118,8 @@ def _markdown(r: Report, h: dict[str, str], cost: pd.DataFrame) -> str:
         s = stats_markdown(t, r.stats[t.label])
         if s:
             parts.append(s)
+    if r.aggregates is not None:
+        parts.append(agg.markdown(r.aggregates))
     if r.comparison is not None:
         parts.append(comparison_markdown(r.comparison))
     if not cost.empty:
@@ -135,6 +155,8 @@ def _latex(r: Report, standalone: bool, h: dict[str, str], cost: pd.DataFrame) -
             parts.append(s)
         if standalone:
             parts.append("\\clearpage\n")  # floats only: flush them, never pile up 18
+    if r.aggregates is not None:
+        parts.append(agg.latex(r.aggregates))
     if r.comparison is not None:
         parts.append(comparison_latex(r.comparison))
         if standalone:
@@ -254,4 +276,4 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
         adv = adv_report.html_section(r.adversarial if r.adversarial is not None
                                       else r.df.iloc[0:0], figures_dir)
         return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost),
-                    adversaries=adv)
+                    adversaries=adv, aggregates=_aggregates_html(r, folder))

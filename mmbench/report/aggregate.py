@@ -136,3 +136,116 @@ def score_matrices(tables: list, models: list[str], floors: dict[str, float]
         seeds = sorted(set.intersection(*(set(p[m].index) for p in per_table)))
         out[m] = np.array([[float(p[m][s]) for p in per_table] for s in seeds])
     return out, kept
+
+
+# -- the report's section ---------------------------------------------------------------------
+#: fewest seeds per model for an aggregate (below it a bootstrap over seeds says nothing)
+MIN_SEEDS = 3
+#: thresholds of the performance profiles (normalised score)
+TAUS = np.linspace(0.0, 1.2, 25)
+
+
+@dataclass
+class Aggregates:
+    models: list[str]
+    tables: list[str]  # the severity tables pooled (rliable's tasks)
+    iqm: dict[str, Estimate]
+    improvement: dict[str, Estimate]  # P(MetricMM > X) per other model X
+    scores: dict[str, np.ndarray]
+
+
+def aggregates(tables: list, models: list[str], ours: str, floors: dict[str, float]
+               ) -> Aggregates | None:
+    """The section's numbers, or None when fewer than two models have ``MIN_SEEDS`` seeds
+    in the tables they share (no severity table with a clean level pooled, no section)."""
+    scores, kept = score_matrices(tables, models, floors)
+    models = [m for m in models if scores[m].shape[0] >= MIN_SEEDS and scores[m].shape[1]]
+    if len(models) < 2 or not kept:
+        return None
+    if len(models) < len(scores):  # a model dropped: the tables are re-picked without it
+        scores, kept = score_matrices(tables, models, floors)
+    iq = {m: iqm_interval(scores[m]) for m in models}
+    poi = ({m: improvement_interval(scores[ours], scores[m]) for m in models if m != ours}
+           if ours in models else {})
+    return Aggregates(models, kept, iq, poi, scores)
+
+
+NOTE = ("Across the {k} severity tables every model below was evaluated on (rliable's "
+        "definitions; `mmbench.report.aggregate`): a score is a seed's mean return over a "
+        "table's levels, normalised so that a uniform-random policy is 0 and the best "
+        "model's mean clean return in that table is 1. IQM: the mean of the middle 50% of "
+        "all (seed, table) scores. P(MetricMM > X): over tables, the probability that a "
+        "MetricMM seed scores above a seed of X (ties a half). 95% intervals: percentile, "
+        "stratified bootstrap over seeds within each table ({reps} resamples, seed {seed}); "
+        "checked for coverage in tests/test_aggregate.py (90-96% at 5-10 seeds). n: seeds.")
+
+
+def _iv(e: Estimate, digits: int = 2) -> str:
+    return f"{e.point:.{digits}f} [{e.lo:.{digits}f}, {e.hi:.{digits}f}]"
+
+
+def _rows(a: Aggregates, name) -> list[list[str]]:
+    return [[name(m), str(a.iqm[m].n), _iv(a.iqm[m]),
+             _iv(a.improvement[m]) if m in a.improvement else "—"] for m in a.models]
+
+
+HEAD = ["Model", "n", "IQM [95% CI]", "P(MetricMM > model) [95% CI]"]
+
+
+def markdown(a: Aggregates) -> str:
+    from mmbench.report.names import display
+    from mmbench.report.tables import md
+    lines = ["## Aggregates across tables", "",
+             NOTE.format(k=len(a.tables), reps=REPS, seed=BOOTSTRAP_SEED), "",
+             "| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
+    # numbers are ours; the model's name may come from another lab's results: escaped
+    lines += ["| " + " | ".join([md(row[0]), *row[1:]]) + " |" for row in _rows(a, display)]
+    return "\n".join(lines) + "\n"
+
+
+def latex(a: Aggregates) -> str:
+    from mmbench.report.names import display
+    from mmbench.report.tables import tex
+    head = " & ".join(tex(h) for h in HEAD) + r" \\"
+    body = "\n".join(" & ".join(tex(c) for c in row) + r" \\"
+                     for row in _rows(a, lambda m: display(m)))
+    return ("\\subsection*{Aggregates across tables}\n"
+            + tex(NOTE.format(k=len(a.tables), reps=REPS, seed=BOOTSTRAP_SEED)) + "\n\n"
+            "\\begin{tabular}{lrll}\n\\toprule\n" + head + "\n\\midrule\n" + body
+            + "\n\\bottomrule\n\\end{tabular}\n")
+
+
+def html(a: Aggregates, figure: str | None = None) -> str:
+    """The section as HTML (every cell escaped); ``figure``: a data URI of the profiles."""
+    from html import escape
+
+    from mmbench.report.names import display
+    rows = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>"
+                   for row in _rows(a, display))
+    img = (f'<figure><img src="{escape(figure)}" alt="performance profiles"></figure>'
+           if figure else "")
+    return (f'<section id="aggregates"><h2>Aggregates across tables</h2><p>'
+            f"{escape(NOTE.format(k=len(a.tables), reps=REPS, seed=BOOTSTRAP_SEED))}</p>"
+            "<table><thead><tr>" + "".join(f"<th>{escape(h)}</th>" for h in HEAD)
+            + f"</tr></thead><tbody>{rows}</tbody></table>{img}</section>")
+
+
+def profile_figure(a: Aggregates, path) -> None:
+    """Performance profiles with their 95% bands, one curve per model (PNG at ``path``)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mmbench.report.names import display
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for m in a.models:
+        prof, lo, hi = profile_band(a.scores[m], TAUS)
+        ax.plot(TAUS, prof, label=f"{display(m)} (n = {a.scores[m].shape[0]})")
+        ax.fill_between(TAUS, lo, hi, alpha=0.15)
+    ax.set_xlabel("normalised score τ")
+    ax.set_ylabel("fraction of (seed, table) scores > τ")
+    ax.set_title(f"Performance profiles over {len(a.tables)} tables")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -238,13 +238,16 @@ def _films(found: list[tuple[dict, dict, Path]]) -> str:
 
 def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
          comparison: pd.DataFrame | None, claims: list[Claim], figure_paths: list[Path],
-         header: dict[str, str], cost: str = "", adversaries: str = "") -> str:
+         header: dict[str, str], cost: str = "", adversaries: str = "",
+         aggregates: str = "") -> str:
     """The page; ``cost``: the cost table's HTML (``report.cost``), empty without one;
     ``adversaries``: the budgeted adversaries' section (``report.adversary``), likewise."""
     meta = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in header.items())
     films = find_films(header.get("results"))
     body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
-            '<nav><a href="#tables">Tables</a><a href="#published">Published comparison</a>'
+            '<nav><a href="#tables">Tables</a>'
+            + ('<a href="#aggregates">Aggregates</a>' if aggregates else "")
+            + '<a href="#published">Published comparison</a>'
             + ('<a href="#cost">Cost</a>' if cost else "")
             + ('<a href="#adversaries">Adversaries</a>' if adversaries else "")
             + '<a href="#claims">Claims</a><a href="#figures">Figures</a>'
@@ -254,6 +257,7 @@ def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
     for t in tables:
         body.append(_table(t))
         body.append(_stats(t, stats.get(t.label, {})))
+    body.append(aggregates)
     body.append(_comparison(comparison))
     body.append(cost)
     body.append(adversaries)

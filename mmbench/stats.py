@@ -270,11 +270,9 @@ class NullModel:
         ties = np.searchsorted(self.t_signed, t, side="right") - below
         return _sp.ndtri((below + 0.5 * ties + 0.5) / (n + 1))
 
-    def power(self, shift: float, crit: float | None = None) -> float:
-        """P(|T| > crit) when our seeds are shifted by ``shift`` sigma (crit: the raw 5%
-        test's by default)."""
-        c = self.crit if crit is None else crit
-        return float(np.mean(np.abs((self.dm + shift) / self.se) > c))
+    def power(self, shift: float) -> float:
+        """P(|T| > crit) when our seeds are shifted by ``shift`` sigma: the raw 5% test's."""
+        return float(np.mean(np.abs((self.dm + shift) / self.se) > self.crit))
 
     def _solve(self, power) -> float:
         """The smallest shift (sigma units) whose ``power(shift)`` reaches ``POWER``."""
@@ -362,7 +360,6 @@ class CellTest:
     mdd: float  # minimum detectable difference at POWER of the raw 5% test, return units
     sigma: float  # the seed-to-seed sigma the MDD is scaled by
     z: float = float("nan")  # T's signed normal score under the simulated null
-    n: int = 0  # our seeds behind it
 
 
 def compare_cell(ours: np.ndarray, paper_mean: float, paper_std: float, n_paper: int,
@@ -388,7 +385,7 @@ def compare_cell(ours: np.ndarray, paper_mean: float, paper_std: float, n_paper:
     sigma = float(np.sqrt(((n - 1) * s_ours ** 2 + (n_paper - 1) * s_paper ** 2)
                           / (n + n_paper - 2)))
     return CellTest(diff, diff - nm.crit * se, diff + nm.crit * se, nm.p_value(t),
-                    nm.mdd_sigma * sigma, sigma, float(nm.z(t)), n)
+                    nm.mdd_sigma * sigma, sigma, float(nm.z(t)))
 
 
 def stouffer(z: np.ndarray, rho: float = 0.0) -> tuple[float, float]:

@@ -366,3 +366,30 @@ def test_bundle_values_no_run_writes_are_one_line(made, tmp_path, column, value,
     lines = [x for x in res.output.splitlines() if x.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"error: bundle '{b}': {says}"), lines
     assert "RuntimeWarning" not in res.output and not (tmp_path / "r.md").exists()
+
+
+def test_a_failure_that_could_not_be_recorded_is_counted_unknown(tmp_path, monkeypatch):
+    """A unit failing on a full disk (its ``.failed`` record refused too): ``status`` counts
+    it as unknown, not failed 0 / left, and ``run`` then says it failed."""
+    import errno
+
+    import mmbench.suite.units as U
+    from tests.bad_inputs import SUITE_SETUPS
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.toml").write_text(SUITE_SETUPS["plain"])
+
+    def fail(self, *a, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device", "runs/x")
+
+    def refuse(path, text):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+    monkeypatch.setattr(U.TrainUnit, "run", fail)
+    monkeypatch.setattr(U, "atomic_write_text", refuse)
+    res = runner.invoke(app, ["run", "s.toml"])
+    assert res.exit_code == 1, res.output
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["status", "s.toml"])
+    assert res.exit_code == 0, res.output
+    line = next(x for x in res.output.splitlines() if x.startswith("training runs"))
+    assert "failed 0, left 0, unknown 1" in line, res.output

@@ -28,6 +28,7 @@ from mmbench.suite.units import (
     is_held,
     read_failure,
     run_dir_for,
+    unrecorded_failure,
 )
 from mmbench.tasks import task_modalities
 
@@ -112,6 +113,8 @@ def unit_state(u: TrainUnit | EvalUnit) -> dict[str, Any]:
     fail = read_failure(u)
     if fail is not None:
         return {"state": "failed", "failure": fail}
+    if unrecorded_failure(u):  # failed where its error could not be written (a full disk)
+        return {"state": "unknown"}
     return {"state": "left", "detail": st, "progress": u.progress()}
 
 
@@ -127,7 +130,7 @@ def account(plan: Plan) -> dict[str, list[tuple[TrainUnit | EvalUnit, dict[str, 
 
 
 def _counts(rows: list[tuple[Any, dict[str, Any]]]) -> dict[str, int]:
-    c = {"done": 0, "running": 0, "failed": 0, "left": 0}
+    c = {"done": 0, "running": 0, "failed": 0, "left": 0, "unknown": 0}
     for _, s in rows:
         c[s["state"]] += 1
     return c
@@ -143,7 +146,9 @@ def status_text(path: Path) -> str:
         rows = acc[stage]
         c = _counts(rows)
         lines.append(f"{title}: {len(rows)} — done {c['done']}, running {c['running']}, "
-                     f"failed {c['failed']}, left {c['left']}")
+                     f"failed {c['failed']}, left {c['left']}"
+                     + (f", unknown {c['unknown']} (failed; the error could not be "
+                        "recorded: a full disk?)" if c["unknown"] else ""))
         for u, s in rows:
             if s["state"] == "running":
                 prog = f"; {s['progress']}" if s.get("progress") else ""
@@ -217,7 +222,7 @@ def dry_run_text(path: Path, models: list[str] | None = None,
     episodes = sum(max(1, len(u.levels)) * u.episodes for u in plan.cells)
     for stage, title in _stages(plan):
         c = _counts(acc[stage])
-        todo = c["left"] + c["failed"]
+        todo = c["left"] + c["failed"] + c["unknown"]
         lines.append(f"{title}: {todo} to do, {c['done']} done, {c['running']} running")
     lines.append(f"evaluation episodes (all cells): {episodes:,}")
     if plan.probes:  # each probe cell also plays its clean fitting episodes

@@ -452,6 +452,27 @@ def failed_path(unit: TrainUnit | EvalUnit) -> Path:
     return unit.lock.with_suffix(".failed")
 
 
+#: what a claim file says of a unit that failed where its record could not be written
+UNRECORDED = b'{"failed":1}'
+
+
+def mark_unrecorded(claim: Claim) -> None:
+    """Overwrite the claim file's holder record, in place, with ``UNRECORDED``: shorter
+    than what it replaces, so it needs no new block of a full disk, and ``status`` counts
+    the unit as ``unknown`` (failed, error lost), not as left to do."""
+    if claim.fd is None:
+        return
+    try:
+        os.pwrite(claim.fd, UNRECORDED, 0)
+        os.ftruncate(claim.fd, len(UNRECORDED))
+    except OSError:
+        pass  # nothing more can be said on this disk
+
+
+def unrecorded_failure(unit: TrainUnit | EvalUnit) -> bool:
+    return read_holder(unit.lock).get("failed") == 1
+
+
 def read_failure(unit: TrainUnit | EvalUnit) -> dict[str, Any] | None:
     p = failed_path(unit)
     if not p.exists():
@@ -490,10 +511,12 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
     for folder in {p.lock.parent for p in parts}:  # records killed writers left
         remove_dead_temporaries(folder)
     with ExitStack() as stack:
+        claims = []
         for part in parts:
             claim = stack.enter_context(Claim(part.lock))
             if not claim.acquired:
                 return {**out, "outcome": "busy", "holder": claim.holder}
+            claims.append(claim)
         if unit.done():
             return {**out, "outcome": "done"}
         try:
@@ -503,10 +526,10 @@ def execute(spec: dict[str, Any], threads: int = 0) -> dict[str, Any]:
             for part in parts:
                 rec = {"key": part.key, "error": f"{type(e).__name__}: {e}", "tail": tail,
                        **holder_info()}
-                try:  # a full disk may refuse the record too: then the error stands alone
+                try:  # a full disk may refuse the record too: then the claim says so
                     atomic_write_text(failed_path(part), json.dumps(rec))
                 except OSError:
-                    pass
+                    mark_unrecorded(claims[parts.index(part)])
             return {**out, "outcome": "failed", "error": rec["error"]}
         for part in parts:
             failed_path(part).unlink(missing_ok=True)

@@ -146,6 +146,25 @@ def _run_commits(configs: dict[str, bytes]) -> dict[str, str | None]:
     return out
 
 
+def _created() -> str:
+    """When the bundle was packed (UTC, to the second)."""
+    import datetime
+    return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def _command() -> str:
+    """The command line that packed it (what a reader reruns to remake it)."""
+    import shlex
+    import sys
+    return shlex.join(["mmbench", *sys.argv[1:]]) if sys.argv[1:] else "mmbench.bundle"
+
+
+def _seeds(df: pd.DataFrame) -> dict[str, list[int]]:
+    """Each model's training seeds in the packed rows."""
+    return {str(m): sorted(int(s) for s in g.unique())
+            for m, g in df.groupby(df["model"].astype(str))["seed"]}
+
+
 def members(results: Path, runs: Path | None = None) -> dict[str, bytes]:
     """Every file of the bundle by its name in the archive, the manifest last.
     ``git_commit``: the checkout that packed; ``run_commits``: the one that trained each
@@ -161,6 +180,7 @@ def members(results: Path, runs: Path | None = None) -> dict[str, bytes]:
                 "run_commits": _run_commits(configs),
                 "machine": _machine(), "runs": sorted(run_ids),
                 "runs_without_config": sorted(run_ids - set(configs)),
+                "created": _created(), "command": _command(), "seeds": _seeds(df),
                 "files": {name: _sha(data) for name, data in files.items()}}
     text = json.dumps(manifest, indent=2, sort_keys=True).encode()
     return {**files, MANIFEST: text, MANIFEST_SUM: (_sha(text) + "\n").encode()}

@@ -227,3 +227,27 @@ def test_run_models_and_seeds_pick_a_slice_of_the_study(tmp_path):
     assert suite.report.name == "reference--metricmm+gmc--s0+7.md"
     with pytest.raises(SuiteError, match=r"--seeds: \[12\]: no run .* valid choices: 0, 1"):
         load_suite(ROOT / "suites" / "reference.toml", None, [12])
+
+
+def test_a_bundle_says_when_how_where_and_which_seeds(tmp_path):
+    """A reference bundle carries the commit, the date, the machine kind (CPU model and
+    instruction set), the command and each model's seeds."""
+    import datetime
+    import sys
+
+    from mmbench.bundle import write_bundle
+    from mmbench.reference import extract
+    from mmbench.train import cpu_kind
+    extract(FIXTURE / "reference-tiny.tar.gz", tmp_path / "cells")
+    argv = sys.argv
+    sys.argv = ["mmbench", "bundle", "cells", "--out", "b.tar.gz"]
+    try:
+        m = write_bundle(tmp_path / "cells", tmp_path / "b.tar.gz")
+    finally:
+        sys.argv = argv
+    assert m["command"] == "mmbench bundle cells --out b.tar.gz"
+    assert m["seeds"] == {"concat": [0, 1], "metricmm": [0, 1]}
+    assert m["machine"]["cpu"] == cpu_kind() and "git_commit" in m
+    made = datetime.datetime.strptime(m["created"], "%Y-%m-%dT%H:%M:%SZ")
+    now = datetime.datetime.now(datetime.UTC).replace(tzinfo=None)
+    assert abs((now - made).total_seconds()) < 600

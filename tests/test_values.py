@@ -233,7 +233,7 @@ def test_evaluate_checks_corruption_values_like_train(made, tmp_path):
     run, _ = made
     for item, msg in (("corruption.salt_pepper.ratio=1.5", "must be <= 1"),
                       ("corruption.gaussian.sigma_vector=[0.1, nan]", "sigma_vector[1]"),
-                      ("sac.batch_size=8", "corruption.<family>.<key> only")):
+                      ("sac.batch_size=8", "a training setting is the run's own")):
         res = runner.invoke(app, ["evaluate", str(run), "--levels", "0", "--episodes", "1",
                                   "--results", str(tmp_path / "r"), "--set", item])
         lines, errors = _error_lines(res.output)

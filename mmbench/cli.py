@@ -644,7 +644,7 @@ def probe(
         check_value("--fit-seed", fit_seed, int, {"ge": 0, "le": SEED_MAX})
         plan = _probe_plan(runs, corruption, mods, modality, lv, episodes, horizon,
                            eval_seed, fit_seed, checkpoint, device, results)
-        created = _created_folders(results)
+        created = _created_folders(results / "probe")  # its cells' folder too, deepest first
         check_output(results, "--results")
         try:
             frames = _run_probes(plan, len(lv) + 1, episodes)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -325,13 +326,26 @@ class _Writer:
         self.frames = 0
 
     def append(self, frame: np.ndarray) -> None:
-        self._write(np.ascontiguousarray(frame, np.uint8))
+        with self._named():
+            self._write(np.ascontiguousarray(frame, np.uint8))
         self.frames += 1
 
     def close(self) -> Path:
-        self._finish()
-        os.replace(self.tmp, self.path)
+        with self._named():
+            self._finish()
+            os.replace(self.tmp, self.path)
         return self.path
+
+    @contextmanager
+    def _named(self):
+        """An OS error of the encoder (a full disk) as one naming the film, not its
+        temporary name or nothing at all."""
+        from mmbench.io import _as_os_error
+        try:
+            yield
+        except OSError as e:
+            err = _as_os_error(e, self.path)
+            raise (err or e) from None
 
     def abort(self) -> None:
         try:

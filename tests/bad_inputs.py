@@ -381,6 +381,14 @@ GAPS += [
     Case("plugin-folder", ("list", "--plugin", "{old}/"), "is a folder",
          "--plugin given a folder: 'no such file'"),
 ]
+GAPS += [
+    Case("record-full-disk", ("record", "{run}", "--episodes", "1", "--out", "{full}/f.gif"),
+         "{full}/f.gif", "record --out on a full disk: 'No space left on device'",
+         fault="full:full", work=True),
+    Case("probe-full-disk", ("probe", "{run}", "--levels", "0", "--episodes", "1",
+                             "--results", "{full}/res"), "{full}/res",
+         "probe on a full disk leaves empty folders", fault="full:full", work=True),
+]
 _ADV_SUITE = suite().replace("levels = [0.0]", 'adversary = "random"\nbudgets = {b}')
 SUITE_SETUPS.update({
     "budget-huge": _ADV_SUITE.format(b=f"[{BIG}]"),

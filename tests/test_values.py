@@ -146,6 +146,8 @@ def test_bad_input_table(case, made, tmp_path, monkeypatch):
     if case.names:
         assert case.names.format(**fields) in errors[0], errors[0]
     assert not [p for p in created if p.endswith(".tmp") or "/.report-" in p], created
+    empty = [p for p in created if (base / p).is_dir() and not any((base / p).iterdir())]
+    assert not empty, f"empty folders left: {empty}"
     assert not modified, modified
     if not case.work:
         assert not created, created

@@ -389,6 +389,13 @@ GAPS += [
                              "--results", "{full}/res"), "{full}/res",
          "probe on a full disk leaves empty folders", fault="full:full", work=True),
 ]
+GAPS += [
+    Case("suite-report-full-disk", ("run", "s.toml"), "full/s.md",
+         "a suite's report on a full disk: 'No space left on device'",
+         setup="suite:report-full", fault="full:full", work=True),
+]
+SUITE_SETUPS["report-full"] = suite().replace('report = "reports/s.md"',
+                                              'report = "full/s.md"')
 _ADV_SUITE = suite().replace("levels = [0.0]", 'adversary = "random"\nbudgets = {b}')
 SUITE_SETUPS.update({
     "budget-huge": _ADV_SUITE.format(b=f"[{BIG}]"),

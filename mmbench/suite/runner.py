@@ -327,6 +327,11 @@ def write_report(plan: Plan, console) -> Path:
                     os.replace(tmp / "r.md", report)
                     (tmp / "key").write_text(key)
                     os.replace(tmp / "key", stamp)
+                except OSError as e:  # a full disk: name the report, not its staging folder
+                    if e.errno is None:
+                        raise
+                    raise OSError(e.errno, f"cannot write it: {e.strerror}",
+                                  str(plan.suite.report)) from None
                 finally:
                     shutil.rmtree(tmp, ignore_errors=True)
                 return report

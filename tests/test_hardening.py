@@ -184,12 +184,12 @@ def test_output_path_that_is_a_file(tmp_path):
 def test_full_disk_mid_checkpoint_leaves_no_temporary_file(tmp_path, monkeypatch):
     real = torch.save
 
-    def save(obj, path, *a, **kw):
-        if "checkpoint_best" in str(path):
-            with open(path, "wb") as fh:  # half a file, then the disk is full
-                fh.write(b"x" * 10)
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        return real(obj, path, *a, **kw)
+    def save(obj, f, *a, **kw):  # f: the open file io.save_torch hands torch
+        name = str(getattr(f, "name", f))
+        if "checkpoint_best" in name:
+            f.write(b"x" * 10)  # half a file, then the disk is full
+            raise OSError(errno.ENOSPC, "No space left on device", name)
+        return real(obj, f, *a, **kw)
 
     monkeypatch.setattr(torch, "save", save)
     out = tmp_path / "runs"

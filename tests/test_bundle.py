@@ -104,3 +104,56 @@ def test_two_sources_of_one_name_are_refused(lab, tmp_path):
     res = runner.invoke(app, ["report", "--results", str(tmp_path / "a" / "lab.tar.gz"),
                               "--results", str(tmp_path / "b" / "lab.tar.gz")])
     assert res.exit_code == 2 and "both named 'lab'" in res.output
+
+
+def _valid_parquet_with(data: bytes, change) -> bytes:
+    """The Parquet ``data`` read, ``change``d and written again: a valid file, so only the
+    checksum can tell it from the packed one."""
+    df = pd.read_parquet(io.BytesIO(data))
+    buf = io.BytesIO()
+    change(df).to_parquet(buf, index=False)
+    return buf.getvalue()
+
+
+def test_a_valid_but_altered_parquet_is_refused_by_its_checksum(lab, tmp_path):
+    """Returns +500 in a Parquet that reads fine: the "edited" case above garbles the footer,
+    so a bundle that checked the configs' sums only would still refuse it there; this one
+    passes every read and is refused by the results file's sha256 alone (issue 40)."""
+    results, runs = lab
+    good = tmp_path / "good.tar.gz"
+    write_bundle(results, good, runs)
+    bad = tmp_path / "bad.tar.gz"
+    name = "results/concat.parquet"
+    _rewrite(good, bad, lambda f: f.update({name: _valid_parquet_with(
+        f[name], lambda df: df.assign(**{"return": df["return"] + 500}))}))
+    with tarfile.open(bad) as tar:  # it is a valid Parquet with the altered returns
+        altered = pd.read_parquet(io.BytesIO(tar.extractfile(name).read()))
+    assert altered["return"].min() >= 390
+    res = runner.invoke(app, ["report", "--results", str(bad)])
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "refused" in lines[0] and "concat.parquet" in lines[0], res.output
+
+
+def test_the_round_trip_gives_back_the_values_and_provenance_packed(lab, tmp_path):
+    """What a bundle reads back is what was packed: every row's value, each run's config
+    bytes, the versions and the machine of the packing process (not only truthy fields)."""
+    from mmbench.bundle import _versions, verified_members
+    from mmbench.report.load import load_results
+    from mmbench.train import cpu_kind
+    results, runs = lab
+    out = tmp_path / "lab.tar.gz"
+    manifest = write_bundle(results, out, runs)
+    df, read = read_bundle(out)
+    assert read == manifest
+    keys = ["model", "run_id", "level", "episode"]
+    pd.testing.assert_frame_equal(
+        df.sort_values(keys).reset_index(drop=True)[list(load_results(results).columns)],
+        load_results(results).sort_values(keys).reset_index(drop=True), check_dtype=False)
+    files = verified_members(out)
+    for model in ("concat", "metricmm"):
+        assert files[f"configs/r-{model}.json"] == (runs / f"r-{model}" / "config.json"
+                                                    ).read_bytes()
+    assert read["versions"] == _versions() and read["machine"]["cpu"] == cpu_kind()
+    assert read["runs"] == ["r-concat", "r-metricmm"] and read["runs_without_config"] == []
+    assert read["seeds"] == {"concat": [0], "metricmm": [0]}

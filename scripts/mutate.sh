@@ -40,7 +40,14 @@ spec() {
     # the trainer's resume and checkpoint logic: the loop (resume, validation schedule),
     # episode end (snapshot points), validation (best), finish (final), files, snapshot
     train)    echo "mmbench/train.py|mmbench.train.x_is_finished* mmbench.train.x_run_status* mmbench.train.x_train* mmbench.train.xǁEveryǁ* mmbench.train.xǁTrainerǁrun* mmbench.train.xǁTrainerǁend_of_episode* mmbench.train.xǁTrainerǁvalidate* mmbench.train.xǁTrainerǁfinish* mmbench.train.xǁTrainerǁsave_checkpoint* mmbench.train.xǁTrainerǁsnapshot* mmbench.train.xǁTrainerǁrestore*|tests/test_strict_train.py" ;;
-    *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent train" >&2; exit 2 ;;
+    # issue 40's modules (not yet scored: each takes hours on two shared cores)
+    stats)     echo "mmbench/stats.py|mmbench.stats.*|tests/test_stats.py" ;;
+    published) echo "mmbench/report/published.py|mmbench.report.published.*|tests/test_report.py" ;;
+    probe)     echo "mmbench/probe.py|mmbench.probe.*|tests/test_probe.py tests/test_planted_bugs.py" ;;
+    evaluate)  echo "mmbench/evaluate.py|mmbench.evaluate.*|tests/test_evaluator.py tests/test_planted_bugs.py" ;;
+    units)     echo "mmbench/suite/units.py|mmbench.suite.units.*|tests/test_suites.py tests/test_strict_suite.py tests/test_planted_bugs.py" ;;
+    bundle)    echo "mmbench/bundle.py|mmbench.bundle.*|tests/test_bundle.py tests/test_untrusted.py" ;;
+    *) echo "mutate: unknown module '$1'; valid: metricmm schedule replay store agent train stats published probe evaluate units bundle" >&2; exit 2 ;;
   esac
 }
 
@@ -83,6 +90,10 @@ EOF
 MODULES=("$@")
 [ ${#MODULES[@]} -gt 0 ] || MODULES=(metricmm schedule replay store agent train)
 
+for mod in "${MODULES[@]}"; do  # every name checked before any work
+  spec "$mod" >/dev/null
+done
+
 for mod in "${MODULES[@]}"; do
   IFS='|' read -r file globs tests <<<"$(spec "$mod")"
   work=.mutation/$mod
@@ -105,7 +116,7 @@ for mod in "${MODULES[@]}"; do
   fi
   rm -rf "$work"
   mkdir -p "$work"
-  cp -r mmbench tests pyproject.toml "$work"/
+  cp -r mmbench tests suites pyproject.toml "$work"/  # mmbench/suites links to ../suites
   rm -rf "$work"/mmbench/__pycache__ "$work"/tests/__pycache__
   {
     echo "[mutmut]"

@@ -26,6 +26,8 @@ ALLOWED_SKIPS: dict[str, str] = {
     "test_report.py": "no TeX engine, or one without a needed package, on the machine",
     "test_report_html.py": "no headless Chromium on the machine and none installable",
     "test_throughput.py": "stable-baselines3 (the `bench` extra) not installed",
+    "test_untrusted.py": "no TeX engine to compile the hostile labels' LaTeX, or no tar "
+                         "binary to write the sparse bomb",
 }
 
 

@@ -11,6 +11,10 @@ after it):
   float64 actions: the largest angle and reward differences.
 
     .venv/bin/python bench/worlds.py [mujoco] [fetch] [pendulum]
+
+Self-contained on purpose: it must run against checkouts older than the tests' helpers
+(``tests/test_fetch_fidelity.py::side_face_pixels``, ``tests/test_pendulum.py::_max_drift``)
+that count the same things.
 """
 from __future__ import annotations
 

@@ -138,6 +138,29 @@ def test_every_crop_face_is_a_margin_inside_the_table_top(name):
     env.close()
 
 
+def side_face_pixels(env) -> dict[str, tuple[int, int]]:
+    """Per table side face (``x-``, ``x+``, ``y-``, ``y+``) of the env's current frame: its
+    visible pixels within the crop box's height, and how many of them the cloud kept (the
+    env built with ``points`` = H x W, so every valid pixel is in it). ``bench/worlds.py``
+    prints these too."""
+    centre, half = _table_box(env)
+    origin, rays = env._renderer.camera_rays()
+    _, depth, _ = env._renderer.render(env._view, False)
+    labels, _ = env._renderer.labels()
+    xyz = back_project(depth, origin, rays).reshape(-1, 3)
+    kept = np.zeros(len(xyz), bool)
+    pix = env._last_pixels
+    kept[pix[pix >= 0]] = True
+    side = (labels.reshape(-1) == TABLE) & (xyz[:, 2] >= env.crop[0, 2]) \
+        & (xyz[:, 2] < TABLE_TOP - 1e-4)
+    out = {}
+    for axis, name in ((0, "x"), (1, "y")):
+        for sign, face in (("-", centre[axis] - half[axis]), ("+", centre[axis] + half[axis])):
+            on = side & (np.abs(xyz[:, axis] - face) < 1e-4)
+            out[name + sign] = (int(on.sum()), int(kept[on].sum()))
+    return out
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_the_table_s_side_faces_are_kept_at_0_or_100_percent(name):
     """Every visible pixel of each table side face (within the box's height) is in the cloud
@@ -148,21 +171,9 @@ def test_the_table_s_side_faces_are_kept_at_0_or_100_percent(name):
         env = _task(name, image_size=64, points=64 * 64, points_select=select)
         for seed in (0, 1, 2):
             env.reset(seed=seed)
-            centre, half = _table_box(env)
-            origin, rays = env._renderer.camera_rays()
-            _, depth, _ = env._renderer.render(env._view, False)
-            labels, _ = env._renderer.labels()
-            xyz = back_project(depth, origin, rays).reshape(-1, 3)
-            kept = np.zeros(len(xyz), bool)
-            pix = env._last_pixels
-            kept[pix[pix >= 0]] = True
-            side = (labels.reshape(-1) == TABLE) & (xyz[:, 2] >= env.crop[0, 2]) \
-                & (xyz[:, 2] < TABLE_TOP - 1e-4)
-            for axis in (0, 1):
-                for face in (centre[axis] - half[axis], centre[axis] + half[axis]):
-                    on = side & (np.abs(xyz[:, axis] - face) < 1e-4)
-                    seen += int(on.sum())
-                    assert kept[on].mean() == 0.0 if on.any() else True, (name, select, face)
+            for face, (visible, kept) in side_face_pixels(env).items():
+                seen += visible
+                assert kept == 0, (name, select, seed, face, kept, visible)
         env.close()
     assert seen > 20, (name, seen)  # the faces are in view: the test is not vacuous
 

@@ -393,3 +393,27 @@ def test_a_failure_that_could_not_be_recorded_is_counted_unknown(tmp_path, monke
     assert res.exit_code == 0, res.output
     line = next(x for x in res.output.splitlines() if x.startswith("training runs"))
     assert "failed 0, left 0, unknown 1" in line, res.output
+
+
+def test_claims_and_cost_sections_quote_names_as_text(monkeypatch):
+    """The claims' and the cost table's Markdown quote the model names they carry (from
+    another lab's results): no raw HTML, no new heading, no broken table row."""
+    import pandas as pd
+
+    from mmbench.report import cost as C
+    from mmbench.report.claims import claims_markdown
+
+    class Stub:
+        def lines(self):
+            return ["<script>x</script> beats <b>ConCat</b>\n# heading",
+                    "on a\nb: 0.10 [0.05, 0.15]"]
+
+    text = claims_markdown([Stub()])
+    assert "<script" not in text and "<b>" not in text
+    assert not any(line.startswith("# heading") for line in text.splitlines())
+    assert "0.10 [0.05, 0.15]" in text  # the intervals' own brackets stay
+    monkeypatch.setattr(C, "_cells", lambda frame: [["<img src=x>|a\n# h", "1"]])
+    table = C.cost_markdown(pd.DataFrame([{"model": "x"}]))
+    assert "<img" not in table and not any(x.startswith("# h") for x in table.splitlines())
+    row = next(x for x in table.splitlines() if "img" in x)
+    assert row.replace("\\|", "").count("|") == 3  # two cells, the name's pipe escaped

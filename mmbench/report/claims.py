@@ -239,10 +239,18 @@ METHOD = ("Each claim is tested on every table it applies to against every other
           "comparators. Per table: several tables are not corrected for together.")
 
 
+def _prose(line: str) -> str:
+    """A claim line for Markdown: it quotes model names and table labels from the results
+    (another lab's bundle), so no raw HTML and no line break that starts a heading; its
+    own brackets (the intervals) stay as they are."""
+    return (line.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+            .replace("\r", " ").replace("\n", " "))
+
+
 def claims_markdown(claims: list[Claim]) -> str:
     lines = ["## The paper's claims in these numbers", ""]
     for c in claims:
-        first, *rest = c.lines()
+        first, *rest = (_prose(x) for x in c.lines())
         lines.append(f"- {first}")
         lines += [f"  - {x}" for x in rest]
     return "\n".join(lines + ["", METHOD]) + "\n"

@@ -12,7 +12,7 @@ import pandas as pd
 
 from mmbench.report.load import Run
 from mmbench.report.names import display
-from mmbench.report.tables import tex
+from mmbench.report.tables import md, tex
 
 #: (column, heading) in table order
 HEADINGS = (("task", "Task"), ("model", "Model"), ("seeds", "Seeds"),
@@ -91,7 +91,7 @@ def cost_markdown(cost: pd.DataFrame) -> str:
         return ""
     lines = ["## Cost", "", "| " + " | ".join(h for _, h in HEADINGS) + " |",
              "| " + " | ".join("---" for _ in HEADINGS) + " |"]
-    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in _cells(cost)]
+    lines += ["| " + " | ".join(md(c) for c in r) + " |" for r in _cells(cost)]  # data: quoted
     return "\n".join(lines) + "\n\n" + COST_NOTE + "\n"
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The reference study (suites/reference.toml), slice by slice: each slice (a set of models at
-# one seed) is trained, evaluated and probed to the end, then the cumulative verified bundle
+# The reference study (suites/reference.toml, then suites/reference-stochastic.toml), slice
+# by slice: each slice (a set of models at one seed) is trained, evaluated and probed to the end, then the cumulative verified bundle
 # results/reference/reference.tar.gz is rewritten and committed with a line in
 # results/reference/SLICES.md (command, date, machine, wall time), so nothing finished is
 # lost when a session stops. It first unpacks the committed bundle into the suite's results
@@ -33,26 +33,29 @@ commit() {  # only these paths, through a private index (others may be committin
   echo "reference_study: could not commit $*" >&2
 }
 
-slices=()
-for s in 0 1 2 3 4 5 6 7 8 9; do slices+=("metricmm,concat:$s"); done
-for s in 0 1 2 3 4; do slices+=("metricmm-noinv,metricmm-nometric,linearcomb,curl,gmc,amdf,coral:$s"); done
+slices=()  # suite:models:seed, in the order they are run
+for s in 0 1 2 3 4 5 6 7 8 9; do slices+=("reference:metricmm,concat:$s"); done
+for s in 0 1 2 3 4; do slices+=("reference:metricmm-noinv,metricmm-nometric,linearcomb,curl,gmc,amdf,coral:$s"); done
+for s in 0 1 2 3 4; do slices+=("reference-stochastic:metricmm,concat:$s"); done
 for sl in "${slices[@]}"; do
-  models=${sl%%:*}; seed=${sl##*:}
-  if grep -q "| $models seed $seed |" "$LOG"; then continue; fi
-  cmd="mmbench run $SUITE --models $models --seeds $seed --jobs ${JOBS:-2}"
+  IFS=: read -r name models seed <<<"$sl"
+  suite=suites/$name.toml
+  label="$models seed $seed"; [ "$name" = reference ] || label="$name $label"
+  if grep -qF "| $label |" "$LOG"; then continue; fi
+  cmd="mmbench run $suite --models $models --seeds $seed --jobs ${JOBS:-2}"
   start=$(date +%s)
-  $MM run "$SUITE" --models "$models" --seeds "$seed" --jobs "${JOBS:-2}" > "reports/reference-slice.log" 2>&1 || {
-    echo "reference_study: slice $models seed $seed failed (reports/reference-slice.log)" >&2; exit 1; }
+  $MM run "$suite" --models "$models" --seeds "$seed" --jobs "${JOBS:-2}" > "reports/reference-slice.log" 2>&1 || {
+    echo "reference_study: slice $label failed (reports/reference-slice.log)" >&2; exit 1; }
   # every run's config.json kept beside the bundle (committed), so a later session's bundle
   # still packs the settings of runs trained in an earlier one (their folders are gone)
-  for cfg in runs/reference/*/config.json; do
+  find runs/reference -name config.json -not -path "*/.*" | while read -r cfg; do
     mkdir -p "$CONFIGS/$(basename "$(dirname "$cfg")")"
     cp "$cfg" "$CONFIGS/$(basename "$(dirname "$cfg")")/config.json"
   done
   $MM bundle "$SUITE" --out "$BUNDLE" --runs "$CONFIGS"
   wall=$(( $(date +%s) - start ))
-  printf '| %s seed %s | `%s` | %s | %s | %d min |\n' "$models" "$seed" "$cmd" \
+  printf '| %s | `%s` | %s | %s | %d min |\n' "$label" "$cmd" \
     "$(date -u +%Y-%m-%dT%H:%MZ)" "$machine" $(( wall / 60 )) >> "$LOG"
-  commit "Reference study: slice $models seed $seed (cumulative verified bundle; $(( wall / 60 )) min on $machine)" "$BUNDLE" "$LOG" "$CONFIGS"
+  commit "Reference study: slice $label (cumulative verified bundle; $(( wall / 60 )) min on $machine)" "$BUNDLE" "$LOG" "$CONFIGS"
 done
 echo "reference_study: every slice is committed"

@@ -251,3 +251,19 @@ def test_a_bundle_says_when_how_where_and_which_seeds(tmp_path):
     made = datetime.datetime.strptime(m["created"], "%Y-%m-%dT%H:%M:%SZ")
     now = datetime.datetime.now(datetime.UTC).replace(tzinfo=None)
     assert abs((now - made).total_seconds()) < 600
+
+
+def test_the_stochastic_slice_shares_the_reference_s_sigma_0_runs():
+    """sigma 0 / 5 / 10 for MetricMM and ConCat at 5 seeds, every other setting the
+    reference's: its sigma-0 runs are the reference's own (same config, same folder), so
+    only sigma 5 and 10 are new; evaluated under hallucination alone, no probe."""
+    from mmbench.config import config_hash
+    core = {config_hash(c) for c in load_suite(ROOT / "suites" / "reference.toml").runs}
+    st = load_suite(ROOT / "suites" / "reference-stochastic.toml")
+    assert Counter((c.model.name, c.variant) for c in st.runs) == {
+        (m, v): 5 for m in ("metricmm", "concat") for v in ("", "sigma5", "sigma10")}
+    assert {c.task.params.get("sigma", 0.0) for c in st.runs} == {0.0, 5.0, 10.0}
+    shared = [c for c in st.runs if config_hash(c) in core]
+    assert len(shared) == 10 and {c.variant for c in shared} == {""}
+    assert [g.corruptions for g in st.grids] == [["hallucination"]] and not st.probes
+    assert st.out == load_suite(ROOT / "suites" / "reference.toml").out

@@ -2,7 +2,8 @@
 # The reference study (suites/reference.toml, then suites/reference-stochastic.toml), slice
 # by slice: each slice (a set of models at one seed) is trained, evaluated and probed to the end, then the cumulative verified bundle
 # results/reference/reference.tar.gz is rewritten and committed with a line in
-# results/reference/SLICES.md (command, date, machine, wall time), so nothing finished is
+# results/reference/SLICES.md (command, date, machine, wall time) and the verdict page so far
+# (results/reference/report.md and .html, from the bundle alone), so nothing finished is
 # lost when a session stops. It first unpacks the committed bundle into the suite's results
 # folder, so `mmbench run` trains none of the runs already there (a resumed study).
 #   scripts/reference_study.sh            # every slice not yet committed, in order
@@ -53,9 +54,13 @@ for sl in "${slices[@]}"; do
     cp "$cfg" "$CONFIGS/$(basename "$(dirname "$cfg")")/config.json"
   done
   $MM bundle "$SUITE" --out "$BUNDLE" --runs "$CONFIGS"
+  # the verdict page so far, from the committed bundle alone (what a reader can remake)
+  $MM report --results "$BUNDLE" --out results/reference/report.md > /dev/null
+  $MM report --results "$BUNDLE" --format html --out results/reference/report.html > /dev/null
   wall=$(( $(date +%s) - start ))
   printf '| %s | `%s` | %s | %s | %d min |\n' "$label" "$cmd" \
     "$(date -u +%Y-%m-%dT%H:%MZ)" "$machine" $(( wall / 60 )) >> "$LOG"
-  commit "Reference study: slice $label (cumulative verified bundle; $(( wall / 60 )) min on $machine)" "$BUNDLE" "$LOG" "$CONFIGS"
+  commit "Reference study: slice $label (cumulative verified bundle; $(( wall / 60 )) min on $machine)" "$BUNDLE" "$LOG" "$CONFIGS" \
+    results/reference/report.md results/reference/report.html
 done
 echo "reference_study: every slice is committed"

@@ -16,6 +16,7 @@ import hashlib
 import io
 import json
 import platform
+import re
 import tarfile
 import zlib
 from pathlib import Path
@@ -354,6 +355,24 @@ def verified_members(path: Path) -> dict[str, bytes]:
     files = _read_members(Path(path))
     verify(path, files)
     return files
+
+
+#: a packed film's or film index's name: one plain name, never a path
+_FILM_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._=+-]{0,200}\.(gif|mp4|json)")
+
+
+def unpack_films(path: Path, folder: Path) -> Path | None:
+    """The films a verified bundle packed (``films/``: the indexes and the files they name)
+    written into ``folder`` for the HTML page; None when it packed none. A member whose
+    name is not one plain file name is left out."""
+    films = {name[len("films/"):]: data for name, data in verified_members(path).items()
+             if name.startswith("films/")}
+    kept = {n: d for n, d in films.items() if _FILM_NAME.fullmatch(n)}
+    if not kept:
+        return None
+    for name, data in kept.items():
+        (Path(folder) / name).write_bytes(data)
+    return Path(folder)
 
 
 def cost_runs(paths: list[Path]) -> list[Run]:

@@ -799,12 +799,20 @@ def _report_text(df: Any, probe: Any, sources: list[Path], source: str, format: 
     from mmbench.report.probe import probe_only, with_probe
     if df is None:
         return probe_only(probe, format, source, standalone, fig_dir)
-    return with_probe(render(df, format, compare_with=compare, standalone=standalone,
-                             selection=selection, runs=runs, source=source,
-                             figures_dir=fig_dir,
-                             cost_runs=cost_runs(sources) + [
-                                 r for ref in references or [] for r in cost_runs([ref])]),
-                      probe, format, fig_dir)
+    import tempfile
+
+    from mmbench.bundle import unpack_films
+    from mmbench.report.load import is_bundle
+    with tempfile.TemporaryDirectory() as tmp:
+        # one bundle's HTML page shows the films it packed (verified, unpacked here)
+        films = (unpack_films(sources[0], Path(tmp)) if format == "html"
+                 and len(sources) == 1 and is_bundle(sources[0]) else None)
+        return with_probe(render(df, format, compare_with=compare, standalone=standalone,
+                                 selection=selection, runs=runs, source=source,
+                                 figures_dir=fig_dir, films_dir=films,
+                                 cost_runs=cost_runs(sources) + [
+                                     r for ref in references or [] for r in cost_runs([ref])]),
+                          probe, format, fig_dir)
 
 
 def _check_report_outputs(out: Path | None, figures: Path | None) -> None:

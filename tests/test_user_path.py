@@ -205,3 +205,32 @@ def test_a_film_frame_names_its_run_model_seed_family_and_level_and_labels_its_l
     for i in range(2):  # each lane's name in the column left of it
         y = y0 + i * (lay.lane + 1)
         assert inked(slice(y, y + lay.lane), slice(0, R.LANE_KEY)) > 5, i
+
+
+def test_a_bundle_s_html_page_embeds_the_films_it_packed(lab, tmp_path):
+    """The films a bundle packed are in its HTML page as they are in the folder's (issue 42's
+    remainder), and none is looked for beside the bundle's own file."""
+    import re
+    run, results = lab
+    out = tmp_path / "b.tar.gz"
+    assert runner.invoke(app, ["bundle", str(results), "--out", str(out),
+                               "--runs", str(run.parent)]).exit_code == 0
+    from_folder = runner.invoke(app, ["report", "--results", str(results), "--format", "html"])
+    from_bundle = runner.invoke(app, ["report", "--results", str(out), "--format", "html"])
+    assert from_bundle.exit_code == 0, from_bundle.output
+
+    def films(page: str) -> list[str]:
+        return re.findall(r'<figure class="film">.*?</figure>', page, re.S)
+    assert films(from_folder.stdout) and films(from_bundle.stdout) == films(from_folder.stdout)
+    # a bundle that packed no film, in a folder holding films: those are not the bundle's
+    import shutil
+    beside = tmp_path / "beside"
+    shutil.copytree(results, beside)
+    for f in results.iterdir():
+        if f.suffix in (".gif", ".mp4") or f.name.endswith(".films.json"):
+            f.unlink()
+    none = beside / "none.tar.gz"
+    assert runner.invoke(app, ["bundle", str(results), "--out", str(none),
+                               "--runs", str(run.parent)]).exit_code == 0
+    page = runner.invoke(app, ["report", "--results", str(none), "--format", "html"]).stdout
+    assert "<html" in page and not films(page)

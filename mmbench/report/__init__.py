@@ -243,7 +243,7 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
            standalone: bool = False, selection: str = DEFAULT_SELECTION,
            runs: Path | None = None, figures_dir: Path | None = None,
            source: str | None = None, made_on: bool = True,
-           cost_runs: list[Run] | None = None) -> str:
+           cost_runs: list[Run] | None = None, films_dir: Path | None = None) -> str:
     """The whole report as text, each format opening with the same header (what was run;
     ``made_on=False`` leaves out the machine line, for golden files). HTML always carries
     the published comparison and every figure (made in a temporary folder unless
@@ -276,4 +276,5 @@ def render(df: pd.DataFrame, fmt: str = "markdown", *, compare_with: str | None 
         adv = adv_report.html_section(r.adversarial if r.adversarial is not None
                                       else r.df.iloc[0:0], figures_dir)
         return page(r.tables, r.stats, r.comparison, r.claims, paths, h, cost_html(cost),
-                    adversaries=adv, aggregates=_aggregates_html(r, folder))
+                    adversaries=adv, aggregates=_aggregates_html(r, folder),
+                    films_dir=films_dir)

@@ -17,6 +17,7 @@ import pandas as pd
 
 from mmbench.io import safe_slug
 from mmbench.report.claims import METHOD, Claim
+from mmbench.report.load import is_bundle
 from mmbench.report.names import OURS_ORDER, display
 from mmbench.report.published import HEAD, _rows, note, per_table, summary_line
 from mmbench.report.tables import (
@@ -239,11 +240,14 @@ def _films(found: list[tuple[dict, dict, Path]]) -> str:
 def page(tables: list[Table], stats: dict[str, dict[str, ModelStats]],
          comparison: pd.DataFrame | None, claims: list[Claim], figure_paths: list[Path],
          header: dict[str, str], cost: str = "", adversaries: str = "",
-         aggregates: str = "") -> str:
+         aggregates: str = "", films_dir: Path | None = None) -> str:
     """The page; ``cost``: the cost table's HTML (``report.cost``), empty without one;
     ``adversaries``: the budgeted adversaries' section (``report.adversary``), likewise."""
     meta = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in header.items())
-    films = find_films(header.get("results"))
+    # a bundle's films come unpacked (``films_dir``), never from beside the bundle's file
+    source = header.get("results")
+    films = find_films(films_dir if films_dir is not None else
+                       None if is_bundle(Path(str(source or ""))) else source)
     body = [f'<h1>mmbench report</h1><dl class="meta">{meta}</dl>',
             '<nav><a href="#tables">Tables</a>'
             + ('<a href="#aggregates">Aggregates</a>' if aggregates else "")

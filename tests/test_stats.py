@@ -321,3 +321,27 @@ def test_beats_every_is_an_intersection_of_95_intervals_and_holm_over_comparator
     assert r.verdict == S.CONTRADICTED and r.deciding == "a" and r.holm == {"a": True,
                                                                            "b": False}
     assert not S.beats_every({"a": at(5.0)[:2]}).intervals["a"].has_ci
+
+
+def test_a_claims_tables_are_corrected_together_by_holm():
+    """A claim tested on k tables says how many stay supported with the k tests corrected
+    together (Holm at 2.5% over the tables' intersection-union p): two tables supported at
+    p 0.01 and 0.02 each alone, of 13, keep none (0.025 / 13 = 0.0019); one at 1e-4 stays."""
+    from types import SimpleNamespace
+
+    from mmbench.report.claims import Claim
+
+    def table(p_above: float, verdict: str):
+        iv = S.Interval(1.0, 0.5, 1.5, 4, "t")
+        return SimpleNamespace(result=SimpleNamespace(
+            verdict=verdict, intervals={"concat": iv}, p_worse={"concat": 1.0 - p_above}))
+
+    weak = [table(0.01, "supported"), table(0.02, "supported")] + [
+        table(0.5, "inconclusive") for _ in range(11)]
+    c = Claim("flattest", "paper", tests=weak)
+    assert c.supported_after_holm() == 0
+    assert c.verdict == ("2 supported, 11 inconclusive (of 13 tables; 0 supported after "
+                         "Holm over the 13 tables (family-wise 2.5%))")
+    strong = Claim("flattest", "paper", tests=[table(1e-4, "supported"), *weak[1:]])
+    assert strong.supported_after_holm() == 1
+    assert Claim("x", "p", tests=[table(0.01, "supported")]).verdict == "1 supported (of 1 table)"

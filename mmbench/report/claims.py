@@ -97,7 +97,25 @@ class Claim:
         inc = len(v) - sup - con
         parts = [f"{k} {what}" for k, what in ((sup, SUPPORTED), (inc, "inconclusive"),
                                                 (con, CONTRADICTED)) if k]
-        return ", ".join(parts) + f" (of {len(v)} table{'s' if len(v) != 1 else ''})"
+        n = len(v)
+        fam = (f"; {self.supported_after_holm()} {SUPPORTED} after Holm over the {n} tables "
+               f"(family-wise 2.5%)" if n > 1 else "")
+        return ", ".join(parts) + f" (of {n} table{'s' if n != 1 else ''}{fam})"
+
+    def supported_after_holm(self) -> int:
+        """Tables where the claim is supported with the claim's tables corrected together:
+        each table's intersection-union p (the largest over comparators of the one-sided p
+        of "ours is not above it"; 1 without an interval), Holm at 2.5% over the tables."""
+        def p_above(iv: S.Interval, p_worse: float) -> float:
+            if not iv.has_ci:
+                return 1.0
+            if iv.lo == iv.hi:  # no spread over seeds: certain either way, 0 is not above
+                return 0.0 if iv.point > 0 else 1.0
+            return 1.0 - p_worse
+
+        ps = [max((p_above(t.result.intervals[k], t.result.p_worse[k])
+                   for k in t.result.p_worse), default=1.0) for t in self.tests]
+        return int(S.holm(np.array(ps), S.ALPHA / 2).sum()) if ps else 0
 
     def lines(self) -> list[str]:
         head = f"{self.title} (the paper: {self.paper}): {self.verdict}"

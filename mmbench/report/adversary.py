@@ -145,6 +145,7 @@ def _tables(adv: pd.DataFrame) -> list[tuple[str, list[str], list[list[str]]]]:
 
 
 def markdown(adv: pd.DataFrame) -> str:
+    from mmbench.report.tables import md_text
     if adv.empty:
         return ""
     parts = ["## Budgeted adversaries\n", NOTE + "\n"]
@@ -153,9 +154,9 @@ def markdown(adv: pd.DataFrame) -> str:
         if title.startswith("Reliance") and not fp_noted:
             parts.append(FP_NOTE + "\n")
             fp_noted = True
-        lines = [f"### {title}\n", "| " + " | ".join(head) + " |",
+        lines = [f"### {md_text(title)}\n", "| " + " | ".join(head) + " |",
                  "| " + " | ".join("---" for _ in head) + " |"]
-        lines += ["| " + " | ".join(r) + " |" for r in body]
+        lines += ["| " + " | ".join(md_text(x) for x in r) + " |" for r in body]  # names: data
         parts.append("\n".join(lines) + "\n")
     return "\n".join(parts)
 

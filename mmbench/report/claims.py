@@ -35,7 +35,7 @@ import pandas as pd
 
 from mmbench import stats as S
 from mmbench.report.names import ANY, OURS, display, task_display
-from mmbench.report.tables import ModelStats, Table, paired_diff, tex
+from mmbench.report.tables import ModelStats, Table, md_text, paired_diff, tex
 
 SUPPORTED, CONTRADICTED = S.SUPPORTED, S.CONTRADICTED
 #: the claims' interval level: 95% two-sided, so each verdict's error rate is <= 2.5%
@@ -257,18 +257,10 @@ METHOD = ("Each claim is tested on every table it applies to against every other
           "comparators. Per table: several tables are not corrected for together.")
 
 
-def _prose(line: str) -> str:
-    """A claim line for Markdown: it quotes model names and table labels from the results
-    (another lab's bundle), so no raw HTML and no line break that starts a heading; its
-    own brackets (the intervals) stay as they are."""
-    return (line.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-            .replace("\r", " ").replace("\n", " "))
-
-
 def claims_markdown(claims: list[Claim]) -> str:
     lines = ["## The paper's claims in these numbers", ""]
     for c in claims:
-        first, *rest = (_prose(x) for x in c.lines())
+        first, *rest = (md_text(x) for x in c.lines())  # it quotes names from the results
         lines.append(f"- {first}")
         lines += [f"  - {x}" for x in rest]
     return "\n".join(lines + ["", METHOD]) + "\n"

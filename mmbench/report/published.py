@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from mmbench import stats as S
+from mmbench.io import safe_slug
 from mmbench.report.names import (
     ANY,
     FROM_GYM_TASK,
@@ -48,7 +49,7 @@ from mmbench.report.names import (
     display,
     setting_display,
 )
-from mmbench.report.tables import ABLATION_LEVEL, Table, tex
+from mmbench.report.tables import ABLATION_LEVEL, Table, md_text, tex
 
 PAPER_SEEDS = 5
 COMPARES = ("published",)
@@ -325,9 +326,10 @@ def summary_line(c: pd.DataFrame) -> str:
 def comparison_markdown(c: pd.DataFrame) -> str:
     lines = ["## Compared with the published numbers", "", summary_line(c)]
     if not c.empty:
-        lines += [""] + [f"- {label}: {v} — {n}." for label, n, v in per_table(c)]
+        lines += [""] + [f"- {md_text(label)}: {v} — {n}." for label, n, v in per_table(c)]
         lines += ["", "| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
         for r in _rows(c):
+            r = [md_text(r[0]), md_text(r[1]), *r[2:]]  # the table and model: data
             r[-1] = f"**{r[-1]}**" if r[-1] == "DIFFERS" else r[-1]
             lines.append("| " + " | ".join(r) + " |")
         lines += ["", note(c["selection"].iloc[0])]
@@ -340,7 +342,7 @@ def comparison_latex(c: pd.DataFrame) -> str:
         lines += ["\\begin{table}[t]", "\\centering", "\\footnotesize",
                   f"\\caption{{Ours next to the paper's Table~{tex(label)}: {tex(verdict(g))}; "
                   f"{tex(_counts(g))}. {tex(note(g['selection'].iloc[0]))}}}",
-                  f"\\label{{tab:{label}_vs_paper}}", "\\begin{tabular}{llcccccc}",
+                  f"\\label{{tab:{safe_slug(label)}_vs_paper}}", "\\begin{tabular}{llcccccc}",
                   "\\toprule",
                   " & ".join(tex(h) for h in HEAD[1:]) + " \\\\", "\\midrule"]
         for r in _rows(g):

@@ -324,6 +324,16 @@ _MD = {"&": "&amp;", "<": "&lt;", ">": "&gt;", "|": "\\|", "[": "\\[", "]": "\\]
        "`": "\\`", "\r": " ", "\n": " "}
 
 
+_MD_TEXT = {"&": "&amp;", "<": "&lt;", ">": "&gt;", "|": "\\|", "\r": " ", "\n": " "}
+
+
+def md_text(s: object) -> str:
+    """Our own sentence or table cell quoting names from the results, for Markdown: no raw
+    HTML, no cell-ending pipe, no line break that starts a heading; its own brackets (the
+    intervals) stay as written (``md`` escapes them too, for names alone)."""
+    return "".join(_MD_TEXT.get(ch, ch) for ch in str(s))
+
+
 def md(s: object) -> str:
     """Plain text (a label, a model's name, a caption quoting a bundle's variant) for
     Markdown: no raw HTML, no cell-ending pipe, no link, no line break that starts a

@@ -34,15 +34,30 @@ commit() {  # only these paths, through a private index (others may be committin
   echo "reference_study: could not commit $*" >&2
 }
 
-slices=()  # suite:models:seed, in the order they are run
-for s in 0 1 2 3 4 5 6 7 8 9; do slices+=("reference:metricmm,concat:$s"); done
-for s in 0 1 2 3 4; do slices+=("reference:metricmm-noinv,metricmm-nometric,linearcomb,curl,gmc,amdf,coral:$s"); done
+# suite:models:seeds, in the order they are run; two runs a slice (one per worker), so a
+# stop loses at most one slice: MetricMM and ConCat to the paper's 5 seeds first, then every
+# baseline seed by seed (so each baseline reaches n = 3 before any reaches 5), then
+# MetricMM and ConCat to 10, then the stochastic variant
+slices=()
+for s in 0 1 2 3 4; do slices+=("reference:metricmm,concat:$s"); done
+B=(metricmm-noinv,metricmm-nometric linearcomb,curl gmc,amdf)
+for s in 0 1 2 3 4; do
+  for pair in "${B[@]}"; do slices+=("reference:$pair:$s"); done
+  case $s in 1) slices+=("reference:coral:0,1") ;; 3) slices+=("reference:coral:2,3") ;;
+              4) slices+=("reference:coral:4") ;; esac
+done
+for s in 5 6 7 8 9; do slices+=("reference:metricmm,concat:$s"); done
 for s in 0 1 2 3 4; do slices+=("reference-stochastic:metricmm,concat:$s"); done
+# UNTIL=HH:MM (UTC): start no slice that would not finish by then at SLICE_MIN minutes a
+# slice (default 14), so a sitting of fixed length ends on a committed slice
+deadline=""; [ -n "${UNTIL:-}" ] && deadline=$(date -u -d "$UNTIL" +%s)
 for sl in "${slices[@]}"; do
-  IFS=: read -r name models seed <<<"$sl"
+  IFS=: read -r name models seed <<<"$sl"  # seed: one or a comma list
   suite=suites/$name.toml
   label="$models seed $seed"; [ "$name" = reference ] || label="$name $label"
   if grep -qF "| $label |" "$LOG"; then continue; fi
+  if [ -n "$deadline" ] && [ $(( $(date +%s) + ${SLICE_MIN:-14} * 60 )) -gt "$deadline" ]; then
+    echo "reference_study: stopping before slice $label (UNTIL=$UNTIL)"; exit 0; fi
   cmd="mmbench run $suite --models $models --seeds $seed --jobs ${JOBS:-2}"
   start=$(date +%s)
   $MM run "$suite" --models "$models" --seeds "$seed" --jobs "${JOBS:-2}" > "reports/reference-slice.log" 2>&1 || {

@@ -23,7 +23,7 @@ def test_the_suite_table_reads_every_kind_of_suite():
     b = _bench()
     quick = b.facts(ROOT / "suites" / "quickstart.toml")
     assert quick["runs"] == 4 and quick["cells"] == 8 and quick["episodes"] == 560
-    assert quick["steps"] == "5,000" and quick["dims"] == "1 task(s) x 2 model(s) x 2 seed(s)"
+    assert quick["steps"] == "8,000" and quick["dims"] == "1 task(s) x 2 model(s) x 2 seed(s)"
     adv = b.facts(ROOT / "suites" / "pendulum-adversarial.toml")
     assert adv["cells"] > 0 and adv["episodes"] > 0  # one budget a cell: its episodes count
     assert "paper grid" in b.grid_total([ROOT / "suites" / "quickstart.toml"])

@@ -267,3 +267,34 @@ def test_the_stochastic_slice_shares_the_reference_s_sigma_0_runs():
     assert len(shared) == 10 and {c.variant for c in shared} == {""}
     assert [g.corruptions for g in st.grids] == [["hallucination"]] and not st.probes
     assert st.out == load_suite(ROOT / "suites" / "reference.toml").out
+
+
+def test_the_quickstart_is_the_reference_study_s_first_slice():
+    """Its runs and cells are the reference's (same unit keys: the same training and the
+    same evaluation streams), so its numbers read against the shipped ones; a setting
+    changed in one suite and not the other turns this red."""
+    from mmbench.suite.runner import plan_suite
+    quick = plan_suite(load_suite(ROOT / "suites/quickstart.toml"))
+    ref = plan_suite(load_suite(ROOT / "suites/reference.toml"))
+    ref_cells = {u.path.name: u.key for u in ref.cells}
+    assert len(quick.cells) == 8
+    assert all(ref_cells.get(u.path.name) == u.key for u in quick.cells)
+    ref_runs = {u.run_dir.name: u.key for u in ref.train}
+    assert all(ref_runs.get(u.run_dir.name) == u.key for u in quick.train)
+    assert "results/reference/report.md" in quick.suite.see_also
+
+
+def test_see_also_opens_the_report_under_its_title_quoted(tmp_path):
+    from types import SimpleNamespace
+
+    from mmbench.suite.runner import _see_also
+    plan = SimpleNamespace(suite=SimpleNamespace(see_also="read <b>this</b> | \\input{x}"))
+    md = _see_also(plan, "markdown", "# mmbench report\n\n- rows\n")
+    quoted = "> read &lt;b&gt;this&lt;/b&gt; \\| \\input{x}"
+    assert md.splitlines()[:3] == ["# mmbench report", "", quoted]
+    tex = _see_also(plan, "latex", "\\section*{mmbench report}\nbody\n")
+    assert tex.startswith("\\section*{mmbench report}\n\n\\noindent read") and "\\input{" not in tex
+    plan.suite.see_also = ""
+    assert _see_also(plan, "markdown", "# t\n") == "# t\n"
+    with pytest.raises(SuiteError, match="suite.see_also"):
+        _load(tmp_path, "see_also = 3")

@@ -51,7 +51,7 @@ def test_train_config_of_a_run_trains_another_model_like_it(ref):
 def test_train_config_of_a_suite_takes_its_run_tables():
     cfg = _train_config(None, "concat", None, None, [], SUITES / "quickstart.toml")
     assert (cfg.task.name, cfg.model.name, cfg.seed) == ("pendulum-av", "concat", 0)
-    assert cfg.train.steps == 5000 and cfg.train.learning_starts == 1000
+    assert cfg.train.steps == 8000 and cfg.train.learning_starts == 1000
     assert cfg.train.eval_every == 1000 and cfg.train.eval_episodes == 5
     assert cfg.sac.batch_size == 64 and dict(cfg.task.params)["image_size"] == 32
     # the options and --set still go over the suite's tables

@@ -63,6 +63,8 @@ SUITE_KEYS = {
     "out": "folder of the run folders (default runs/<name>)",
     "results": "folder of the result cells (default results/<name>)",
     "report": "report path (default reports/<name>.md)",
+    "see_also": "one line the suite's report opens with (where results of the same settings "
+                "are read against it, e.g. the shipped reference study's verdicts)",
     "gpus_per_run": "GPUs a CUDA training unit asks of Ray (fractions share a device)",
     "gpus_per_cell": "GPUs a CUDA evaluation unit asks of Ray",
     "stack_seeds": "train each (task, variant, model)'s seeds in one process as one vmapped "
@@ -148,6 +150,7 @@ class Suite:
     files: list[Path] = field(default_factory=list)  # this file and what it includes
     stack_seeds: bool = False
     probes: list[ProbeGrid] = field(default_factory=list)  # the [[probe]] blocks
+    see_also: str = ""  # the report's opening line (``suite.see_also``)
 
 
 # -- reading and merging -------------------------------------------------------------------
@@ -456,7 +459,8 @@ def load_suite(path: Path | str, models: list[str] | None = None,
     return Suite(name, path, runs, grids, Path(s.get("out", f"runs/{name}")),
                  Path(s.get("results", f"results/{name}")),
                  report, jobs,
-                 str(s.get("description", "")), gpr, gpc, files, stack, probes)
+                 str(s.get("description", "")), gpr, gpc, files, stack, probes,
+                 str(s.get("see_also", "")))
 
 
 def _suite_table(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
@@ -471,7 +475,7 @@ def _suite_table(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     for k in ("tasks", "models"):
         if k not in s:
             raise SuiteError(path, f"suite.{k}", "missing; give a list of names")
-    for k in ("out", "results", "report", "name", "description"):
+    for k in ("out", "results", "report", "name", "description", "see_also"):
         if k in s and not isinstance(s[k], str):
             raise SuiteError(path, f"suite.{k}", f"{s[k]!r} is not a string")
     return s

@@ -286,7 +286,22 @@ def _replace_into(src_dir: Path, dst_dir: Path) -> None:
 def report_key(plan: Plan) -> str:
     """The report's own unit key: the keys of the done cells it is made of."""
     from mmbench.suite.units import _digest
-    return _digest(sorted((u.name, u.key) for u in [*plan.cells, *plan.probes] if u.done()))
+    return _digest([plan.suite.see_also,
+                    *sorted((u.name, u.key) for u in [*plan.cells, *plan.probes] if u.done())])
+
+
+def _see_also(plan: Plan, fmt: str, text: str) -> str:
+    """The report with the suite's ``see_also`` line under its title, quoted as text (a
+    suite file may come from elsewhere)."""
+    from mmbench.report.tables import md_text, tex
+    if not plan.suite.see_also:
+        return text
+    line = (f"> {md_text(plan.suite.see_also)}" if fmt == "markdown"
+            else f"\\noindent {tex(plan.suite.see_also)}")
+    title, _, rest = text.partition("\n")
+    if title.startswith(("# ", "\\section")):
+        return f"{title}\n\n{line}\n{rest}"
+    return f"{line}\n\n{text}"
 
 
 def write_report(plan: Plan, console) -> Path:
@@ -318,8 +333,10 @@ def write_report(plan: Plan, console) -> Path:
                 tmp = temp_dir(report.parent, "report")
                 try:
                     runs = plan.suite.out.absolute()  # the cost table and learning curves
-                    (tmp / "r.md").write_text(render(df, "markdown", runs=runs))
-                    (tmp / "r.tex").write_text(render(df, "latex", runs=runs))
+                    (tmp / "r.md").write_text(
+                        _see_also(plan, "markdown", render(df, "markdown", runs=runs)))
+                    (tmp / "r.tex").write_text(
+                        _see_also(plan, "latex", render(df, "latex", runs=runs)))
                     figures(df, tmp / "fig", runs=runs)  # + learning curves, cost figure
                     _add_probe(plan, tmp)  # the [[probe]] cells done: their section
                     _replace_into(tmp / "fig", report.with_suffix(""))

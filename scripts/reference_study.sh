@@ -36,8 +36,9 @@ commit() {  # only these paths, through a private index (others may be committin
 
 # suite:models:seeds, in the order they are run; two runs a slice (one per worker), so a
 # stop loses at most one slice: MetricMM and ConCat to the paper's 5 seeds first, then every
-# baseline seed by seed (so each baseline reaches n = 3 before any reaches 5), then
-# MetricMM and ConCat to 10, then the stochastic variant
+# baseline seed by seed (so each baseline reaches n = 3 before any reaches 5), then the
+# adversaries (suites/reference-adversarial.toml), then MetricMM and ConCat to 10, then
+# the stochastic variant
 slices=()
 for s in 0 1 2 3 4; do slices+=("reference:metricmm,concat:$s"); done
 B=(metricmm-noinv,metricmm-nometric linearcomb,curl gmc,amdf)
@@ -46,6 +47,9 @@ for s in 0 1 2 3 4; do
   case $s in 1) slices+=("reference:coral:0,1") ;; 3) slices+=("reference:coral:2,3") ;;
               4) slices+=("reference:coral:4") ;; esac
 done
+# the adversaries on MetricMM and ConCat (the best baseline joins once known); a run whose
+# folder a resumed study lacks is retrained to the same checkpoint on the same CPU kind
+for s in 0,1 2,3 4; do slices+=("reference-adversarial:metricmm,concat:$s"); done
 for s in 5 6 7 8 9; do slices+=("reference:metricmm,concat:$s"); done
 for s in 0 1 2 3 4; do slices+=("reference-stochastic:metricmm,concat:$s"); done
 # UNTIL=HH:MM (UTC): start no slice that would not finish by then at SLICE_MIN minutes a

@@ -269,6 +269,23 @@ def test_the_stochastic_slice_shares_the_reference_s_sigma_0_runs():
     assert st.out == load_suite(ROOT / "suites" / "reference.toml").out
 
 
+
+def test_the_adversarial_slice_is_the_reference_s_runs_against_three_adversaries():
+    """Random, action and critic at budgets 5 / 20 / 50 (and random at 0, the clean
+    reference) under failure and patches, on MetricMM and ConCat at 5 seeds: the reference's
+    own runs (same unit keys, same folder), no probe."""
+    from mmbench.suite.runner import plan_suite
+    ref = plan_suite(load_suite(ROOT / "suites" / "reference.toml"))
+    adv = plan_suite(load_suite(ROOT / "suites" / "reference-adversarial.toml"))
+    assert Counter(u.cfg.model.name for u in adv.train) == {"metricmm": 5, "concat": 5}
+    keys = {u.run_dir: u.key for u in ref.train}
+    assert all(keys.get(u.run_dir) == u.key for u in adv.train)
+    grids = adv.suite.grids
+    assert [(g.adversary, g.budgets) for g in grids] == [
+        (["random", "action", "critic"], [5, 20, 50]), (["random"], [0])]
+    assert all(g.corruptions == ["failure", "patches"] for g in grids) and not adv.probes
+    assert len(adv.cells) == 10 * 2 * (3 * 3 + 1)
+
 def test_the_quickstart_is_the_reference_study_s_first_slice():
     """Its runs and cells are the reference's (same unit keys: the same training and the
     same evaluation streams), so its numbers read against the shipped ones; a setting

@@ -748,8 +748,9 @@ def report(
             from mmbench.reference import with_reference
             if df is None:
                 raise ValueError("--with: --results holds no result rows to compare")
-            df = with_reference(df, sources, runs, with_)
+            df, notes = with_reference(df, sources, runs, with_)
             source += " with the reference " + ", ".join(map(str, with_))
+            source += "".join(f" ({n})" for n in notes)
         # the folders this call makes, removed again (with what it put in them) on failure
         made = (_created_folders(out.parent) if out is not None else []) + (
             _created_folders(figures) if figures is not None else [])

@@ -50,17 +50,22 @@ def _where(cfg: dict[str, Any]) -> tuple[str, str]:
     return str(cfg.get("task", {}).get("name", "")), str(cfg.get("variant", "") or "")
 
 
-def _configs_of_bundle(path: Path) -> dict[str, dict[str, Any]]:
+def _metas_of_bundle(path: Path) -> dict[str, dict[str, Any]]:
+    """Each packed run's ``config.json`` (its config, and where and how it was trained)."""
     from mmbench.bundle import verified_members
     out = {}
     for name, data in verified_members(path).items():
         if name.startswith("configs/") and name.endswith(".json"):
             meta = json.loads(data)
-            out[str(meta.get("run_id", name))] = meta["config"]
+            out[str(meta.get("run_id", name))] = meta
     return out
 
 
-def _configs_of_runs(runs: Path, run_ids: set[str]) -> dict[str, dict[str, Any]]:
+def _configs_of_bundle(path: Path) -> dict[str, dict[str, Any]]:
+    return {rid: meta["config"] for rid, meta in _metas_of_bundle(path).items()}
+
+
+def _metas_of_runs(runs: Path, run_ids: set[str]) -> dict[str, dict[str, Any]]:
     from mmbench.report.load import config_files
     out = {}
     for path in config_files(runs):
@@ -70,17 +75,38 @@ def _configs_of_runs(runs: Path, run_ids: set[str]) -> dict[str, dict[str, Any]]
             continue
         rid = str(meta.get("run_id", path.parent.name))
         if rid in run_ids and isinstance(meta.get("config"), dict):
-            out.setdefault(rid, meta["config"])
+            out.setdefault(rid, meta)
     return out
 
 
-def source_configs(path: Path, df: pd.DataFrame, runs: Path | None) -> dict[str, dict]:
-    """The resolved config of every run whose rows ``path`` holds: a bundle's own, else the
+def _numerics(meta: dict[str, Any]) -> str:
+    """What a run's float rounding depends on beyond its settings: the CPU kind (or GPU)
+    and the torch thread count (a suite's worker has one thread, ``jobs = 1`` all cores)."""
+    cost = meta.get("cost") if isinstance(meta.get("cost"), dict) else {}
+    cpu = cost.get("cpu") if isinstance(cost.get("cpu"), dict) else {}
+    where = cost.get("gpu") or f"{cpu.get('model', '?')} {cpu.get('isa', '?')}"
+    return f"{where}, {cost.get('torch_threads', '?')} torch thread(s)"
+
+
+def numerics_note(ours: dict[str, dict], reference: dict[str, dict], ref_path: Path) -> str:
+    """A line for the report when our runs were trained where or how the reference's were
+    not: still paired on the same streams and comparable, but not its numbers bit for bit
+    (rounding differs as another seed's would); empty where every run matches."""
+    a = sorted({_numerics(m) for m in ours.values()})
+    b = sorted({_numerics(m) for m in reference.values()})
+    if set(a) <= set(b):
+        return ""
+    return (f"trained on {'; '.join(a)}, the reference {ref_path.name} on {'; '.join(b)}: "
+            "paired and comparable, not bit-identical to runs of the same settings there")
+
+
+def source_metas(path: Path, df: pd.DataFrame, runs: Path | None) -> dict[str, dict]:
+    """The ``config.json`` of every run whose rows ``path`` holds: a bundle's own, else the
     run folders under ``runs``; a run without one is refused (it cannot be compared)."""
     from mmbench.report.load import is_bundle
     ids = set(df["run_id"].astype(str))
-    found = _configs_of_bundle(path) if is_bundle(path) else (
-        _configs_of_runs(runs, ids) if runs is not None else {})
+    found = _metas_of_bundle(path) if is_bundle(path) else (
+        _metas_of_runs(runs, ids) if runs is not None else {})
     missing = sorted(ids - set(found))
     if missing:
         hint = ("" if is_bundle(path) else
@@ -136,21 +162,24 @@ def check_rows(ours: pd.DataFrame, ref: pd.DataFrame, ref_path: Path) -> None:
 
 
 def with_reference(df: pd.DataFrame, sources: list[Path], runs: Path | None,
-                   references: list[Path]) -> pd.DataFrame:
+                   references: list[Path]) -> tuple[pd.DataFrame, list[str]]:
     """The rows of ``df`` (from ``sources``) and of each reference bundle together, after
     ``check_comparable``; a model in both is refused (``--with`` adds the models you did
-    not train), as are two references holding one model."""
+    not train), as are two references holding one model. Beside them, the report's lines
+    where our runs' numerics differ from a reference's (``numerics_note``)."""
     from mmbench.bundle import read_bundle
     from mmbench.report.load import is_bundle, normalise
     if len(sources) != 1:
         raise ValueError("--with: give one --results (the new model's) beside the reference")
-    ours = source_configs(sources[0], df, runs)
-    frames, have = [df], set(df["model"].astype(str))
+    metas = source_metas(sources[0], df, runs)
+    ours = {rid: meta["config"] for rid, meta in metas.items()}
+    frames, have, notes = [df], set(df["model"].astype(str)), []
     for ref in references:
         if not is_bundle(ref):
             raise ValueError(f"--with '{ref}': a reference is a verified bundle (.tar.gz)")
         rows, _ = read_bundle(ref)
-        check_comparable(ours, _configs_of_bundle(ref), ref)
+        ref_metas = _metas_of_bundle(ref)
+        check_comparable(ours, {r: m["config"] for r, m in ref_metas.items()}, ref)
         check_rows(df, rows, ref)
         both = sorted(have & set(rows["model"].astype(str)))
         if both:
@@ -158,7 +187,8 @@ def with_reference(df: pd.DataFrame, sources: list[Path], runs: Path | None,
                              "reference; --with adds the models you did not train")
         have |= set(rows["model"].astype(str))
         frames.append(rows)
-    return normalise(pd.concat(frames, ignore_index=True))
+        notes += [n for n in [numerics_note(metas, ref_metas, ref)] if n]
+    return normalise(pd.concat(frames, ignore_index=True)), notes
 
 
 # -- resuming a study from its committed bundles -----------------------------------------

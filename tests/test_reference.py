@@ -315,3 +315,19 @@ def test_see_also_opens_the_report_under_its_title_quoted(tmp_path):
     assert _see_also(plan, "markdown", "# t\n") == "# t\n"
     with pytest.raises(SuiteError, match="suite.see_also"):
         _load(tmp_path, "see_also = 3")
+
+
+def test_runs_trained_with_other_numerics_are_paired_with_a_note():
+    """Another CPU kind or torch thread count rounds otherwise (as another seed would):
+    still paired and comparable, but the report says they are not the reference's numbers
+    bit for bit; none when every run matches a reference run's numerics."""
+    from mmbench.reference import numerics_note
+
+    def meta(threads, isa="AVX512"):
+        return {"cost": {"cpu": {"model": "AMD EPYC", "isa": isa}, "torch_threads": threads}}
+    ref = {"a": meta(1), "b": meta(1)}
+    assert numerics_note({"x": meta(1)}, ref, Path("r.tar.gz")) == ""
+    note = numerics_note({"x": meta(2)}, ref, Path("r.tar.gz"))
+    assert "2 torch thread(s)" in note and "r.tar.gz on AMD EPYC AVX512, 1 torch" in note
+    assert "AVX2" in numerics_note({"x": meta(1, "AVX2")}, ref, Path("r.tar.gz"))
+    assert "?" in numerics_note({"x": {}}, ref, Path("r.tar.gz"))  # an older config.json

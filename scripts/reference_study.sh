@@ -36,7 +36,7 @@ commit() {  # only these paths, through a private index (others may be committin
 
 # suite:models:seeds, in the order they are run; two runs a slice (one per worker), so a
 # stop loses at most one slice: MetricMM and ConCat to the paper's 5 seeds first, then every
-# baseline seed by seed (so each baseline reaches n = 3 before any reaches 5), then the
+# baseline seed by seed (each reaches n = 3, the claims' least, before any reaches 4), then the
 # adversaries (suites/reference-adversarial.toml), then MetricMM and ConCat to 10, then
 # the stochastic variant
 slices=()
@@ -44,7 +44,7 @@ for s in 0 1 2 3 4; do slices+=("reference:metricmm,concat:$s"); done
 B=(metricmm-noinv,metricmm-nometric linearcomb,curl gmc,amdf)
 for s in 0 1 2 3 4; do
   for pair in "${B[@]}"; do slices+=("reference:$pair:$s"); done
-  case $s in 1) slices+=("reference:coral:0,1") ;; 3) slices+=("reference:coral:2,3") ;;
+  case $s in 1) slices+=("reference:coral:0,1") ;; 2) slices+=("reference:coral:2,3") ;;
               4) slices+=("reference:coral:4") ;; esac
 done
 # the adversaries on MetricMM and ConCat (the best baseline joins once known); a run whose

@@ -284,7 +284,8 @@ def _replace_into(src_dir: Path, dst_dir: Path) -> None:
 
 
 def report_key(plan: Plan) -> str:
-    """The report's own unit key: the keys of the done cells it is made of."""
+    """The report's own unit key: the keys of the done cells it is made of, and its
+    ``see_also`` line (a changed line remakes the report)."""
     from mmbench.suite.units import _digest
     return _digest([plan.suite.see_also,
                     *sorted((u.name, u.key) for u in [*plan.cells, *plan.probes] if u.done())])
